@@ -1,0 +1,425 @@
+"""The rig model: actuator, controller, sensor, limits and their linear closed loop.
+
+The actuator is paper Eq. 15,
+
+.. math::
+
+    \\frac{X(s)}{V(s)} = \\frac{K_t K_a}{M s^2 + C s + K_s},
+
+in SI units (``x`` in m, ``v`` in V), discretized by zero-order hold at
+``ts = 1 ms``. Signals outside the physics are in mm (see :mod:`nnilc_opt.signals`),
+so the discrete plant maps V to mm.
+
+The controller is a two-degree-of-freedom discrete LTI system
+
+.. math::
+
+    x_c[k+1] = A_c x_c[k] + B_r r[k] + B_y y[k], \\qquad
+    v[k] = C_c x_c[k] + D_r r[k] + D_y y[k],
+
+which covers the paper's PI (Eq. 17, :math:`C(z) = 0.12 + 0.5\\cdot 10^{-3}/(z-1)`
+on the position error in mm) and the EMPS cascade controller. The
+learned signal enters either the reference (*serial*, paper Eq. 7-9) or the
+command (*parallel*). The limit applies to the total command ``v``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+import scipy.linalg as sla
+
+from .errors import ParameterError, SamplingTimeError
+from .friction import FrictionModel, LuGreFriction, NoFriction, StaticFriction, diagnose, friction_preset
+
+__all__ = [
+    "Actuator",
+    "Controller",
+    "Sensor",
+    "Rig",
+    "DiscreteSS",
+    "closed_loop",
+    "rig_preset",
+    "RIG_PRESETS",
+]
+
+Architecture = Literal["serial", "parallel"]
+
+
+def _finite(name, v, *, positive=False, nonneg=False):
+    if not (isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))):
+        raise ParameterError(f"{name}: expected a finite number, got {v!r}")
+    if positive and not v > 0:
+        raise ParameterError(f"{name}: expected a value > 0, got {v!r}")
+    if nonneg and not v >= 0:
+        raise ParameterError(f"{name}: expected a value >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class DiscreteSS:
+    """A discrete-time LTI system ``x+ = A x + B u``, ``y = C x + D u`` (plain data)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+
+    def __post_init__(self):
+        for n in ("A", "B", "C", "D"):
+            object.__setattr__(self, n, np.atleast_2d(np.asarray(getattr(self, n), dtype=float)))
+        nx = self.A.shape[0]
+        if self.A.shape != (nx, nx) or self.B.shape[0] != nx or self.C.shape[1] != nx:
+            raise ParameterError(f"DiscreteSS: inconsistent shapes A{self.A.shape} B{self.B.shape} C{self.C.shape}")
+        if self.D.shape != (self.C.shape[0], self.B.shape[1]):
+            raise ParameterError(f"DiscreteSS.D: expected shape {(self.C.shape[0], self.B.shape[1])}, got {self.D.shape}")
+        _finite("DiscreteSS.dt", self.dt, positive=True)
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[0]
+
+    def siso(self, out: int, inp: int) -> "DiscreteSS":
+        """The single-input single-output subsystem from input ``inp`` to output ``out``."""
+        return DiscreteSS(self.A, self.B[:, [inp]], self.C[[out], :], self.D[[out]][:, [inp]], self.dt)
+
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    def dc_gain(self) -> np.ndarray:
+        return self.C @ np.linalg.solve(np.eye(self.nx) - self.A, self.B) + self.D
+
+    def freqresp(self, freqs_hz) -> np.ndarray:
+        """Frequency response of a SISO system at ``freqs_hz`` (complex array)."""
+        f = np.atleast_1d(np.asarray(freqs_hz, dtype=float))
+        zs = np.exp(1j * 2 * np.pi * f * self.dt)
+        out = np.empty(f.shape, dtype=complex)
+        eye = np.eye(self.nx)
+        for i, z in enumerate(zs):
+            out[i] = (self.C @ np.linalg.solve(z * eye - self.A, self.B) + self.D)[0, 0]
+        return out
+
+    def simulate(self, u: np.ndarray) -> np.ndarray:
+        """Time-domain simulation from rest; ``u`` is (N,) or (N, m); returns (N, p)."""
+        u = np.asarray(u, dtype=float)
+        if u.ndim == 1:
+            u = u[:, None]
+        x = np.zeros(self.nx)
+        y = np.empty((u.shape[0], self.C.shape[0]))
+        A, B, C, D = self.A, self.B, self.C, self.D
+        for k in range(u.shape[0]):
+            y[k] = C @ x + D @ u[k]
+            x = A @ x + B @ u[k]
+        return y
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Paper Eq. 15: ``M x'' + C x' + Ks x = gain * v`` with ``gain = Kt*Ka``.
+
+    Parameters
+    ----------
+    M : float
+        Moving mass, kg (> 0).
+    C : float
+        Viscous damping, N·s/m (>= 0).
+    Ks : float
+        Spring stiffness, N/m (>= 0).
+    gain : float
+        Force constant times amplifier gain ``Kt*Ka``, N/V (> 0).
+
+    Notes
+    -----
+    The paper publishes none of these. The default (1 kg, 60 N·s/m, 200 N/m,
+    80 N/V) is justified in ``docs/rig-model.md``: with the paper's PI it gives
+    a stable loop with about 29° phase margin and 14 Hz crossover.
+    """
+
+    M: float = 1.0
+    C: float = 60.0
+    Ks: float = 200.0
+    gain: float = 80.0
+
+    def __post_init__(self):
+        _finite("actuator.M", self.M, positive=True)
+        _finite("actuator.C", self.C, nonneg=True)
+        _finite("actuator.Ks", self.Ks, nonneg=True)
+        _finite("actuator.gain", self.gain, positive=True)
+
+    def continuous_ss(self):
+        """(A, B, C, D) with state (x [m], x' [m/s]), input V, output x in **mm**."""
+        A = np.array([[0.0, 1.0], [-self.Ks / self.M, -self.C / self.M]])
+        B = np.array([[0.0], [self.gain / self.M]])
+        C = np.array([[1000.0, 0.0]])
+        return A, B, C, np.zeros((1, 1))
+
+    def discretize(self, ts: float) -> DiscreteSS:
+        """Zero-order-hold discretization (exact, by the matrix exponential of the augmented system)."""
+        _finite("ts", ts, positive=True)
+        A, B, C, D = self.continuous_ss()
+        n = A.shape[0]
+        Maug = np.zeros((n + 1, n + 1))
+        Maug[:n, :n] = A
+        Maug[:n, n:] = B
+        E = sla.expm(Maug * ts)
+        return DiscreteSS(E[:n, :n], E[:n, n:], C, D, ts)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A two-degree-of-freedom discrete controller acting on positions in mm.
+
+    ``v[k] = Cc xc[k] + Dr r[k] + Dy y[k]``, ``xc[k+1] = Ac xc[k] + Br r[k] + By y[k]``.
+
+    ``integrator`` is the index of an integrator state that the anti-windup
+    holds (conditional integration: the state is frozen on a sample where the
+    request exceeds a limit and the update would drive it further out), or
+    ``None`` when the controller has no integrator.
+    """
+
+    Ac: tuple
+    Br: tuple
+    By: tuple
+    Cc: tuple
+    Dr: float
+    Dy: float
+    ts: float
+    integrator: int | None = None
+    name: str = "controller"
+    description: str = ""
+
+    def __post_init__(self):
+        Ac = np.atleast_2d(np.asarray(self.Ac, dtype=float))
+        n = Ac.shape[0]
+        for nm, shape in (("Br", (n,)), ("By", (n,)), ("Cc", (n,))):
+            a = np.asarray(getattr(self, nm), dtype=float).reshape(-1)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ParameterError(f"controller.{nm}: expected {n} finite values, got {getattr(self, nm)!r}")
+        if Ac.shape != (n, n) or not np.all(np.isfinite(Ac)):
+            raise ParameterError(f"controller.Ac: expected a finite square matrix, got shape {Ac.shape}")
+        _finite("controller.Dr", self.Dr)
+        _finite("controller.Dy", self.Dy)
+        _finite("controller.ts", self.ts, positive=True)
+        if self.integrator is not None and not (0 <= self.integrator < n):
+            raise ParameterError(f"controller.integrator: expected an index in [0, {n}), got {self.integrator}")
+
+    @classmethod
+    def pi(cls, kp: float = 0.12, ki: float = 0.5e-3, ts: float = 1e-3) -> "Controller":
+        """Paper Eq. 17: :math:`C(z) = K_p + K_i/(z-1)` on the error in mm, output V.
+
+        :math:`x_c[k+1] = x_c[k] + K_i e[k]`, :math:`v[k] = x_c[k] + K_p e[k]`.
+        """
+        _finite("controller.kp", kp, nonneg=True)
+        _finite("controller.ki", ki, nonneg=True)
+        return cls(((1.0,),), (ki,), (-ki,), (1.0,), kp, -kp, ts, integrator=0, name="pi",
+                   description=f"C(z) = {kp:g} + {ki:g}/(z-1) on the error in mm (paper Eq. 17)")
+
+    @classmethod
+    def emps(cls, kp: float = 160.18, kv: float = 243.45, ts: float = 1e-3) -> "Controller":
+        """EMPS cascade: ``v = kp*kv*(qg - qm) - kv*dq`` with the filtered derivative of the benchmark.
+
+        ``dq[k] = (qf[k] - qf[k-1])/ts``, ``qf[k] = (qm[k] + qm[k-1])/2``, so
+        ``dq[k] = (qm[k] - qm[k-2]) / (2 ts)``. Gains are in SI (1/s, V/(m/s)); the
+        controller here acts on mm, hence the factor 1e-3.
+        """
+        _finite("controller.kp", kp, positive=True)
+        _finite("controller.kv", kv, positive=True)
+        kpv = kp * kv * 1e-3  # V/mm
+        kd = kv * 1e-3 / (2 * ts)  # V/mm on (qm[k] - qm[k-2])
+        # states: s1 = qm[k-1], s2 = qm[k-2]
+        Ac = ((0.0, 0.0), (1.0, 0.0))
+        Br = (0.0, 0.0)
+        By = (1.0, 0.0)
+        Cc = (0.0, kd)
+        return cls(Ac, Br, By, Cc, kpv, -kpv - kd, ts, integrator=None, name="emps",
+                   description=f"v = kp*kv*(qg-qm) - kv*dq, kp={kp:g} 1/s, kv={kv:g} V/(m/s) (EMPS benchmark)")
+
+    def ss(self) -> DiscreteSS:
+        """Controller as a two-input (r, y) one-output DiscreteSS."""
+        Ac = np.atleast_2d(np.asarray(self.Ac, dtype=float))
+        B = np.column_stack([np.asarray(self.Br, float).reshape(-1), np.asarray(self.By, float).reshape(-1)])
+        return DiscreteSS(Ac, B, np.asarray(self.Cc, float).reshape(1, -1), np.array([[self.Dr, self.Dy]]), self.ts)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Position sensor: white noise plus quantization.
+
+    Parameters
+    ----------
+    noise_std_mm : float
+        Standard deviation of the additive white noise, mm (>= 0).
+    bits : int
+        ADC resolution (paper Sec. V: 16 bit); 0 disables quantization.
+    stroke_mm : float
+        Measurement range (paper Sec. V: 400 mm); the ADC is centred at x = 0.
+    """
+
+    noise_std_mm: float = 0.01
+    bits: int = 16
+    stroke_mm: float = 400.0
+
+    def __post_init__(self):
+        _finite("sensor.noise_std_mm", self.noise_std_mm, nonneg=True)
+        if not isinstance(self.bits, (int, np.integer)) or not 0 <= self.bits <= 32:
+            raise ParameterError(f"sensor.bits: expected an integer in [0, 32], got {self.bits!r}")
+        _finite("sensor.stroke_mm", self.stroke_mm, positive=True)
+
+    @property
+    def lsb_mm(self) -> float:
+        """Quantization step, mm (0 when quantization is off)."""
+        return self.stroke_mm / 2 ** self.bits if self.bits else 0.0
+
+    def measure(self, x_mm: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Noisy, quantized and range-clipped reading of ``x_mm``; ``noise`` is unit-variance."""
+        y = x_mm + self.noise_std_mm * noise
+        if self.bits:
+            q = self.lsb_mm
+            y = q * np.floor(y / q + 0.5)
+            y = np.clip(y, -self.stroke_mm / 2, self.stroke_mm / 2 - q)
+        return y
+
+
+@dataclass(frozen=True)
+class Rig:
+    """A complete rig: actuator, friction, controller, sensor, limits, architecture.
+
+    Parameters
+    ----------
+    actuator : Actuator
+    friction : FrictionModel
+    controller : Controller
+    sensor : Sensor
+    v_min, v_max : float
+        Limits of the **total** actuator command, V (paper Sec. IV: ±1.5 V).
+    ts : float
+        Sampling time, s (paper Sec. IV: 1 ms).
+    architecture : {"serial", "parallel"}
+        Where the learned signal enters: the reference (serial) or the command (parallel).
+    name : str
+    """
+
+    actuator: Actuator = field(default_factory=Actuator)
+    friction: FrictionModel = field(default_factory=LuGreFriction)
+    controller: Controller = field(default_factory=Controller.pi)
+    sensor: Sensor = field(default_factory=Sensor)
+    v_min: float = -1.5
+    v_max: float = 1.5
+    ts: float = 1e-3
+    architecture: Architecture = "serial"
+    name: str = "voice-coil"
+
+    def __post_init__(self):
+        _finite("rig.v_min", self.v_min)
+        _finite("rig.v_max", self.v_max)
+        if not self.v_min < self.v_max:
+            raise ParameterError(f"rig.v_max: expected v_max > v_min = {self.v_min}, got {self.v_max}")
+        if self.v_min > 0 or self.v_max < 0:
+            raise ParameterError(f"rig.v_min/v_max: expected the limits to include 0 V, got [{self.v_min}, {self.v_max}]")
+        _finite("rig.ts", self.ts, positive=True)
+        if abs(self.controller.ts - self.ts) > 1e-12 * self.ts:
+            raise SamplingTimeError(f"controller.ts: expected the rig's ts = {self.ts}, got {self.controller.ts}")
+        if self.architecture not in ("serial", "parallel"):
+            raise ParameterError(f"rig.architecture: expected 'serial' or 'parallel', got {self.architecture!r}")
+        if not isinstance(self.friction, (NoFriction, LuGreFriction, StaticFriction)):
+            raise ParameterError(f"rig.friction: expected a friction model, got {type(self.friction).__name__}")
+
+    def with_(self, **kw) -> "Rig":
+        """A copy with some fields replaced (validated again)."""
+        return replace(self, **kw)
+
+    @property
+    def u_unit(self) -> str:
+        return "mm" if self.architecture == "serial" else "V"
+
+    def plant(self) -> DiscreteSS:
+        """ZOH-discretized actuator, V -> mm."""
+        return self.actuator.discretize(self.ts)
+
+    def diagnostic(self, velocity_scale_m_s: float = 0.063, stroke_mm: float = 20.0):
+        """Friction-actuator consistency report (see :func:`nnilc_opt.friction.diagnose`)."""
+        a = self.actuator
+        return diagnose(self.friction, a.M, a.C, a.gain, max(abs(self.v_min), abs(self.v_max)),
+                        velocity_scale_m_s, stroke_mm)
+
+    def closed_loop(self, architecture: Architecture | None = None) -> DiscreteSS:
+        """The linear closed loop (no friction, no saturation, no noise); see :func:`closed_loop`."""
+        return closed_loop(self.plant(), self.controller, architecture or self.architecture)
+
+
+def closed_loop(plant: DiscreteSS, controller: Controller, architecture: Architecture) -> DiscreteSS:
+    """Closed loop of plant and controller with inputs ``(r, u)`` and outputs ``(y, v)``.
+
+    Serial: the controller sees ``r + u``; parallel: ``u`` is added to its output.
+
+    .. math::
+
+        v = C_c x_c + D_r (r + u_s) + D_y y + u_p,\\quad y = C_p x_p,\\quad
+        x_p^+ = A_p x_p + B_p v,\\quad x_c^+ = A_c x_c + B_r (r + u_s) + B_y y.
+
+    Returns
+    -------
+    DiscreteSS
+        State ``(x_p, x_c)``, inputs ``[r, u]``, outputs ``[y, v]``.
+    """
+    if abs(plant.dt - controller.ts) > 1e-12 * plant.dt:
+        raise SamplingTimeError(f"controller.ts: expected the plant's dt = {plant.dt}, got {controller.ts}")
+    if architecture not in ("serial", "parallel"):
+        raise ParameterError(f"architecture: expected 'serial' or 'parallel', got {architecture!r}")
+    if np.any(np.abs(plant.D) > 0):
+        raise ParameterError("plant.D: expected a strictly proper plant (ZOH discretization has D = 0)")
+    c = controller.ss()
+    Ap, Bp, Cp = plant.A, plant.B, plant.C
+    Ac, Br, By = c.A, c.B[:, [0]], c.B[:, [1]]
+    Cc, Dr, Dy = c.C, c.D[0, 0], c.D[0, 1]
+    npx, ncx = Ap.shape[0], Ac.shape[0]
+    A = np.block([[Ap + Bp @ (Dy * Cp), Bp @ Cc], [By @ Cp, Ac]])
+    Bu_ser = np.vstack([Bp * Dr, Br])
+    Bu_par = np.vstack([Bp, np.zeros((ncx, 1))])
+    Br_ = np.vstack([Bp * Dr, Br])
+    Bu = Bu_ser if architecture == "serial" else Bu_par
+    B = np.hstack([Br_, Bu])
+    Cy = np.hstack([Cp, np.zeros((1, ncx))])
+    Cv = np.hstack([Dy * Cp, Cc])
+    C = np.vstack([Cy, Cv])
+    D = np.array([[0.0, 0.0], [Dr, Dr if architecture == "serial" else 1.0]])
+    return DiscreteSS(A, B, C, D, plant.dt)
+
+
+def _emps_rig(architecture: Architecture = "serial") -> Rig:
+    # Published EMPS rigid-body model (Janot, Gautier, Brunot 2019): M = 95.1089 kg,
+    # Fv = 203.5034 N s/m, Fc = 20.3935 N, offset = -3.1648 N; drive gain 35.15 N/V; +-10 V.
+    return Rig(
+        actuator=Actuator(M=95.1089, C=203.5034, Ks=0.0, gain=35.15),
+        friction=StaticFriction(Fc=20.3935, Fs=20.3935, vs=1e-3, Fv=0.0, v_eps=1e-4, offset=-3.1648),
+        controller=Controller.emps(),
+        sensor=Sensor(noise_std_mm=0.0, bits=0),
+        v_min=-10.0, v_max=10.0, ts=1e-3, architecture=architecture, name="emps",
+    )
+
+
+RIG_PRESETS = {
+    "voice-coil": lambda friction="default", architecture="serial": Rig(
+        friction=friction_preset(friction), architecture=architecture, name="voice-coil"),
+    "emps": lambda friction=None, architecture="serial": (
+        _emps_rig(architecture) if friction in (None, "default")
+        else _emps_rig(architecture).with_(friction=friction_preset(friction))),
+}
+
+
+def rig_preset(name: str = "voice-coil", friction: str | None = None, architecture: Architecture = "serial") -> Rig:
+    """A named rig.
+
+    ``voice-coil``: the paper's actuator (default parameters of :class:`Actuator`),
+    PI of Eq. 17, ±1.5 V, 16-bit sensor over 400 mm; ``friction`` one of
+    ``none``, ``paper-table1``, ``default`` (calibrated LuGre), ``static``.
+    ``emps``: the EMPS ball-screw benchmark rig (published rigid-body model and controller).
+    """
+    if name not in RIG_PRESETS:
+        raise ParameterError(f"preset: expected one of {sorted(RIG_PRESETS)}, got {name!r}")
+    if name == "voice-coil":
+        return RIG_PRESETS[name](friction or "default", architecture)
+    return RIG_PRESETS[name](friction, architecture)

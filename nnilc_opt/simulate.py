@@ -1,0 +1,460 @@
+"""Nonlinear closed-loop trial simulator (compiled CasADi kernel).
+
+One trial of the rig of :class:`nnilc_opt.plant.Rig`: at sample ``k`` the
+sensor reads the position, the controller computes the requested command
+``v[k]`` from the (learned-signal-modified) reference and the reading, the
+amplifier saturates it to ``[v_min, v_max]`` and holds it over
+``[k ts, (k+1) ts)`` (zero-order hold) while the mechanics with friction are
+integrated with ``substeps`` steps of a linearly implicit, L-stable,
+second-order Rosenbrock method (ROS2, Verwer et al., SIAM J. Sci. Comput. 20(4),
+1999) using the exact Jacobian:
+
+.. math::
+
+    W = I - \\gamma h J,\\quad k_1 = W^{-1} f(s_n),\\quad
+    k_2 = W^{-1}\\left(f(s_n + h k_1) - 2 k_1\\right),\\quad
+    s_{n+1} = s_n + \\tfrac{3}{2} h k_1 + \\tfrac{1}{2} h k_2,\\quad
+    \\gamma = 1 + 1/\\sqrt{2}.
+
+L-stability matters: with paper Table 1 verbatim the bristle damping gives a
+time constant of about 1 µs, a million times shorter than the sample time.
+Without friction the mechanics are linear and are advanced exactly (ZOH).
+
+The whole trial is one CasADi ``mapaccum`` over the per-sample step function,
+evaluated in CasADi's virtual machine; a batch of references is a ``map`` of
+that function (see ``docs/rig-model.md`` for the choice and the measured times).
+The anti-windup is conditional integration: on a sample where the request is
+outside the limits, the integrator state of the controller is held if its update
+would drive the request further out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from .errors import ParameterError, SignalError
+from .friction import LuGreFriction, NoFriction, StaticFriction
+from .plant import Rig
+from .signals import Trial, as_signal
+
+__all__ = ["simulate_trial", "simulate_batch", "SimOptions", "python_reference_trial", "DEFAULT_SUBSTEPS"]
+
+#: Sub-steps per 1 ms sample that meet the accuracy criterion of docs/rig-model.md.
+DEFAULT_SUBSTEPS = 8
+_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Integration options.
+
+    Parameters
+    ----------
+    substeps : int
+        ROS2 steps per sample interval (>= 1).
+    quantize : bool
+        Apply the sensor's quantization (the noise level is set by ``seed``/``noise``).
+    compiled : bool
+        Use the C-compiled kernel (cached under ``~/.cache/nnilc_opt``); ``False``
+        evaluates the same function in CasADi's virtual machine.
+    """
+
+    substeps: int = DEFAULT_SUBSTEPS
+    quantize: bool = True
+    compiled: bool = True
+
+    def __post_init__(self):
+        if not isinstance(self.substeps, (int, np.integer)) or not 1 <= self.substeps <= 1000:
+            raise ParameterError(f"substeps: expected an integer in [1, 1000], got {self.substeps!r}")
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What the compiled kernel's code depends on (numbers are runtime parameters)."""
+
+    friction: str
+    nc: int
+    integrator: int | None
+    architecture: str
+    quantize: bool
+    substeps: int
+
+
+def _structure(rig: Rig, options: SimOptions) -> _Structure:
+    nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
+    return _Structure(rig.friction.kind, nc, rig.controller.integrator, rig.architecture,
+                      bool(options.quantize and rig.sensor.bits), int(options.substeps))
+
+
+_PHYS = ("iM", "C", "Ks", "gain", "vmin", "vmax", "noise", "lsb", "ilsb", "stroke", "h")
+_FRIC = {"lugre": ("sigma0", "sigma1", "sigma2", "Fc", "dF", "ivs"),
+         "static": ("Fc", "dF", "ivs", "Fv", "iveps", "offset"),
+         "none": ("E00", "E01", "E10", "E11", "G0", "G1")}
+
+
+def _params(rig: Rig, substeps: int) -> np.ndarray:
+    """Runtime parameter vector of the kernel for ``rig`` (layout: _PHYS, friction, controller)."""
+    a, fr, sen, ctrl = rig.actuator, rig.friction, rig.sensor, rig.controller
+    lsb = sen.lsb_mm
+    p = [1.0 / a.M, a.C, a.Ks, a.gain, rig.v_min, rig.v_max, sen.noise_std_mm, lsb,
+         1.0 / lsb if lsb > 0 else 0.0, sen.stroke_mm, rig.ts / substeps]
+    if isinstance(fr, LuGreFriction):
+        p += [fr.sigma0, fr.sigma1, fr.sigma2, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs]
+    elif isinstance(fr, StaticFriction):
+        p += [fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, 1.0 / fr.v_eps, fr.offset]
+    else:
+        import scipy.linalg as sla
+
+        Maug = np.zeros((3, 3))
+        Maug[:2, :2] = [[0.0, 1.0], [-a.Ks / a.M, -a.C / a.M]]
+        Maug[:2, 2] = [0.0, 1.0 / a.M]
+        E = sla.expm(Maug * rig.ts)
+        p += [E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2]]
+    p += list(np.atleast_2d(np.asarray(ctrl.Ac, float)).reshape(-1))
+    p += list(np.asarray(ctrl.Br, float).reshape(-1)) + list(np.asarray(ctrl.By, float).reshape(-1))
+    p += list(np.asarray(ctrl.Cc, float).reshape(-1)) + [ctrl.Dr, ctrl.Dy]
+    return np.asarray(p, dtype=float)
+
+
+def _mech_rhs(kind: str, P: dict, s, Fa):
+    """Continuous dynamics f(s) of the mechanics for a constant actuator force Fa (SI)."""
+    x, v = s[0], s[1]
+    w = v * P["ivs"]
+    g = P["Fc"] + P["dF"] * ca.exp(-w * w)
+    if kind == "lugre":
+        z = s[2]
+        zd = v - P["sigma0"] * ca.fabs(v) / g * z
+        F = P["sigma0"] * z + P["sigma1"] * zd + P["sigma2"] * v
+        return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"], zd)
+    F = g * ca.tanh(v * P["iveps"]) + P["Fv"] * v + P["offset"]
+    return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"])
+
+
+def _wsolve(W, b):
+    """Solve the small system W d = b symbolically, using W's structure.
+
+    W = I - gamma h J with J[0] = (0, 1, 0) and, for LuGre, J[2, 0] = 0; the
+    pivots W[0,0] = 1 and W[2,2] = 1 + gamma h sigma0 |v| / g > 0 never vanish.
+    """
+    n = W.shape[0]
+    if n == 2:
+        det = W[0, 0] * W[1, 1] - W[0, 1] * W[1, 0]
+        return ca.vertcat((W[1, 1] * b[0] - W[0, 1] * b[1]) / det, (W[0, 0] * b[1] - W[1, 0] * b[0]) / det)
+    w00, w01, w10, w11, w12, w21, w22 = W[0, 0], W[0, 1], W[1, 0], W[1, 1], W[1, 2], W[2, 1], W[2, 2]
+    d1 = (b[1] - w10 * b[0] / w00 - w12 * b[2] / w22) / (w11 - w10 * w01 / w00 - w12 * w21 / w22)
+    d0 = (b[0] - w01 * d1) / w00
+    d2 = (b[2] - w21 * d1) / w22
+    return ca.vertcat(d0, d1, d2)
+
+
+def _nstates_mech(rig: Rig) -> int:
+    return 3 if isinstance(rig.friction, LuGreFriction) else 2
+
+
+@lru_cache(maxsize=64)
+def _step_function(st: _Structure) -> ca.Function:
+    """CasADi function: one sample of the closed loop.
+
+    Inputs: state s (mechanics then controller), w = [r, u, noise], parameters p.
+    Outputs: next state, o = [y_meas, x_mm, v_req, v_applied, saturated].
+    """
+    nm = 3 if st.friction == "lugre" else 2
+    nc = st.nc
+    names = list(_PHYS) + list(_FRIC[st.friction])
+    npar = len(names) + nc * nc + 3 * nc + 2
+    p = ca.SX.sym("p", npar)
+    P = {n: p[i] for i, n in enumerate(names)}
+    o = len(names)
+    Ac = ca.reshape(p[o:o + nc * nc], nc, nc).T
+    o += nc * nc
+    Br, By, Cc = p[o:o + nc], p[o + nc:o + 2 * nc], p[o + 2 * nc:o + 3 * nc]
+    o += 3 * nc
+    Dr, Dy = p[o], p[o + 1]
+    s = ca.SX.sym("s", nm + nc)
+    w = ca.SX.sym("w", 3)
+    r, u, noise = w[0], w[1], w[2]
+    xm = s[:nm]
+    xc = s[nm:]
+    x_mm = 1000.0 * xm[0]
+    y = x_mm + P["noise"] * noise
+    if st.quantize:
+        q = P["lsb"]
+        y = q * ca.floor(y * P["ilsb"] + 0.5)
+        y = ca.fmin(ca.fmax(y, -P["stroke"] / 2), P["stroke"] / 2 - q)
+    r_c = r + u if st.architecture == "serial" else r
+    v_req = ca.dot(Cc, xc) + Dr * r_c + Dy * y
+    if st.architecture == "parallel":
+        v_req = v_req + u
+    v_app = ca.fmin(ca.fmax(v_req, P["vmin"]), P["vmax"])
+    sat = ca.if_else(ca.logic_or(v_req > P["vmax"], v_req < P["vmin"]), 1.0, 0.0)
+    xc_next = ca.mtimes(Ac, xc) + Br * r_c + By * y
+    if st.integrator is not None:
+        i = st.integrator
+        inc = xc_next[i] - xc[i]
+        hold = ca.logic_or(ca.logic_and(v_req > P["vmax"], inc > 0), ca.logic_and(v_req < P["vmin"], inc < 0))
+        xc_next[i] = ca.if_else(hold, xc[i], xc_next[i])
+    Fa = P["gain"] * v_app
+    if st.friction == "none":
+        # exact ZOH of the linear mechanics (E, G precomputed from expm)
+        xm_next = ca.vertcat(P["E00"] * xm[0] + P["E01"] * xm[1] + P["G0"] * Fa,
+                             P["E10"] * xm[0] + P["E11"] * xm[1] + P["G1"] * Fa)
+    else:
+        h = P["h"]
+        sm = ca.SX.sym("sm", nm)
+        fa = ca.SX.sym("fa")
+        f_sym = _mech_rhs(st.friction, P, sm, fa)
+        fJ = ca.Function("fJ", [sm, fa, p], [f_sym, ca.jacobian(f_sym, sm)])
+        cur = xm
+        for _ in range(st.substeps):
+            f0, J = fJ(cur, Fa, p)
+            W = ca.SX.eye(nm) - (_GAMMA * h) * J
+            k1 = _wsolve(W, f0)
+            f1, _ = fJ(cur + h * k1, Fa, p)
+            k2 = _wsolve(W, f1 - 2 * k1)
+            cur = cur + 1.5 * h * k1 + 0.5 * h * k2
+        xm_next = cur
+    s_next = ca.vertcat(xm_next, xc_next)
+    out = ca.vertcat(y, x_mm, v_req, v_app, sat)
+    return ca.Function("step", [s, w, p], [s_next, out]).expand()
+
+
+def _cache_dir() -> Path:
+    d = os.environ.get("NNILC_OPT_CACHE")
+    return Path(d) if d else Path.home() / ".cache" / "nnilc_opt" / "kernels"
+
+
+def _compile(F: ca.Function, tag: str) -> ca.Function | None:
+    """Generate C for ``F``, compile it once (cached by the hash of the source), load it.
+
+    Returns ``None`` when no C compiler is available; callers then use the
+    virtual machine (same numbers, slower).
+    """
+    if os.environ.get("NNILC_OPT_NO_COMPILE"):
+        return None
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+        cg.add(F)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, f"{tag}.c").read_bytes()
+        digest = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
+        d = _cache_dir()
+        so = d / f"{tag}_{digest}.so"
+        if not so.exists():
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+                Path(tmp, f"{tag}.c").write_bytes(src)
+                tmp_so = Path(tmp, f"{tag}.so")
+                flags = ["-O2", "-shared", "-fPIC", "-fopenmp"]
+                subprocess.run([cc, *flags, str(Path(tmp, f"{tag}.c")), "-o", str(tmp_so)],
+                               check=True, capture_output=True, timeout=120)
+                # atomic publish so that concurrent processes never load a half-written file
+                part = d / f".{so.name}.{os.getpid()}"
+                shutil.copyfile(tmp_so, part)
+                os.replace(part, so)
+            except (OSError, subprocess.SubprocessError):
+                return None
+    try:
+        return ca.external(F.name(), str(so))
+    except RuntimeError:
+        return None
+
+
+@lru_cache(maxsize=128)
+def _baked_step(st: _Structure, pvals: tuple) -> ca.Function:
+    """The step function with the rig's numbers substituted (constant-folded by the C compiler)."""
+    F = _step_function(st)
+    s = ca.SX.sym("s", F.size1_in(0))
+    w = ca.SX.sym("w", 3)
+    out = F(s, w, ca.DM(list(pvals)))
+    return ca.Function("stepb", [s, w], list(out[:2]))
+
+
+@lru_cache(maxsize=64)
+def _trial_function(st: _Structure, pvals: tuple, N: int, compiled: bool = True) -> ca.Function:
+    """Whole-trial function (s0, W) -> (S, O): compiled C when possible, else CasADi's VM."""
+    F = _baked_step(st, pvals).mapaccum("trial", N)
+    if compiled:
+        G = _compile(F, f"nnilc_trial_{N}")
+        if G is not None:
+            return G
+    return F
+
+
+@lru_cache(maxsize=32)
+def _batch_function(st: _Structure, pvals: tuple, N: int, B: int, compiled: bool = True) -> ca.Function:
+    """``B`` trials of one rig at once: an OpenMP-parallel map in the compiled kernel."""
+    T = _baked_step(st, pvals).mapaccum("trial", N)
+    if compiled:
+        G = _compile(T.map(B, "openmp"), f"nnilc_batch_{N}_{B}")
+        if G is not None:
+            return G
+    return T.map(B, "thread", 2)
+
+
+def _initial_state(rig: Rig) -> np.ndarray:
+    nm = _nstates_mech(rig)
+    nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
+    return np.zeros(nm + nc)
+
+
+def _noise(rig: Rig, N: int, seed, noise):
+    if noise is not None:
+        return as_signal(noise, "noise", N)
+    if rig.sensor.noise_std_mm == 0.0:
+        return np.zeros(N)
+    if seed is None:
+        raise SignalError("seed: expected an integer seed for the sensor noise (every random draw takes an explicit seed)")
+    return np.random.default_rng(seed).standard_normal(N)
+
+
+def simulate_trial(rig: Rig, r, u=None, seed: int | None = 0, *, options: SimOptions = SimOptions(),
+                   noise=None) -> Trial:
+    """Run one nonlinear closed-loop trial.
+
+    Parameters
+    ----------
+    rig : Rig
+    r : array_like, shape (N,)
+        Reference, mm.
+    u : array_like, shape (N,), optional
+        Learned signal (mm serial, V parallel); zero when omitted.
+    seed : int or None
+        Seed of the sensor noise (unit-variance white noise scaled by
+        ``rig.sensor.noise_std_mm``). Required when the sensor is noisy.
+    options : SimOptions
+    noise : array_like, optional
+        Explicit unit-variance noise sequence (overrides ``seed``).
+
+    Returns
+    -------
+    Trial
+    """
+    if not isinstance(rig, Rig):
+        raise ParameterError(f"rig: expected a Rig, got {type(rig).__name__}")
+    r = as_signal(r, "r")
+    N = r.shape[0]
+    u = np.zeros(N) if u is None else as_signal(u, "u", N)
+    nz = _noise(rig, N, seed, noise)
+    t0 = time.perf_counter()
+    F = _trial_function(_structure(rig, options), tuple(_params(rig, options.substeps)), N, options.compiled)
+    W = np.vstack([r, u, nz])
+    S, O = F(_initial_state(rig), W)
+    O = np.asarray(O)
+    dt = time.perf_counter() - t0
+    return Trial(r=r, y=O[0].copy(), y_true=O[1].copy(), u=u, v=O[2].copy(), v_applied=O[3].copy(),
+                 saturated=O[4] > 0.5,
+                 meta={"rig": rig.name, "architecture": rig.architecture, "seed": seed,
+                       "substeps": options.substeps, "sim_time_s": dt})
+
+
+def simulate_batch(rig: Rig, R, U=None, seeds=None, *, options: SimOptions = SimOptions()) -> list[Trial]:
+    """Run ``B`` independent trials at once (references as rows of ``R``)."""
+    R = as_signal(R, "R", allow_batch=True)
+    if R.ndim == 1:
+        R = R[None]
+    B, N = R.shape
+    U = np.zeros_like(R) if U is None else as_signal(U, "U", N, allow_batch=True).reshape(B, N)
+    if seeds is None:
+        seeds = list(range(B))
+    if len(seeds) != B:
+        raise SignalError(f"seeds: expected {B} seeds, got {len(seeds)}")
+    NZ = np.vstack([_noise(rig, N, s, None) for s in seeds])
+    F = _batch_function(_structure(rig, options), tuple(_params(rig, options.substeps)), N, B, options.compiled)
+    W = np.vstack([R.reshape(1, -1), U.reshape(1, -1), NZ.reshape(1, -1)])
+    S0 = np.tile(_initial_state(rig)[:, None], (1, B))
+    _, O = F(S0, W)
+    O = np.asarray(O).reshape(5, B, N)
+    return [Trial(r=R[b], y=O[0, b].copy(), y_true=O[1, b].copy(), u=U[b], v=O[2, b].copy(),
+                  v_applied=O[3, b].copy(), saturated=O[4, b] > 0.5,
+                  meta={"rig": rig.name, "architecture": rig.architecture, "seed": seeds[b],
+                        "substeps": options.substeps}) for b in range(B)]
+
+
+def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
+    """The same model in a plain Python per-step loop (benchmark baseline and cross-check).
+
+    Returns the true position in mm. Only LuGre and no friction are supported.
+    """
+    r = np.asarray(r, float)
+    N = r.shape[0]
+    u = np.zeros(N) if u is None else np.asarray(u, float)
+    noise = np.zeros(N) if noise is None else np.asarray(noise, float)
+    a, fr, ctrl, sen = rig.actuator, rig.friction, rig.controller, rig.sensor
+    Ac = np.atleast_2d(np.asarray(ctrl.Ac, float))
+    Br = np.asarray(ctrl.Br, float).reshape(-1)
+    By = np.asarray(ctrl.By, float).reshape(-1)
+    Cc = np.asarray(ctrl.Cc, float).reshape(-1)
+    lug = isinstance(fr, LuGreFriction)
+    xm = np.zeros(3 if lug else 2)
+    xc = np.zeros(Ac.shape[0])
+    h = rig.ts / substeps
+    out = np.empty(N)
+
+    def f_and_J(s, Fa):
+        x, v = s[0], s[1]
+        if lug:
+            z = s[2]
+            ex = math.exp(-((v / fr.vs) ** 2))
+            g = fr.Fc + (fr.Fs - fr.Fc) * ex
+            dg = (fr.Fs - fr.Fc) * ex * (-2.0 * v / fr.vs ** 2)
+            av = abs(v)
+            sg = math.copysign(1.0, v) if v != 0 else 0.0
+            alpha = fr.sigma0 * av / g
+            dalpha = fr.sigma0 * (sg * g - av * dg) / g ** 2
+            zd = v - alpha * z
+            F = fr.sigma0 * z + fr.sigma1 * zd + fr.sigma2 * v
+            dzd_dv = 1.0 - dalpha * z
+            dzd_dz = -alpha
+            dF_dv = fr.sigma1 * dzd_dv + fr.sigma2
+            dF_dz = fr.sigma0 + fr.sigma1 * dzd_dz
+            f = np.array([v, (Fa - a.Ks * x - a.C * v - F) / a.M, zd])
+            J = np.array([[0.0, 1.0, 0.0],
+                          [-a.Ks / a.M, (-a.C - dF_dv) / a.M, -dF_dz / a.M],
+                          [0.0, dzd_dv, dzd_dz]])
+            return f, J
+        f = np.array([v, (Fa - a.Ks * x - a.C * v) / a.M])
+        J = np.array([[0.0, 1.0], [-a.Ks / a.M, -a.C / a.M]])
+        return f, J
+
+    eye = np.eye(xm.shape[0])
+    for k in range(N):
+        x_mm = 1000.0 * xm[0]
+        y = x_mm + sen.noise_std_mm * noise[k]
+        if sen.bits:
+            q = sen.lsb_mm
+            y = min(max(q * math.floor(y / q + 0.5), -sen.stroke_mm / 2), sen.stroke_mm / 2 - q)
+        out[k] = x_mm
+        rc = r[k] + u[k] if rig.architecture == "serial" else r[k]
+        v_req = Cc @ xc + ctrl.Dr * rc + ctrl.Dy * y + (u[k] if rig.architecture == "parallel" else 0.0)
+        v_app = min(max(v_req, rig.v_min), rig.v_max)
+        xcn = Ac @ xc + Br * rc + By * y
+        if ctrl.integrator is not None:
+            i = ctrl.integrator
+            inc = xcn[i] - xc[i]
+            if (v_req > rig.v_max and inc > 0) or (v_req < rig.v_min and inc < 0):
+                xcn[i] = xc[i]
+        xc = xcn
+        Fa = a.gain * v_app
+        for _ in range(substeps):
+            f0, J = f_and_J(xm, Fa)
+            W = eye - _GAMMA * h * J
+            k1 = np.linalg.solve(W, f0)
+            f1, _ = f_and_J(xm + h * k1, Fa)
+            k2 = np.linalg.solve(W, f1 - 2 * k1)
+            xm = xm + 1.5 * h * k1 + 0.5 * h * k2
+    return out

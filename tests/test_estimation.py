@@ -1,0 +1,348 @@
+"""Tests of nnilc_opt.estimation: discretization, Kalman/RTS algebra, class == functional."""
+
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from nnilc_opt.errors import ParameterError, SignalError
+from nnilc_opt.estimation import (
+    KalmanFilter,
+    KalmanResult,
+    KalmanSettings,
+    actuator_two_state_model,
+    filter_trial,
+    kalman_filter,
+    kf_predict,
+    kf_update,
+    rts_smoother,
+    steady_state_gain,
+)
+
+TS = 1e-3
+PLANT = dict(M=1.0, C=60.0, Ks=200.0, gain=80.0, ts=TS)
+
+
+@pytest.fixture(scope="module")
+def model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return actuator_two_state_model(**PLANT)
+
+
+def _random_psd(rng: np.random.Generator, scale: np.ndarray) -> np.ndarray:
+    A = rng.standard_normal((2, 2)) * scale[:, None]
+    return A @ A.T + np.diag(1e-3 * scale**2)
+
+
+def _simulate(F, B, u, Qn, r_std, seed):
+    rng = np.random.default_rng(seed)
+    N = u.size
+    w = rng.multivariate_normal(np.zeros(2), Qn, size=N)
+    v = r_std * rng.standard_normal(N)
+    x = np.zeros((N, 2))
+    for k in range(N - 1):
+        x[k + 1] = F @ x[k] + B[:, 0] * u[k] + w[k]
+    return x, x[:, 0] + v
+
+
+def _batch_posterior(y, u, F, B, H, Qn, R, x0, P0):
+    """Posterior mean / covariance of all states by one dense least-squares solve."""
+    N = y.size
+    n = 2 * N
+    Qi, P0i = np.linalg.inv(Qn), np.linalg.inv(P0)
+    Hv = H.reshape(2)
+    Bv = B.reshape(2)
+    A = np.zeros((n, n))
+    g = np.zeros(n)
+    A[:2, :2] += P0i
+    g[:2] += P0i @ x0
+    for k in range(N):
+        s = slice(2 * k, 2 * k + 2)
+        A[s, s] += np.outer(Hv, Hv) / R
+        g[s] += Hv * y[k] / R
+        if k + 1 < N:
+            t = slice(2 * k + 2, 2 * k + 4)
+            # (x_{k+1} - F x_k - B u_k)' Qi (...)
+            A[t, t] += Qi
+            A[s, s] += F.T @ Qi @ F
+            A[s, t] -= F.T @ Qi
+            A[t, s] -= Qi @ F
+            g[t] += Qi @ Bv * u[k]
+            g[s] -= F.T @ Qi @ Bv * u[k]
+    cov = np.linalg.inv(A)
+    mean = cov @ g
+    return mean.reshape(N, 2), np.array([cov[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N)])
+
+
+# --------------------------------------------------------------------------- model
+def test_discretization_matches_cont2discrete_and_fine_simulation(model) -> None:
+    F, B, H = model
+    M, C, Ks, gain = PLANT["M"], PLANT["C"], PLANT["Ks"], PLANT["gain"]
+    A = np.array([[0.0, 1.0], [-Ks / M, -C / M]])
+    Bc = np.array([[0.0], [1000.0 * gain / M]])
+    Fd, Bd, Hd, Dd, _ = scipy.signal.cont2discrete((A, Bc, np.array([[1.0, 0.0]]), np.zeros((1, 1))), TS, "zoh")
+    np.testing.assert_allclose(F, Fd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(B, Bd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(H, [[1.0, 0.0]])
+    assert F.shape == (2, 2) and B.shape == (2, 1) and H.shape == (1, 2)
+
+    # fine RK4 simulation of M x'' + C x' + Ks x = gain u in SI, converted to mm
+    def rhs(z, uu):
+        return np.array([z[1], (gain * uu - C * z[1] - Ks * z[0]) / M])
+
+    def one_sample(z, uu, n=200):
+        h = TS / n
+        for _ in range(n):
+            k1 = rhs(z, uu)
+            k2 = rhs(z + 0.5 * h * k1, uu)
+            k3 = rhs(z + 0.5 * h * k2, uu)
+            k4 = rhs(z + h * k3, uu)
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return z
+
+    z0 = np.array([1e-3, -2e-2])  # 1 mm, -20 mm/s
+    z1 = one_sample(z0, 0.7)
+    np.testing.assert_allclose(1000 * z1, F @ (1000 * z0) + B[:, 0] * 0.7, rtol=1e-10)
+
+
+def test_static_gain_of_discretized_model(model) -> None:
+    F, B, H = model
+    dc = (H @ np.linalg.solve(np.eye(2) - F, B)).item()
+    assert dc == pytest.approx(1000 * PLANT["gain"] / PLANT["Ks"], rel=1e-10)  # mm per V
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("M", 0.0), ("M", -1.0), ("C", -1.0), ("Ks", -5.0), ("gain", 0.0), ("ts", 0.0), ("ts", float("nan"))],
+)
+def test_model_bad_parameters(field: str, value: float) -> None:
+    kwargs = dict(PLANT)
+    kwargs[field] = value
+    with pytest.raises(ParameterError, match=rf"^{field}\b"):
+        actuator_two_state_model(**kwargs)
+
+
+# --------------------------------------------------------------------------- settings
+def test_table2_settings() -> None:
+    s = KalmanSettings.table2()
+    assert s == KalmanSettings()
+    np.testing.assert_array_equal(s.Qn_array, np.diag([1e-5, 1e4]))
+    assert s.R == 1.0
+    np.testing.assert_array_equal(s.x0_array, np.zeros(2))
+    np.testing.assert_array_equal(s.P0_array, np.zeros((2, 2)))
+    assert isinstance(s.Qn, tuple) and hash(s) == hash(KalmanSettings.table2())
+    s2 = KalmanSettings(Qn=np.eye(2), R=np.array([[2.0]]), x0=np.array([1.0, 2.0]), P0=np.eye(2))
+    assert s2.R == 2.0 and s2.x0 == (1.0, 2.0) and s2.Qn == ((1.0, 0.0), (0.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(Qn=((1.0, 0.5), (0.0, 1.0))), "Qn must be symmetric"),
+        (dict(Qn=((1.0, 0.0), (0.0, -1.0))), "Qn must be positive semi-definite"),
+        (dict(Qn=np.eye(3)), r"Qn must have shape \(2, 2\)"),
+        (dict(P0=((1.0, 2.0), (2.0, 1.0))), "P0 must be positive semi-definite"),
+        (dict(R=0.0), "R must be"),
+        (dict(R=-1.0), "R must be"),
+        (dict(R="big"), "R must be"),
+        (dict(R=np.ones(2)), "R must be"),
+        (dict(x0=(0.0, 0.0, 0.0)), r"x0 must have shape \(2,\)"),
+        (dict(x0=(np.nan, 0.0)), "x0 must be finite"),
+    ],
+)
+def test_settings_validation(kwargs: dict, match: str) -> None:
+    with pytest.raises(ParameterError, match=match):
+        KalmanSettings(**kwargs)
+
+
+# --------------------------------------------------------------------------- algebra
+def _second_setting(seed: int = 7) -> KalmanSettings:
+    rng = np.random.default_rng(seed)
+    return KalmanSettings(
+        Qn=_random_psd(rng, np.array([1e-3, 1.0])),
+        R=0.3,
+        x0=(0.5, -1.0),
+        P0=_random_psd(rng, np.array([0.1, 10.0])),
+    )
+
+
+@pytest.mark.parametrize("settings", [KalmanSettings.table2(), _second_setting()], ids=["table2", "random"])
+def test_gain_converges_to_steady_state(model, settings: KalmanSettings) -> None:
+    F, B, H = model
+    N = 400
+    rng = np.random.default_rng(3)
+    res = kalman_filter(rng.standard_normal(N), rng.standard_normal(N), F, B, H, settings)
+    K_inf = steady_state_gain(F, H, settings.Qn_array, settings.R)
+    assert K_inf.shape == (2,)
+    np.testing.assert_allclose(res.gain[-50:], np.broadcast_to(K_inf, (50, 2)), rtol=1e-8, atol=0)
+    # the gain is P_pred H' / (H P_pred H' + R)
+    Hv = H.ravel()
+    PH = res.P_pred @ Hv
+    np.testing.assert_allclose(res.gain, PH / (PH @ Hv + settings.R)[:, None], rtol=1e-12, atol=1e-300)
+
+
+def test_table2_zero_prior_covariance(model) -> None:
+    F, B, H = model
+    s = KalmanSettings.table2()
+    y = np.array([3.0, 1.0, 2.0])
+    res = kalman_filter(y, np.zeros(3), F, B, H, s)
+    # P0 = 0 -> zero gain at k = 0: the estimate stays at x0
+    np.testing.assert_array_equal(res.gain[0], [0.0, 0.0])
+    np.testing.assert_array_equal(res.x_filt[0], [0.0, 0.0])
+    np.testing.assert_array_equal(res.P_pred[1], s.Qn_array)
+    assert np.all(np.isfinite(res.P_filt))
+    sm = rts_smoother(res, F, B, np.zeros(3), s.Qn_array)
+    assert np.all(np.isfinite(sm.x_smooth)) and np.all(np.isfinite(sm.P_smooth))
+
+
+def test_one_step_functions_match_loop(model) -> None:
+    F, B, H = model
+    s = _second_setting()
+    y, u = np.array([0.3, -0.1]), np.array([0.2, 0.0])
+    x, P, K = kf_update(s.x0_array, s.P0_array, y[0], H, s.R)
+    x, P = kf_predict(x, P, F, B, u[0], s.Qn_array)
+    res = kalman_filter(y, u, F, B, H, s)
+    np.testing.assert_allclose(res.x_pred[1], x, rtol=1e-12)
+    np.testing.assert_allclose(res.P_pred[1], P, rtol=1e-12)
+    np.testing.assert_allclose(res.gain[0], K, rtol=1e-12)
+
+
+def test_filter_and_smoother_equal_batch_posterior(model) -> None:
+    F, B, H = model
+    Qn = np.diag([1e-4, 1.0])
+    s = KalmanSettings(Qn=Qn, R=0.05**2, x0=(0.1, 0.0), P0=np.diag([1e-2, 1.0]))
+    N = 40
+    u = 0.3 * np.sin(np.linspace(0, 3, N))
+    _, y = _simulate(F, B, u, Qn, 0.05, seed=11)
+    res = kalman_filter(y, u, F, B, H, s)
+    sm = rts_smoother(res, F, B, u, s.Qn_array)
+    mean, cov = _batch_posterior(y, u, F, B, H, Qn, s.R, s.x0_array, s.P0_array)
+    np.testing.assert_allclose(sm.x_smooth, mean, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(sm.P_smooth, cov, rtol=1e-7, atol=1e-12)
+    # filtered estimate at k = the batch posterior given y[0..k] only
+    for k in (0, 5, N - 1):
+        m_k, c_k = _batch_posterior(y[: k + 1], u[: k + 1], F, B, H, Qn, s.R, s.x0_array, s.P0_array)
+        np.testing.assert_allclose(res.x_filt[k], m_k[-1], rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(res.P_filt[k], c_k[-1], rtol=1e-7, atol=1e-12)
+    np.testing.assert_array_equal(sm.x_smooth[-1], res.x_filt[-1])
+
+
+def test_class_equals_functional(model) -> None:
+    F, B, H = model
+    for s in (KalmanSettings.table2(), _second_setting()):
+        rng = np.random.default_rng(5)
+        N = 300
+        y, u = rng.standard_normal(N), rng.standard_normal(N)
+        res = kalman_filter(y, u, F, B, H, s)
+        kf = KalmanFilter(F, B, H, s)
+        xs, Ps = [], []
+        for k in range(N):
+            kf.step(None if k == 0 else u[k - 1], y[k])
+            xs.append(kf.x.copy())
+            Ps.append(kf.P.copy())
+        np.testing.assert_allclose(np.array(xs), res.x_filt, rtol=1e-12, atol=1e-12 * np.abs(res.x_filt).max())
+        np.testing.assert_allclose(np.array(Ps), res.P_filt, rtol=1e-12, atol=1e-12 * np.abs(res.P_filt).max())
+        np.testing.assert_allclose(kf.K, res.gain[-1], rtol=1e-12)
+        kf.reset()
+        np.testing.assert_array_equal(kf.x, s.x0_array)
+        np.testing.assert_array_equal(kf.P, s.P0_array)
+        # predict / update separately give the prior then the posterior
+        kf.update(y[0])
+        kf.predict(u[0])
+        np.testing.assert_allclose(kf.x, res.x_pred[1], rtol=1e-12, atol=1e-15)
+
+
+def test_results_are_read_only(model) -> None:
+    F, B, H = model
+    res = kalman_filter(np.zeros(5), np.zeros(5), F, B, H, KalmanSettings.table2())
+    assert isinstance(res, KalmanResult)
+    with pytest.raises(ValueError):
+        res.x_filt[0, 0] = 1.0
+    assert res.x_filt.shape == (5, 2) and res.P_filt.shape == (5, 2, 2)
+    assert res.x_pred.shape == (5, 2) and res.P_pred.shape == (5, 2, 2)
+
+
+# --------------------------------------------------------------------------- estimation quality
+def test_smoother_beats_filter_beats_measurement(model) -> None:
+    F, B, H = model
+    N = 6000
+    t = np.arange(N) * TS
+    u = 0.5 * np.sin(2 * np.pi * 0.5 * t) * (1 - np.exp(-t / 0.2))
+    Qn = np.diag([1e-6, 1e-1])  # mm^2, (mm/s)^2 per sample
+    r_std = 0.05  # mm
+    x, y = _simulate(F, B, u, Qn, r_std, seed=42)
+    s = KalmanSettings(Qn=Qn, R=r_std**2)
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    e_meas = rms(y - x[:, 0])
+    e_kf = rms(filter_trial(y, u, F, B, H, s, mode="kalman") - x[:, 0])
+    e_rts = rms(filter_trial(y, u, F, B, H, s, mode="rts") - x[:, 0])
+    assert e_rts < e_kf < e_meas
+    assert e_kf < 0.5 * e_meas  # measured: 0.050 -> 0.0136 -> 0.0080 mm
+    # mean filter covariance is consistent with the actual error (within 20 %)
+    res = kalman_filter(y, u, F, B, H, s)
+    assert rms(res.x_filt[:, 0] - x[:, 0]) ** 2 == pytest.approx(np.mean(res.P_filt[1000:, 0, 0]), rel=0.2)
+
+
+# --------------------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    "y,u,match",
+    [
+        (np.ones((3, 2)), np.ones(3), r"^y must be 1-D"),
+        (np.ones(3), np.ones((3, 1)), r"^u must be 1-D"),
+        (np.ones(3), np.ones(4), "same length"),
+        (np.array([1.0, np.nan]), np.ones(2), r"^y must be finite"),
+        (np.ones(2), np.array([np.inf, 0.0]), r"^u must be finite"),
+        (np.ones(0), np.ones(0), r"^y must have at least one"),
+    ],
+)
+def test_bad_signals(model, y, u, match) -> None:
+    F, B, H = model
+    with pytest.raises(SignalError, match=match):
+        kalman_filter(y, u, F, B, H, KalmanSettings.table2())
+    with pytest.raises(SignalError, match=match):
+        filter_trial(y, u, F, B, H, KalmanSettings.table2(), mode="rts")
+
+
+def test_bad_model_mode_and_smoother_provenance(model) -> None:
+    F, B, H = model
+    s = KalmanSettings.table2()
+    y = u = np.zeros(4)
+    with pytest.raises(ParameterError, match=r"F must have shape \(2, 2\)"):
+        kalman_filter(y, u, np.eye(3), B, H, s)
+    with pytest.raises(ParameterError, match="B must have shape"):
+        kalman_filter(y, u, F, np.ones(3), H, s)
+    with pytest.raises(ParameterError, match="H must have shape"):
+        kalman_filter(y, u, F, B, np.ones((2, 2)), s)
+    with pytest.raises(ParameterError, match="settings must be a KalmanSettings"):
+        kalman_filter(y, u, F, B, H, {"R": 1.0})  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="mode must be 'kalman' or 'rts'"):
+        filter_trial(y, u, F, B, H, s, mode="ukf")  # type: ignore[arg-type]
+    rng = np.random.default_rng(1)
+    y, u = rng.standard_normal(20), rng.standard_normal(20)
+    res = kalman_filter(y, u, F, B, H, s)
+    with pytest.raises(ParameterError, match="result was not produced"):
+        rts_smoother(res, F, B, u, 2 * s.Qn_array)
+    with pytest.raises(ParameterError, match="result was not produced"):
+        rts_smoother(res, F, B, u + 1.0, s.Qn_array)
+    with pytest.raises(SignalError, match="u must have the filter's length"):
+        rts_smoother(res, F, B, u[:-1], s.Qn_array)
+    with pytest.raises(ParameterError, match="R must be > 0"):
+        steady_state_gain(F, H, s.Qn_array, 0.0)
+    kf = KalmanFilter(F, B, H, s)
+    with pytest.raises(SignalError, match="y must be a finite"):
+        kf.update(float("nan"))
+    with pytest.raises(SignalError, match="u must be a finite"):
+        kf.predict(float("inf"))
+
+
+def test_singular_process_noise_smoother_uses_pinv(model) -> None:
+    F, B, H = model
+    # Qn singular and P0 = 0: P_pred[1] = Qn is singular; the smoother must stay finite
+    s = KalmanSettings(Qn=np.diag([0.0, 1.0]), R=0.01)
+    rng = np.random.default_rng(2)
+    y, u = rng.standard_normal(30), rng.standard_normal(30)
+    res = kalman_filter(y, u, F, B, H, s)
+    sm = rts_smoother(res, F, B, u, s.Qn_array)
+    assert np.all(np.isfinite(sm.x_smooth)) and np.all(np.isfinite(sm.P_smooth))
+    assert np.all(np.linalg.eigvalsh(sm.P_smooth) > -1e-9)
