@@ -1,0 +1,91 @@
+"""Baseline ILC laws for comparison: P-/PD-type (Arimoto) and gradient ILC."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..filters import QFilter
+from ..plant import Rig
+from .base import Update, Workspace, check_weight, model_loop
+
+__all__ = ["PDTypeILC", "GradientILC"]
+
+
+@dataclass(frozen=True, eq=False)
+class PDTypeILC:
+    """P-/PD-type ILC (Arimoto, Kawamura, Miyazaki, J. Robotic Systems 1(2), 1984).
+
+    .. math::
+
+        u_{j+1}(k) = Q\\big(u_j(k) + k_p\\, e_j(k+d) + k_d\\,(e_j(k+d) - e_j(k+d-1))\\big),
+
+    with ``d`` the relative degree of the nominal model (the time shift of the
+    causal learning operator). ``kd = 0`` is P-type. Asymptotic convergence iff
+    :math:`|1 - (k_p + k_d) h_d| < 1` (first nonzero Markov parameter :math:`h_d`);
+    monotonic convergence needs the frequency condition of the stability check.
+    """
+
+    kp: float = 0.5
+    kd: float = 0.0
+    q: QFilter | None = None
+    name: str = "pd-type"
+
+    def __post_init__(self):
+        check_weight("PDTypeILC", "kp", self.kp)
+        check_weight("PDTypeILC", "kd", self.kd)
+        if self.kp + self.kd <= 0:
+            raise ParameterError("PDTypeILC.kp: expected kp + kd > 0")
+
+    def prepare(self, model: Rig, N: int) -> Workspace:
+        loop = model_loop(model, N)
+        return Workspace(self, model, loop, d=loop.relative_degree(1e-12))
+
+    def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
+        d = ws.d
+        es = np.zeros_like(e)
+        es[: e.size - d] = e[d:]
+        de = np.diff(es, prepend=0.0)
+        return self.kp * es + self.kd * de
+
+    def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
+        x = u + self.learning_operator(ws, e)
+        return Update(self.q.apply(x) if self.q is not None else x)
+
+
+@dataclass(frozen=True, eq=False)
+class GradientILC:
+    """Steepest-descent (gradient) ILC (Owens, Hätönen, Daley, IJRNC 19, 2009).
+
+    .. math::
+
+        u_{j+1} = u_j + \\beta\\, G^T e_j ,
+
+    monotonic on the nominal plant for :math:`0 < \\beta < 2/\\|G\\|^2`. With
+    ``beta=None`` the step is :math:`\\beta = \\gamma / \\|G\\|_2^2` with
+    ``gamma`` in (0, 2), :math:`\\|G\\|_2` computed once by ``svds`` on the
+    FFT operator.
+    """
+
+    beta: float | None = None
+    gamma: float = 1.0
+    name: str = "gradient"
+
+    def __post_init__(self):
+        if self.beta is not None:
+            check_weight("GradientILC", "beta", self.beta, positive=True)
+        if not (0 < self.gamma < 2):
+            raise ParameterError(f"GradientILC.gamma: expected 0 < gamma < 2, got {self.gamma}")
+
+    def prepare(self, model: Rig, N: int) -> Workspace:
+        from scipy.sparse.linalg import svds
+
+        loop = model_loop(model, N)
+        s = svds(loop.G, k=1, return_singular_vectors=False, random_state=0)[0]
+        beta = self.beta if self.beta is not None else self.gamma / s ** 2
+        return Workspace(self, model, loop, beta=beta, g_norm=float(s))
+
+    def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
+        return Update(u + ws.beta * (ws.loop.G.T @ e))

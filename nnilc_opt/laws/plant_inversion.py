@@ -1,0 +1,182 @@
+"""Plant-inversion ILC with a Q-filter (paper Eq. 5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.signal as sig
+
+from ..errors import ParameterError
+from ..filters import QFilter
+from ..plant import DiscreteSS, Rig
+from .base import Update, Workspace, check_weight, model_loop
+
+__all__ = ["PlantInversionILC", "StableInverse", "stable_inverse"]
+
+
+@dataclass(frozen=True, eq=False)
+class StableInverse:
+    """A stable, O(N) inverse of a SISO discrete system over a finite horizon.
+
+    The system is factored as
+
+    .. math::
+
+        \\hat G(z) = K z^{-d} \\frac{B_s(z^{-1}) B_u(z^{-1}) B_c(z^{-1})}{A(z^{-1})},
+
+    with ``d`` the relative degree, :math:`B_s` the zeros inside the unit circle
+    (inverted causally), :math:`B_u` the zeros outside (inverted anticausally,
+    i.e. by filtering the time-reversed signal, the stable inversion of
+    Devasia, Chen and Paden, IEEE TAC 41(7), 1996), and, with ``method="zpetc"``,
+    :math:`B_c` the zeros of modulus above ``zpetc_radius`` on the negative real
+    side that are replaced by Tomizuka's zero-phase-error approximation
+    :math:`B_c(z)/B_c(1)^2` (ASME JDSMC 109, 1987). The relative degree is
+    removed by a ``d``-sample advance of the error (the last ``d`` samples of the
+    advanced signal are zero).
+
+    For a minimum-phase model with ``method="stable"`` the result is the exact
+    inverse of the shifted lifted matrix: ``G u = e`` holds on samples ``d..N-1``.
+    The ZOH sampling zero of the voice-coil model sits at -0.980 (inside), so the
+    exact causal inverse is stable but rings at the Nyquist frequency with decay
+    0.98^k; the Q-filter removes that band.
+    """
+
+    d: int
+    gain: float
+    den: np.ndarray  # A(z^-1), monic
+    b_stable: np.ndarray  # monic polynomial in z^-1 with roots inside
+    b_unstable_rev: np.ndarray  # prod (1 - z^-1 / c_i) for the outside zeros c_i
+    unstable_gain: float  # prod(-1 / c_i)
+    n_unstable: int
+    b_zpetc: np.ndarray  # monic polynomial of the zpetc zeros (in z^-1)
+
+    def apply(self, e: np.ndarray) -> np.ndarray:
+        """``u = Ĝ^{-1} e`` in O(N)."""
+        e = np.asarray(e, dtype=float)
+        N = e.shape[-1]
+        es = np.zeros_like(e)
+        es[..., : N - self.d] = e[..., self.d:]
+        x = sig.lfilter(self.den, [1.0], es, axis=-1)
+        x = sig.lfilter([1.0], self.b_stable, x, axis=-1)
+        if self.n_unstable:
+            m = self.n_unstable
+            xr = sig.lfilter([1.0], self.b_unstable_rev, x[..., ::-1], axis=-1)[..., ::-1]
+            # z^m advance
+            y = np.zeros_like(xr)
+            y[..., : N - m] = xr[..., m:]
+            x = self.unstable_gain * y
+        if self.b_zpetc.size > 1:
+            # B_c(z) / B_c(1)^2: anticausal FIR (time-reversed causal filtering)
+            bc = self.b_zpetc
+            x = sig.lfilter(bc, [1.0], x[..., ::-1], axis=-1)[..., ::-1] / np.sum(bc) ** 2
+        return x / self.gain
+
+    def frequency_response(self, freqs_hz, dt: float) -> np.ndarray:
+        """Frequency response of the (noncausal) inverse at ``freqs_hz``."""
+        w = 2 * np.pi * np.asarray(freqs_hz, float) * dt
+        zi = np.exp(-1j * w)  # z^-1
+        pv = lambda p: np.polyval(p[::-1], zi)  # polynomial in z^-1
+        val = pv(self.den) / pv(self.b_stable) / self.gain * np.exp(1j * w * self.d)
+        if self.n_unstable:
+            z = np.exp(1j * w)
+            val = val * self.unstable_gain * z ** self.n_unstable / np.polyval(self.b_unstable_rev[::-1], z)
+        if self.b_zpetc.size > 1:
+            z = np.exp(1j * w)
+            val = val * np.polyval(self.b_zpetc[::-1], z) / np.sum(self.b_zpetc) ** 2
+        return val
+
+
+def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable", zpetc_radius: float = 0.9,
+                   tol: float = 1e-9) -> StableInverse:
+    """Factor ``sys`` and build its :class:`StableInverse` (see there for the method)."""
+    num, den = sig.ss2tf(sys.A, sys.B, sys.C, sys.D)
+    num = np.atleast_2d(num)[0]
+    # descending powers of z, equal length: num/den in z^-1 after dividing by z^n
+    scale = np.max(np.abs(num))
+    nz = np.flatnonzero(np.abs(num) > tol * scale)
+    if nz.size == 0:
+        raise ParameterError("model: the learned-signal-to-output map is zero; it cannot be inverted")
+    d = int(nz[0])
+    b = num[d:]
+    K = b[0]
+    b = b / K
+    zeros = np.roots(b) if b.size > 1 else np.array([])
+    den = den / den[0]
+    zp = np.array([z for z in zeros if method == "zpetc" and abs(z) >= zpetc_radius and z.real < 0 and abs(z) < 1 + 1e-12])
+    rest = [z for z in zeros if not any(np.isclose(z, zp))] if zp.size else list(zeros)
+    inside = np.array([z for z in rest if abs(z) < 1.0])
+    outside = np.array([z for z in rest if abs(z) >= 1.0])
+    if np.any(np.isclose(np.abs(outside), 1.0, atol=1e-9)):
+        raise ParameterError("model: a zero lies on the unit circle; use method='zpetc' or change the model")
+    b_s = np.real(np.poly(inside)) if inside.size else np.array([1.0])
+    b_c = np.real(np.poly(zp)) if zp.size else np.array([1.0])
+    if outside.size:
+        b_u_rev = np.real(np.poly(1.0 / outside))
+        ug = float(np.real(np.prod(-1.0 / outside)))
+        # K * prod(1 - c z^-1) = K * prod(-c) z^-m prod(1 - z / c): fold prod(-c) into the gain
+    else:
+        b_u_rev, ug = np.array([1.0]), 1.0
+    return StableInverse(d=d, gain=float(K), den=np.asarray(den, float), b_stable=b_s, b_unstable_rev=b_u_rev,
+                         unstable_gain=ug, n_unstable=int(outside.size), b_zpetc=b_c)
+
+
+@dataclass(frozen=True, eq=False)
+class PlantInversionILC:
+    """Plant-inversion ILC with a Q-filter.
+
+    .. math::
+
+        u_{j+1} = Q\\left(u_j + \\beta\\, \\hat G^{-1} e_j\\right)
+
+    (paper Eq. 5; Harte, Hätönen, Owens, IJC 78(8), 2005). :math:`\\hat G^{-1}` is
+    the :class:`StableInverse` of the nominal lifted closed-loop map from learned
+    signal to output (serial: :math:`T = PC/(1+PC)`; parallel: :math:`P/(1+PC)`).
+
+    Convergence: with :math:`Q = 1`, monotonic in the 2-norm iff
+    :math:`\\sup_\\omega |1/\\beta - \\hat G^{-1}G(e^{j\\omega})| < 1/\\beta` (paper Eq. 6);
+    with :math:`Q`, :math:`\\sup_\\omega |Q(1 - \\beta \\hat G^{-1} G)| < 1`
+    (frequency-domain sufficient condition, Bristow et al. 2006).
+
+    Parameters
+    ----------
+    beta : float
+        Learning gain, 0 < beta <= 2.
+    q : QFilter or None
+        Robustness filter (applied zero-phase if it says so); None means Q = 1.
+    inversion : {"stable", "zpetc"}
+    zpetc_radius : float
+    """
+
+    beta: float = 0.8
+    q: QFilter | None = None
+    inversion: Literal["stable", "zpetc"] = "stable"
+    zpetc_radius: float = 0.9
+    name: str = "plant-inversion"
+
+    def __post_init__(self):
+        check_weight("PlantInversionILC", "beta", self.beta, positive=True)
+        if self.beta > 2:
+            raise ParameterError(f"PlantInversionILC.beta: expected 0 < beta <= 2, got {self.beta}")
+        if self.inversion not in ("stable", "zpetc"):
+            raise ParameterError(f"PlantInversionILC.inversion: expected 'stable' or 'zpetc', got {self.inversion!r}")
+        if self.q is not None and not isinstance(self.q, QFilter):
+            raise ParameterError(f"PlantInversionILC.q: expected a QFilter or None, got {type(self.q).__name__}")
+
+    def prepare(self, model: Rig, N: int) -> Workspace:
+        loop = model_loop(model, N)
+        if self.q is not None and abs(self.q.ts - model.ts) > 1e-12:
+            from ..errors import SamplingTimeError
+
+            raise SamplingTimeError(f"PlantInversionILC.q.ts: expected the model's ts = {model.ts}, got {self.q.ts}")
+        inv = stable_inverse(loop.siso("y", "u"), self.inversion, self.zpetc_radius)
+        return Workspace(self, model, loop, inverse=inv)
+
+    def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
+        """:math:`L e = \\beta \\hat G^{-1} e`."""
+        return self.beta * ws.inverse.apply(e)
+
+    def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
+        x = u + self.learning_operator(ws, e)
+        return Update(self.q.apply(x) if self.q is not None else x)

@@ -1,0 +1,249 @@
+"""The single trial loop: any law, any plant, a reference schedule, optional filtering and seeding.
+
+.. code-block:: text
+
+    for j in trials:
+        r_j            <- schedule (a reference change may call the seeder)
+        trial_j        <- plant.run(r_j, u_j, seed_j)          (simulator, linear model, real rig)
+        y_f            <- filter(trial_j)                       (none, Kalman, RTS)
+        e_j            <- r_j - y_f
+        u_{j+1}        <- law.update(ws, u_j, e_j, trial_j)     (checked: finite, within limits)
+
+Plant-model mismatch is nothing more than a plant built from another rig than
+the model handed to ``law.prepare``. The loop never knows which law it runs.
+
+Safety: every learned signal that leaves the loop towards a plant is checked to
+be finite; the plant (simulator or hardware adapter) saturates the command to
+the rig's limits, so no command outside them is ever applied. A non-finite or
+otherwise rejected update keeps the last safe learned signal and marks the trial.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Protocol, Sequence
+
+import numpy as np
+
+from .errors import ConfigError, ParameterError, SignalError
+from .lifted import LiftedLoop
+from .plant import Rig
+from .signals import Campaign, Reference, Trial, TrialRecord, as_signal
+from .simulate import SimOptions, simulate_trial
+
+__all__ = [
+    "Plant",
+    "SimulatedPlant",
+    "LinearPlant",
+    "Schedule",
+    "FilterSettings",
+    "Seeder",
+    "run_campaign",
+]
+
+
+class Plant(Protocol):
+    """What the loop needs from a plant: one trial for a reference and a learned signal."""
+
+    rig: Rig
+
+    def run(self, r: np.ndarray, u: np.ndarray, seed: int) -> Trial: ...
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedPlant:
+    """The nonlinear simulator of :mod:`nnilc_opt.simulate` as a plant."""
+
+    rig: Rig
+    options: SimOptions = SimOptions()
+
+    def run(self, r, u, seed):
+        return simulate_trial(self.rig, r, u, seed, options=self.options)
+
+
+class LinearPlant:
+    """The rig's linear closed loop (no friction) through its lifted operators.
+
+    ``y = T_yr r + G u + d`` with an optional repeating output disturbance ``d``
+    (mm) and seeded white measurement noise of ``noise_std_mm``. The command is
+    the linear prediction ``v = T_vr r + T_vu u`` (the applied command is its
+    saturation; the output is linear, i.e. as if the amplifier did not saturate).
+    """
+
+    def __init__(self, rig: Rig, N: int, d=None, noise_std_mm: float = 0.0):
+        self.rig = rig
+        self.loop = LiftedLoop.from_rig(rig, N)
+        self.d = np.zeros(N) if d is None else as_signal(d, "d", N)
+        self.noise_std_mm = float(noise_std_mm)
+
+    def run(self, r, u, seed):
+        L = self.loop
+        y_true = L.T_yr @ r + L.G @ u + self.d
+        y = y_true + (self.noise_std_mm * np.random.default_rng(seed).standard_normal(r.size) if self.noise_std_mm else 0.0)
+        v = L.T_vr @ r + L.T_vu @ u
+        return Trial(r=np.asarray(r, float), y=y, y_true=y_true, u=np.asarray(u, float), v=v,
+                     v_applied=np.clip(v, self.rig.v_min, self.rig.v_max),
+                     saturated=(v > self.rig.v_max) | (v < self.rig.v_min), meta={"plant": "linear"})
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A reference schedule: ``(reference, number of trials)`` segments, run in order.
+
+    Example: ``Schedule(((Reference(frequency_hz=0.6), 10), (Reference(frequency_hz=0.7), 10)))``.
+    """
+
+    segments: tuple
+
+    def __post_init__(self):
+        if not self.segments:
+            raise ConfigError("schedule: expected at least one (reference, trials) segment")
+        for i, seg in enumerate(self.segments):
+            if len(seg) != 2 or not isinstance(seg[0], Reference) or not isinstance(seg[1], (int, np.integer)) or seg[1] < 1:
+                raise ConfigError(f"schedule.segments[{i}]: expected (Reference, trials >= 1), got {seg!r}")
+        d = {seg[0].duration_s for seg in self.segments}
+        if len(d) != 1:
+            raise ConfigError(f"schedule: every reference must have the same duration, got {sorted(d)}")
+
+    @classmethod
+    def single(cls, ref: Reference, trials: int) -> "Schedule":
+        return cls(((ref, int(trials)),))
+
+    @property
+    def trials(self) -> int:
+        return int(sum(n for _, n in self.segments))
+
+    def expand(self) -> list[Reference]:
+        return [ref for ref, n in self.segments for _ in range(n)]
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """Filtering of the measured output before the update (paper Sec. II-C).
+
+    ``mode``: ``"none"``, ``"kalman"`` (causal, as on the rig) or ``"rts"``
+    (whole-trial Rauch-Tung-Striebel smoother, zero lag). The filter model is the
+    nominal actuator (two states, position mm and velocity mm/s) driven by the
+    applied command; ``Qn`` and ``R`` default to paper Table 2.
+    """
+
+    mode: Literal["none", "kalman", "rts"] = "none"
+    Qn: tuple = ((1e-5, 0.0), (0.0, 1e4))
+    R: float = 1.0
+
+    def __post_init__(self):
+        if self.mode not in ("none", "kalman", "rts"):
+            raise ConfigError(f"filter.mode: expected 'none', 'kalman' or 'rts', got {self.mode!r}")
+
+
+#: Seeder hook: (new reference r, ts, context dict) -> initial learned signal for it.
+Seeder = Callable[[np.ndarray, float, dict], np.ndarray]
+
+
+def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
+    if fs.mode == "none":
+        return trial.y
+    from .estimation import KalmanSettings, actuator_two_state_model, filter_trial
+
+    a = model.actuator
+    F, B, H = actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts)
+    ks = KalmanSettings(Qn=fs.Qn, R=fs.R)
+    return filter_trial(trial.y, trial.v_applied, F, B, H, ks, mode=fs.mode)
+
+
+def _safe(u_next: np.ndarray, N: int) -> str | None:
+    """Why a learned signal may not be sent to the plant (None if it may)."""
+    if u_next is None:
+        return "rejected-none"
+    u_next = np.asarray(u_next)
+    if u_next.shape != (N,):
+        return "rejected-shape"
+    if not np.all(np.isfinite(u_next)):
+        return "rejected-nonfinite"
+    return None
+
+
+def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int = 0,
+                 filter: FilterSettings = FilterSettings(), seeder: Seeder | None = None,
+                 on_reference_change: Literal["keep", "zero"] = "keep", u0=None,
+                 progress: Callable[[int, TrialRecord], None] | None = None, label: str | None = None) -> Campaign:
+    """Run ``law`` for ``schedule.trials`` trials against ``plant``.
+
+    Parameters
+    ----------
+    law : Law
+        Any ILC law (``prepare`` / ``update``).
+    model : Rig
+        The nominal model the law may know.
+    plant : Plant
+        What the trials run on (its rig may differ from ``model``: mismatch).
+    schedule : Schedule
+    seed : int
+        Trial ``j`` uses noise seed ``seed + j``.
+    filter : FilterSettings
+    seeder : Seeder, optional
+        Called at every reference change (and at the start) to give the learned
+        signal the new reference starts from; without it the loop keeps the
+        last learned signal (``on_reference_change="keep"``) or resets it.
+    u0 : array_like, optional
+        Initial learned signal of the first trial (default zero).
+
+    Returns
+    -------
+    Campaign
+    """
+    refs = schedule.expand()
+    N = int(round(refs[0].duration_s / model.ts))
+    if abs(plant.rig.ts - model.ts) > 1e-12:
+        raise ParameterError(f"plant.rig.ts: expected the model's ts = {model.ts}, got {plant.rig.ts}")
+    if plant.rig.architecture != model.architecture:
+        raise ParameterError(
+            f"plant.rig.architecture: expected the model's {model.architecture!r}, got {plant.rig.architecture!r}")
+    t0 = time.perf_counter()
+    ws = law.prepare(model, N)
+    prep_time = time.perf_counter() - t0
+    u = np.zeros(N) if u0 is None else as_signal(u0, "u0", N)
+    records: list[TrialRecord] = []
+    last_label = None
+    context: dict = {"law": law, "workspace": ws, "model": model, "records": records}
+    for j, ref in enumerate(refs):
+        r = ref.samples(model.ts)
+        seeded = False
+        if ref.label != last_label:
+            if last_label is not None or seeder is not None:
+                if seeder is not None:
+                    cand = seeder(r, model.ts, {**context, "previous_u": u, "j": j})
+                    why = _safe(cand, N)
+                    if why is not None:
+                        raise SignalError(f"seeder: returned an unusable learned signal ({why})")
+                    u = np.asarray(cand, float)
+                    seeded = True
+                elif on_reference_change == "zero":
+                    u = np.zeros(N)
+                if hasattr(law, "on_reference_change"):
+                    u = law.on_reference_change(ws, r, u)
+            last_label = ref.label
+        trial = plant.run(r, u, seed + j)
+        y_f = _filter_output(filter, model, trial)
+        e = r - y_f
+        t1 = time.perf_counter()
+        upd = law.update(ws, u, e, trial)
+        dt = time.perf_counter() - t1
+        status = upd.status
+        why = _safe(upd.u, N)
+        if why is not None:
+            u_next = u.copy()
+            status = why
+        else:
+            u_next = np.asarray(upd.u, float)
+        info = dict(upd.info)
+        rec = TrialRecord(j=j, trial=trial, y_filtered=y_f, u_next=u_next, reference_label=ref.label,
+                          status=status, update_time_s=dt, seeded=seeded, info=info)
+        records.append(rec)
+        if progress is not None:
+            progress(j, rec)
+        u = u_next
+    return Campaign(law=label or getattr(law, "name", type(law).__name__), records=tuple(records),
+                    meta={"prepare_time_s": prep_time, "model": model.name, "plant": plant.rig.name,
+                          "architecture": model.architecture, "filter": filter.mode, "seed": seed})
