@@ -225,6 +225,16 @@ def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int
                     u = law.on_reference_change(ws, r, u)
             last_label = ref.label
         trial = plant.run(r, u, seed + j)
+        bad = [nm for nm in ("y", "v") if not np.all(np.isfinite(getattr(trial, nm)))]
+        if bad:
+            # a corrupted measurement never reaches the law: keep the last safe learned signal
+            rec = TrialRecord(j=j, trial=trial, y_filtered=trial.y, u_next=u.copy(), reference_label=ref.label,
+                              status=f"rejected-nonfinite-measurement:{','.join(bad)}", update_time_s=0.0,
+                              seeded=seeded, info={})
+            records.append(rec)
+            if progress is not None:
+                progress(j, rec)
+            continue
         y_f = _filter_output(filter, model, trial)
         e = r - y_f
         t1 = time.perf_counter()

@@ -177,6 +177,11 @@ class ConstrainedNormOptimalILC:
             raise ParameterError("ConstrainedNormOptimalILC.update: expected the measured trial (its command v)")
         v = np.asarray(trial.v, dtype=float)
         pred_err = self.observe(ws, v)
+        if ws.vmin + ws.margin >= ws.vmax - ws.margin:
+            ws.v_pred = v + 0.0
+            return Update(u.copy(), status="fallback-infeasible",
+                          info={"margin_V": ws.margin, "prediction_error_V": pred_err,
+                                "reason": "the margin leaves no admissible command range"})
         data = self.qp_data(ws, u, e, v)
         res = ws.solver.solve(data, warm_start=ws.last_result)
         info = {"margin_V": ws.margin, "prediction_error_V": pred_err, "qp_status": res.status,

@@ -106,10 +106,11 @@ def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable
     den = den / den[0]
     zp = np.array([z for z in zeros if method == "zpetc" and abs(z) >= zpetc_radius and z.real < 0 and abs(z) < 1 + 1e-12])
     rest = [z for z in zeros if not any(np.isclose(z, zp))] if zp.size else list(zeros)
-    inside = np.array([z for z in rest if abs(z) < 1.0])
-    outside = np.array([z for z in rest if abs(z) >= 1.0])
-    if np.any(np.isclose(np.abs(outside), 1.0, atol=1e-9)):
-        raise ParameterError("model: a zero lies on the unit circle; use method='zpetc' or change the model")
+    # zeros on the unit circle (e.g. z = 1 from the PI integrator in the parallel loop P/(1+PC))
+    # are inverted causally: over a finite horizon the resulting accumulator is exact and bounded.
+    on_circle = lambda z: abs(abs(z) - 1.0) < 1e-6
+    inside = np.array([z / abs(z) if on_circle(z) else z for z in rest if abs(z) < 1.0 or on_circle(z)])
+    outside = np.array([z for z in rest if abs(z) >= 1.0 and not on_circle(z)])
     b_s = np.real(np.poly(inside)) if inside.size else np.array([1.0])
     b_c = np.real(np.poly(zp)) if zp.size else np.array([1.0])
     if outside.size:
@@ -118,6 +119,8 @@ def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable
         # K * prod(1 - c z^-1) = K * prod(-c) z^-m prod(1 - z / c): fold prod(-c) into the gain
     else:
         b_u_rev, ug = np.array([1.0]), 1.0
+    if inside.size and np.iscomplexobj(b_s):
+        b_s = np.real(b_s)
     return StableInverse(d=d, gain=float(K), den=np.asarray(den, float), b_stable=b_s, b_unstable_rev=b_u_rev,
                          unstable_gain=ug, n_unstable=int(outside.size), b_zpetc=b_c)
 

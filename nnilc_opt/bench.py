@@ -1,0 +1,122 @@
+"""``nnilc-opt bench``: every benchmark prints its ratio against a baseline measured in the same run."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["run_benchmarks", "median_time", "case"]
+
+
+def median_time(fn: Callable[[], object], repeat: int = 7, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` over ``repeat`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(statistics.median(ts))
+
+
+def case(name: str, n: int, median_s: float, baseline: str, baseline_median_s: float, **extra) -> dict:
+    d = {"name": name, "n": int(n), "median_s": float(median_s), "baseline": baseline,
+         "baseline_median_s": float(baseline_median_s), "ratio": float(baseline_median_s / median_s)}
+    d.update(extra)
+    return d
+
+
+def _simulator_cases(quick: bool) -> list[dict]:
+    from .plant import rig_preset
+    from .signals import Reference
+    from .simulate import DEFAULT_SUBSTEPS, SimOptions, python_reference_trial, simulate_batch, simulate_trial
+
+    rig = rig_preset(friction="default")
+    r = Reference().samples(rig.ts)
+    N = r.size
+    rep = 5 if quick else 21
+    t_fast = median_time(lambda: simulate_trial(rig, r, seed=0), repeat=rep)
+    t_vm = median_time(lambda: simulate_trial(rig, r, seed=0, options=SimOptions(compiled=False)), repeat=5)
+    noise = np.random.default_rng(0).standard_normal(N)
+    t_py = median_time(lambda: python_reference_trial(rig, r, noise=noise), repeat=1 if quick else 3, warmup=0)
+    R = np.vstack([Reference(frequency_hz=f).samples(rig.ts) for f in np.linspace(0.5, 0.9, 30)])
+    t_batch = median_time(lambda: simulate_batch(rig, R), repeat=3 if quick else 9)
+    return [
+        case("simulate-trial-lugre-compiled", N, t_fast, f"python-per-step-loop ({DEFAULT_SUBSTEPS} ROS2 substeps)", t_py,
+             substeps=DEFAULT_SUBSTEPS, realtime_factor=6.0 / t_fast),
+        case("simulate-trial-lugre-casadi-vm", N, t_vm, "python-per-step-loop", t_py),
+        case("simulate-batch30-lugre-compiled", N, t_batch, "python-per-step-loop x30 (one trial measured, times 30)",
+             30 * t_py, batch=30),
+    ]
+
+
+def _lifted_cases(quick: bool) -> list[dict]:
+    from .lifted import LiftedLoop
+    from .plant import rig_preset
+
+    N = 6000
+    L = LiftedLoop.from_rig(rig_preset(), N)
+    G = L.G
+    x = np.random.default_rng(0).standard_normal(N)
+    D = G.dense()
+    t_fft = median_time(lambda: G @ x, repeat=21)
+    t_dense = median_time(lambda: D @ x, repeat=11)
+    del D
+    return [case("lifted-product-fft", N, t_fft, "dense-matvec", t_dense)]
+
+
+def _law_cases(quick: bool) -> list[dict]:
+    from .laws import NormOptimalILC, PlantInversionILC
+    from .filters import QFilter
+    from .plant import rig_preset
+
+    rig = rig_preset()
+    N = 6000
+    e = np.random.default_rng(1).standard_normal(N) * 0.1
+    u = np.zeros(N)
+    law = NormOptimalILC(we=1.0, wdu=1e-4)
+    ws = law.prepare(rig, N)
+    t_ric = median_time(lambda: law.update(ws, u, e), repeat=5)
+    pi = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts))
+    wsp = pi.prepare(rig, N)
+    t_pi = median_time(lambda: pi.update(wsp, u, e), repeat=21)
+    Nl = 1500
+    lawl = NormOptimalILC(we=1.0, wdu=1e-4, method="lifted")
+    t_lprep = median_time(lambda: lawl.prepare(rig, Nl), repeat=1, warmup=0)
+    lawr = NormOptimalILC(we=1.0, wdu=1e-4)
+    t_rprep = median_time(lambda: lawr.prepare(rig, Nl), repeat=1, warmup=0)
+    return [
+        case("noilc-riccati-update", N, t_ric, "plant-inversion-update (same N)", t_pi),
+        case("noilc-riccati-prepare", Nl, t_rprep, "noilc-lifted-dense-prepare", t_lprep),
+    ]
+
+
+def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
+    """Run every benchmark group and return the list of cases."""
+    groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases)]
+    extra = [("constrained", "nnilc_opt.qp_bench", "benchmark_cases"),
+             ("stability", "nnilc_opt.stability", "bench_cases"),
+             ("nn", "nnilc_opt.nn", "bench_cases")]
+    out: list[dict] = []
+    for name, fn in groups:
+        if only and only not in name:
+            continue
+        out.extend(fn(quick))
+    import importlib
+
+    for name, mod, fn in extra:
+        if only and only not in name:
+            continue
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            continue
+        cases = getattr(m, fn)()
+        out.extend(cases)
+    if only:
+        out = [c for c in out if only in c["name"] or True]
+    return out

@@ -1,0 +1,60 @@
+"""Run a configuration: every variant on the task, metrics.json and figures."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .config import RunConfig
+from .loop import SimulatedPlant, run_campaign
+from .signals import Campaign
+
+__all__ = ["run_config", "run_variant"]
+
+
+def run_variant(cfg: RunConfig, variant, seeder=None, progress=None) -> Campaign:
+    """Run one variant of ``cfg`` on the nonlinear simulated plant."""
+    return run_campaign(variant.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed,
+                        filter=variant.filter, seeder=seeder, on_reference_change=variant.on_reference_change,
+                        progress=progress, label=variant.name)
+
+
+def _changes(cfg: RunConfig) -> list[int]:
+    out, k = [], 0
+    for _, n in cfg.schedule.segments[:-1]:
+        k += n
+        out.append(k)
+    return out
+
+
+def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: dict | None = None) -> dict:
+    """Run every variant of ``cfg``; write ``out/metrics.json`` and figures; return the metrics."""
+    from .plotting import plot_mse, plot_trial
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for v in cfg.variants:
+        def prog(j, rec, name=v.name):
+            if not quiet:
+                print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
+                      f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+        seeder = (seeders or {}).get(v.name)
+        camp = run_variant(cfg, v, seeder=seeder, progress=prog)
+        results[v.name] = camp
+        plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
+                   ts=cfg.model.ts)
+    plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
+             title="MSE per trial")
+    metrics = {k: c.metrics() for k, c in results.items()}
+    if cfg.single:
+        doc = dict(next(iter(metrics.values())))
+    else:
+        doc = {"variants": metrics, "trials": cfg.schedule.trials}
+    doc["config"] = cfg.path
+    doc["reference_changes_after_trial"] = _changes(cfg)
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    return doc
