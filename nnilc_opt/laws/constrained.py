@@ -133,7 +133,8 @@ class ConstrainedNormOptimalILC:
         solver = qp.make_solver(structure, backend)
         vmin, vmax = self.limits(model)
         return Workspace(self, model, loop, structure=structure, solver=solver, vmin=vmin, vmax=vmax,
-                         margin=self.margin_V, last_result=None, v_pred=None, pred_errors=[],
+                         margin=self.margin_V, last_result=None, v_pred=None, pred_errors=[], last_trial=None,
+                         seed_errors=[], pending_seed=False, last_u_applied=None,
                          setup_time_s=time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ update
@@ -143,6 +144,9 @@ class ConstrainedNormOptimalILC:
             return None
         err = float(np.max(np.abs(v_measured - ws.v_pred)))
         ws.pred_errors.append(err)
+        if ws.pending_seed:
+            ws.seed_errors.append(err)
+            ws.pending_seed = False
         recent = max(ws.pred_errors[-3:])
         ws.margin = float(min(self.margin_max_V, max(self.margin_min_V, self.margin_factor * recent)))
         return err
@@ -187,6 +191,8 @@ class ConstrainedNormOptimalILC:
         info = {"margin_V": ws.margin, "prediction_error_V": pred_err, "qp_status": res.status,
                 "qp_iterations": res.iterations, "qp_solve_time_s": res.solve_time_s, "qp_backend": res.backend,
                 "qp_max_violation": res.max_violation}
+        ws.last_trial = (np.asarray(trial.r, float), v, u)
+        ws.last_u_applied = np.asarray(trial.u, float)
         if res.status != "optimal" or not np.all(np.isfinite(res.w)):
             ws.v_pred = v + 0.0  # keeping u keeps the command (up to noise)
             return Update(u.copy(), status=f"fallback-{res.status}", info=info)
@@ -196,6 +202,74 @@ class ConstrainedNormOptimalILC:
             ws.v_pred = v + 0.0
             return Update(u.copy(), status="fallback-unverified", info=info)
         ws.last_result = res
+        ws.last_trial = (np.asarray(trial.r, float), v, u + res.w)
+        ws.last_u_applied = np.asarray(trial.u, float)
         ws.v_pred = v_pred
         info["predicted_max_abs_command_V"] = float(np.max(np.abs(v_pred)))
         return Update(u + res.w, status="optimal", info=info)
+
+    # ------------------------------------------------------------ reference change
+    def on_reference_change(self, ws: Workspace, r_new: np.ndarray, u_candidate: np.ndarray) -> np.ndarray:
+        """Project the learned signal a new reference starts from onto the command limits.
+
+        The command of the first trial on ``r_new`` is predicted by the linear model,
+        :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, and the margin is raised to
+        :math:`\kappa \max_k |v_j - (T_{vr} r_j + T_{vu} u_j)|`, the nonlinear residual
+        (friction, noise) of the last measured command (``margin_max_V`` before any
+        measurement), and to :math:`\kappa` times the largest prediction error observed on
+        earlier first trials of a reference (``margin_max_V`` until one has been observed); then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds
+        and for a kept learned signal alike, so the law respects its limits from the
+        first trial on a new reference.
+        """
+        from .. import qp
+
+        N = ws.N
+        u_c = np.asarray(u_candidate, float)
+        L = ws.loop
+        if ws.last_trial is None:
+            # nothing measured yet: the unmodelled part of the command is unknown
+            u_prev, resid = np.zeros(N), self.margin_max_V
+        else:
+            r_prev, v_prev, u_meas = ws.last_trial
+            u_prev = ws.last_trial[2]
+            # nonlinear residual of the last measured command w.r.t. the linear prediction
+            resid = float(np.max(np.abs(v_prev - (L.T_vr @ r_prev + L.T_vu @ ws.last_u_applied))))
+        base = L.T_vr @ r_new + L.T_vu @ u_prev
+        # margin of the first trial on the new reference: the larger of the running margin, the
+        # residual of the last command, and the prediction errors seen on earlier first trials
+        # (an observed first-trial error is honoured even above margin_max_V, up to the half range)
+        cand = [ws.margin] + ([self.margin_factor * resid] if ws.last_trial is not None else [resid])
+        m = min(self.margin_max_V, max(cand))
+        if ws.seed_errors:
+            m = max(m, self.margin_factor * max(ws.seed_errors))
+        else:
+            m = max(m, self.margin_max_V)
+        ws.margin = float(min(m, 0.95 * 0.5 * (ws.vmax - ws.vmin)))
+        ws.pending_seed = True
+        if ws.vmin + ws.margin >= ws.vmax - ws.margin:
+            ws.seed_status = "fallback-infeasible"
+            ws.v_pred = None
+            return np.zeros(N)
+        m = ws.margin
+        lo = [np.full(N, ws.vmin + m) - base]
+        hi = [np.full(N, ws.vmax - m) - base]
+        if self.slew_V_per_sample is not None:
+            dv = np.diff(base, prepend=0.0)
+            lo.append(-self.slew_V_per_sample - dv)
+            hi.append(self.slew_V_per_sample - dv)
+        if self.u_min is not None or self.u_max is not None:
+            lo.append(np.full(N, -np.inf if self.u_min is None else self.u_min) - u_prev)
+            hi.append(np.full(N, np.inf if self.u_max is None else self.u_max) - u_prev)
+        data = qp.QPData(zref=np.zeros(N), Wz=0.0, r=2.0, q=-2.0 * (u_c - u_prev),
+                         lo=np.column_stack(lo), hi=np.column_stack(hi))
+        res = ws.solver.solve(data)
+        if res.status != "optimal" or not np.all(np.isfinite(res.w)):
+            ws.seed_status = f"seed-fallback-{res.status}"
+            w = np.zeros(N)  # keep u_prev, the last verified signal
+        else:
+            ok, _, _ = self.verify(ws, base, res.w)
+            w = res.w if ok else np.zeros(N)
+            ws.seed_status = "seed-projected" if ok else "seed-fallback-unverified"
+        ws.v_pred = base + ws.loop.T_vu @ w
+        ws.last_result = None  # the active set of the old reference is no warm start for the new one
+        return u_prev + w

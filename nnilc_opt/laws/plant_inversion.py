@@ -34,7 +34,7 @@ class StableInverse:
     side that are replaced by Tomizuka's zero-phase-error approximation
     :math:`B_c(z)/B_c(1)^2` (ASME JDSMC 109, 1987). The relative degree is
     removed by a ``d``-sample advance of the error (the last ``d`` samples of the
-    advanced signal are zero).
+    advanced signal, which act only beyond the horizon, hold the edge value).
 
     For a minimum-phase model with ``method="stable"`` the result is the exact
     inverse of the shifted lifted matrix: ``G u = e`` holds on samples ``d..N-1``.
@@ -56,8 +56,10 @@ class StableInverse:
         """``u = Ĝ^{-1} e`` in O(N)."""
         e = np.asarray(e, dtype=float)
         N = e.shape[-1]
-        es = np.zeros_like(e)
+        es = np.empty_like(e)
         es[..., : N - self.d] = e[..., self.d:]
+        # the last d samples act only beyond the horizon: hold the edge value (no artificial step)
+        es[..., N - self.d:] = e[..., -1:]
         x = sig.lfilter(self.den, [1.0], es, axis=-1)
         x = sig.lfilter([1.0], self.b_stable, x, axis=-1)
         if self.n_unstable:
