@@ -210,7 +210,7 @@ class ConstrainedNormOptimalILC:
 
     # ------------------------------------------------------------ reference change
     def on_reference_change(self, ws: Workspace, r_new: np.ndarray, u_candidate: np.ndarray) -> np.ndarray:
-        """Project the learned signal a new reference starts from onto the command limits.
+        r"""Project the learned signal a new reference starts from onto the command limits.
 
         The command of the first trial on ``r_new`` is predicted by the linear model,
         :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, and the margin is raised to
