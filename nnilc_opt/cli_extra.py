@@ -2,7 +2,95 @@
 
 from __future__ import annotations
 
+import json
+import sys
+
+
+def _cmd_identify(args) -> int:
+    from .rig.identify import IdentificationOptions, identify_main
+
+    opts = IdentificationOptions(friction=args.friction)
+    identify_main(args.log, args.map, json_out=args.json, validate_path=args.validate,
+                  validate_map=args.validate_map, options=opts)
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from .rig.next_trial import replay_main
+
+    meta = replay_main(args.log, args.config, args.out, variant=args.variant, allow_violation=args.allow_violation)
+    print(json.dumps(meta, indent=2, default=float))
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .config import load_config
+    from .stability import check_config
+
+    cfg = load_config(args.config)
+    report = check_config(cfg, variant=args.variant, N=args.N, robust=not args.no_robust)
+    doc = report.to_json_dict()
+    if args.plot:
+        from .stability_plots import plot_report
+
+        doc["plots"] = [str(p) for p in plot_report(report, args.plot)]
+    if args.json:
+        print(json.dumps(doc, indent=2, default=float))
+    else:
+        print(report.summary() if hasattr(report, "summary") else json.dumps(doc, indent=2, default=float))
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    reproduce(args.out, quick=args.quick, only=args.only)
+    return 0
+
+
+def _cmd_train_nn(args) -> int:
+    from .nn_workflow import train_main
+
+    doc = train_main(args.config, args.out)
+    print(json.dumps(doc, indent=2, default=float))
+    return 0
+
 
 def register(sub) -> None:
     """Add the extra sub-commands to the ``nnilc-opt`` parser."""
-    return None
+    p = sub.add_parser("identify", help="identify a rigid-body + friction model from a campaign log")
+    p.add_argument("log")
+    p.add_argument("--map", default=None, help="MAP.toml for .mat / CSV logs")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--friction", default="symmetric", choices=["symmetric", "asymmetric", "stribeck"])
+    p.add_argument("--validate", default=None, help="second log for cross-validation")
+    p.add_argument("--validate-map", default=None)
+    p.set_defaults(func=_cmd_identify)
+
+    p = sub.add_parser("replay", help="next trial's learned signal from the last logged trial")
+    p.add_argument("log")
+    p.add_argument("--config", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--variant", default=None)
+    p.add_argument("--allow-violation", action="store_true")
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("check", help="stability check of a configured loop (lifted, frequency, robust)")
+    p.add_argument("config")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", default=None, metavar="DIR")
+    p.add_argument("--variant", default=None)
+    p.add_argument("--N", type=int, default=None)
+    p.add_argument("--no-robust", action="store_true")
+    p.set_defaults(func=_cmd_check)
+
+    p = sub.add_parser("reproduce", help="run every study; write REPORT.md, figures and metrics.json")
+    p.add_argument("--out", default="results")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--only", default=None, help="run only studies whose name contains this text")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("train-nn", help="train the effort network on converged ILC efforts (TOML config)")
+    p.add_argument("config")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_train_nn)

@@ -131,7 +131,7 @@ class RunConfig:
     path: str
     model: Rig
     plant: Rig
-    schedule: Schedule
+    schedule: Schedule | None
     variants: tuple[Variant, ...]
     seed: int
     single: bool
@@ -139,6 +139,8 @@ class RunConfig:
 
     @property
     def N(self) -> int:
+        if self.schedule is None:
+            raise ConfigError(f"{self.path}: missing [task] table (needed to know the trial length)")
         return int(round(self.schedule.segments[0][0].duration_s / self.model.ts))
 
 
@@ -176,9 +178,7 @@ def parse_config(raw: dict, path: str = "<config>") -> RunConfig:
                             "on_reference_change", "name", "description"})
     model = build_rig(raw.get("rig"), "rig")
     plant = build_rig({**(raw.get("rig") or {}), **raw["plant"]}, "plant") if "plant" in raw else model
-    if "task" not in raw:
-        raise ConfigError(f"{path}: missing [task] table")
-    schedule = _schedule(raw["task"])
+    schedule = _schedule(raw["task"]) if "task" in raw else None
     default_filter = _filter(raw.get("filter"), "filter")
     variants = []
     if "law" in raw and "variants" in raw:

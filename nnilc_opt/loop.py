@@ -29,7 +29,7 @@ import numpy as np
 from .errors import ConfigError, ParameterError, SignalError
 from .lifted import LiftedLoop
 from .plant import Rig
-from .signals import Campaign, Reference, Trial, TrialRecord, as_signal
+from .signals import Campaign, Reference, SampledReference, Trial, TrialRecord, as_signal
 from .simulate import SimOptions, simulate_trial
 
 __all__ = [
@@ -100,9 +100,10 @@ class Schedule:
         if not self.segments:
             raise ConfigError("schedule: expected at least one (reference, trials) segment")
         for i, seg in enumerate(self.segments):
-            if len(seg) != 2 or not isinstance(seg[0], Reference) or not isinstance(seg[1], (int, np.integer)) or seg[1] < 1:
+            if len(seg) != 2 or not isinstance(seg[0], (Reference, SampledReference)) \
+                    or not isinstance(seg[1], (int, np.integer)) or seg[1] < 1:
                 raise ConfigError(f"schedule.segments[{i}]: expected (Reference, trials >= 1), got {seg!r}")
-        d = {seg[0].duration_s for seg in self.segments}
+        d = {round(seg[0].duration_s, 9) for seg in self.segments}
         if len(d) != 1:
             raise ConfigError(f"schedule: every reference must have the same duration, got {sorted(d)}")
 

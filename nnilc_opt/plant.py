@@ -389,12 +389,18 @@ def closed_loop(plant: DiscreteSS, controller: Controller, architecture: Archite
     return DiscreteSS(A, B, C, D, plant.dt)
 
 
+#: EMPS rigid-body model identified by ``nnilc-opt identify DATA_EMPS.mat --map examples/emps_map.toml``
+#: (IDIM-LS on the three complete trials; published: 95.1089 kg, 203.5034 N s/m, 20.3935 N, -3.1648 N).
+EMPS_IDENTIFIED = {"M_kg": 95.0626, "Fv_Ns_per_m": 203.3150, "Fc_N": 20.4027, "offset_N": -3.1242, "gtau_N_per_V": 35.15065}
+
+
 def _emps_rig(architecture: Architecture = "serial") -> Rig:
-    # Published EMPS rigid-body model (Janot, Gautier, Brunot 2019): M = 95.1089 kg,
-    # Fv = 203.5034 N s/m, Fc = 20.3935 N, offset = -3.1648 N; drive gain 35.15 N/V; +-10 V.
+    # Janot, Gautier, Brunot (2019) EMPS benchmark: ball-screw stage, Ks = 0, +-10 V drive,
+    # cascade controller vir = kp*kv*(qg - qm) - kv*dq. Viscous friction enters as the actuator's C.
+    p = EMPS_IDENTIFIED
     return Rig(
-        actuator=Actuator(M=95.1089, C=203.5034, Ks=0.0, gain=35.15),
-        friction=StaticFriction(Fc=20.3935, Fs=20.3935, vs=1e-3, Fv=0.0, v_eps=1e-4, offset=-3.1648),
+        actuator=Actuator(M=p["M_kg"], C=p["Fv_Ns_per_m"], Ks=0.0, gain=p["gtau_N_per_V"]),
+        friction=StaticFriction(Fc=p["Fc_N"], Fs=p["Fc_N"], vs=1e-3, Fv=0.0, v_eps=1e-4, offset=p["offset_N"]),
         controller=Controller.emps(),
         sensor=Sensor(noise_std_mm=0.0, bits=0),
         v_min=-10.0, v_max=10.0, ts=1e-3, architecture=architecture, name="emps",

@@ -32,8 +32,11 @@ def _changes(cfg: RunConfig) -> list[int]:
 
 def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: dict | None = None) -> dict:
     """Run every variant of ``cfg``; write ``out/metrics.json`` and figures; return the metrics."""
+    from .errors import ConfigError
     from .plotting import plot_mse, plot_trial
 
+    if cfg.schedule is None:
+        raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
@@ -45,6 +48,10 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
         seeder = (seeders or {}).get(v.name)
         camp = run_variant(cfg, v, seeder=seeder, progress=prog)
         results[v.name] = camp
+        from .rig.logformat import write_campaign
+        from .rig.next_trial import campaign_to_log
+
+        write_campaign(out / f"{v.name}.h5", campaign_to_log(camp, cfg.plant, name=v.name))
         plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
                    ts=cfg.model.ts)
     plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),

@@ -22,6 +22,7 @@ from .errors import SignalError
 __all__ = [
     "as_signal",
     "Reference",
+    "SampledReference",
     "Trial",
     "TrialRecord",
     "Campaign",
@@ -140,6 +141,45 @@ class Reference:
             w[m] = 0.5 - 0.5 * np.cos(np.pi * t[m] / self.ramp_s)
             r = r * w
         return r
+
+
+@dataclass(frozen=True, eq=False)
+class SampledReference:
+    """A reference given sample by sample (e.g. a measured rig reference), in mm.
+
+    Parameters
+    ----------
+    values : array_like
+        The reference at ``k * ts``, ``k = 0..N-1`` (mm).
+    ts : float
+        Its sampling time; :meth:`samples` refuses another one.
+    name : str
+        Label used in results (reference identifier).
+    """
+
+    values: np.ndarray
+    ts: float
+    name: str = "sampled"
+
+    def __post_init__(self):
+        object.__setattr__(self, "values", as_signal(self.values, "reference.values").copy())
+        if not (np.isfinite(self.ts) and self.ts > 0):
+            raise SignalError(f"reference.ts: expected a finite number > 0, got {self.ts!r}")
+
+    @property
+    def label(self) -> str:
+        return self.name
+
+    @property
+    def duration_s(self) -> float:
+        return self.values.size * self.ts
+
+    def samples(self, ts: float) -> np.ndarray:
+        if abs(ts - self.ts) > 1e-12 * self.ts:
+            from .errors import SamplingTimeError
+
+            raise SamplingTimeError(f"reference.ts: expected {ts} (the model's), got {self.ts}; nothing is resampled")
+        return self.values.copy()
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,29 +17,29 @@ __all__ = ["ConstrainedNormOptimalILC"]
 
 @dataclass(frozen=True, eq=False)
 class ConstrainedNormOptimalILC:
-    """Norm-optimal ILC subject to limits on the total actuator command.
+    r"""Norm-optimal ILC subject to limits on the total actuator command.
 
     .. math::
 
-        u_{j+1} = \\arg\\min_u \\; \\|e_j - G(u - u_j)\\|^2_{W_e} + \\|u - u_j\\|^2_{W_{\\Delta u}}
-        + \\|u\\|^2_{W_u}
+        u_{j+1} = \arg\min_u \; \|e_j - G(u - u_j)\|^2_{W_e} + \|u - u_j\|^2_{W_{\Delta u}}
+        + \|u\|^2_{W_u}
 
-        \\text{s.t.}\\quad v_{\\min} + m_j \\le v_j + T_{vu}(u - u_j) \\le v_{\\max} - m_j,
-        \\quad |\\Delta v_k| \\le s_{\\max}\\ \\text{(optional)},\\quad u_{\\min} \\le u \\le u_{\\max}\\ \\text{(optional)},
+        \text{s.t.}\quad v_{\min} + m_j \le v_j + T_{vu}(u - u_j) \le v_{\max} - m_j,
+        \quad |\Delta v_k| \le s_{\max}\ \text{(optional)},\quad u_{\min} \le u \le u_{\max}\ \text{(optional)},
 
     where :math:`v_j` is the **measured** (requested) command of the last trial,
     :math:`T_{vu}` the lifted map from learned signal to total command of the
     nominal model, and :math:`m_j` a margin that covers what the linear prediction
     misses (friction, noise, mismatch):
-    :math:`m_{j} = \\min(m_{\\max}, \\max(m_{\\min}, \\kappa\\, \\max_k |v_j - \\hat v_j|))`,
-    with :math:`\\hat v_j` the command predicted for trial ``j`` by the previous update.
+    :math:`m_{j} = \min(m_{\max}, \max(m_{\min}, \kappa\, \max_k |v_j - \hat v_j|))`,
+    with :math:`\hat v_j` the command predicted for trial ``j`` by the previous update.
 
     The QP has the closed-loop states as variables (a banded KKT system, never an
     N×N Hessian) and is solved by :mod:`nnilc_opt.qp`.
 
     Guarantee: on the nominal linear plant the command satisfies the limits to
     solver tolerance on every trial and the weighted error
-    :math:`\\|e\\|^2_{W_e} + \\|u\\|^2_{W_u}` does not increase (the previous input is
+    :math:`\|e\|^2_{W_e} + \|u\|^2_{W_u}` does not increase (the previous input is
     feasible for the next QP). On the real plant the limit holds whenever the
     trial-to-trial change of the unmodelled part of the command stays below the
     margin; the amplifier's saturation remains the hard bound in every case. Every
@@ -57,10 +57,16 @@ class ConstrainedNormOptimalILC:
         Optional limit on :math:`|v_k - v_{k-1}|`.
     u_min, u_max : float or None
         Optional bounds on the learned signal.
-    margin_V : float
-        Margin used before any prediction error has been observed.
+    margin_V : float or None
+        Margin used before any prediction error has been observed (default 0.05 V).
+        ``None`` derives it from the nominal model as :math:`\kappa (F_s + |F_{off}|)/K`
+        (the friction force the model knows of, as a command), at most 95% of the half
+        range. Choose it from the rig: on the voice coil the default suffices (first
+        prediction error 0.49 V, but the first update stays far from the limits); on the
+        EMPS ball screw the first update drives the command to the limit and its Coulomb
+        friction makes the first prediction error 0.86 V, so its config uses 1.0 V.
     margin_factor, margin_min_V, margin_max_V : float
-        :math:`\\kappa`, :math:`m_{\\min}`, :math:`m_{\\max}`.
+        :math:`\kappa`, :math:`m_{\min}`, :math:`m_{\max}`.
     backend : str
         QP backend (see :mod:`nnilc_opt.qp`); ``"default"`` is the measured fastest exact one.
     verify_tol_V : float
@@ -75,7 +81,7 @@ class ConstrainedNormOptimalILC:
     slew_V_per_sample: float | None = None
     u_min: float | None = None
     u_max: float | None = None
-    margin_V: float = 0.05
+    margin_V: float | None = 0.05
     margin_factor: float = 1.5
     margin_min_V: float = 0.01
     margin_max_V: float = 0.5
@@ -89,8 +95,10 @@ class ConstrainedNormOptimalILC:
         check_weight("ConstrainedNormOptimalILC", "wu", self.wu)
         if self.wdu + self.wu <= 0:
             raise ParameterError("ConstrainedNormOptimalILC.wdu: expected wdu + wu > 0")
-        for f in ("margin_V", "margin_min_V", "margin_max_V", "verify_tol_V"):
+        for f in ("margin_min_V", "margin_max_V", "verify_tol_V"):
             check_weight("ConstrainedNormOptimalILC", f, getattr(self, f))
+        if self.margin_V is not None:
+            check_weight("ConstrainedNormOptimalILC", "margin_V", self.margin_V)
         check_weight("ConstrainedNormOptimalILC", "margin_factor", self.margin_factor, positive=True)
         if self.v_min is not None and self.v_max is not None and not self.v_min < self.v_max:
             raise ParameterError(f"ConstrainedNormOptimalILC.v_max: expected > v_min = {self.v_min}, got {self.v_max}")
@@ -132,10 +140,19 @@ class ConstrainedNormOptimalILC:
         t0 = time.perf_counter()
         solver = qp.make_solver(structure, backend)
         vmin, vmax = self.limits(model)
+        prior = self.prior_margin(model, vmin, vmax)
         return Workspace(self, model, loop, structure=structure, solver=solver, vmin=vmin, vmax=vmax,
-                         margin=self.margin_V, last_result=None, v_pred=None, pred_errors=[], last_trial=None,
+                         margin=prior, prior_margin=prior, last_result=None, v_pred=None, pred_errors=[], last_trial=None,
                          seed_errors=[], pending_seed=False, last_u_applied=None,
                          setup_time_s=time.perf_counter() - t0)
+
+    def prior_margin(self, model: Rig, vmin: float, vmax: float) -> float:
+        """The margin before any measurement (see ``margin_V``)."""
+        if self.margin_V is not None:
+            return float(self.margin_V)
+        fr = model.friction
+        force = getattr(fr, "Fs", 0.0) + abs(getattr(fr, "offset", 0.0))
+        return float(min(self.margin_factor * force / model.actuator.gain, 0.95 * 0.5 * (vmax - vmin)))
 
     # ------------------------------------------------------------------ update
     def observe(self, ws: Workspace, v_measured: np.ndarray) -> float | None:
@@ -215,9 +232,9 @@ class ConstrainedNormOptimalILC:
         The command of the first trial on ``r_new`` is predicted by the linear model,
         :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, and the margin is raised to
         :math:`\kappa \max_k |v_j - (T_{vr} r_j + T_{vu} u_j)|`, the nonlinear residual
-        (friction, noise) of the last measured command (``margin_max_V`` before any
+        (friction, noise) of the last measured command (the prior margin before any
         measurement), and to :math:`\kappa` times the largest prediction error observed on
-        earlier first trials of a reference (``margin_max_V`` until one has been observed); then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds
+        earlier first trials of a reference (the prior margin until one has been observed); then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds
         and for a kept learned signal alike, so the law respects its limits from the
         first trial on a new reference.
         """
@@ -228,7 +245,7 @@ class ConstrainedNormOptimalILC:
         L = ws.loop
         if ws.last_trial is None:
             # nothing measured yet: the unmodelled part of the command is unknown
-            u_prev, resid = np.zeros(N), self.margin_max_V
+            u_prev, resid = np.zeros(N), ws.prior_margin
         else:
             r_prev, v_prev, u_meas = ws.last_trial
             u_prev = ws.last_trial[2]
@@ -243,7 +260,7 @@ class ConstrainedNormOptimalILC:
         if ws.seed_errors:
             m = max(m, self.margin_factor * max(ws.seed_errors))
         else:
-            m = max(m, self.margin_max_V)
+            m = max(m, ws.prior_margin)
         ws.margin = float(min(m, 0.95 * 0.5 * (ws.vmax - ws.vmin)))
         ws.pending_seed = True
         if ws.vmin + ws.margin >= ws.vmax - ws.margin:
