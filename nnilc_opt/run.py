@@ -40,6 +40,19 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
+    nn_info = None
+    if seeders is None and any(v.seeding for v in cfg.variants):
+        from .nn_workflow import build_seeders, obtain_effort_model, parse_nn
+
+        spec = parse_nn(cfg)
+        if spec is None:
+            raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
+        if not quiet:
+            print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
+                  file=sys.stderr)
+        effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+        effort.save(out / "effort_model.nnilc")
+        seeders = build_seeders(cfg, effort)
     for v in cfg.variants:
         def prog(j, rec, name=v.name):
             if not quiet:
@@ -62,6 +75,8 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     else:
         doc = {"variants": metrics, "trials": cfg.schedule.trials}
     doc["config"] = cfg.path
+    if nn_info is not None:
+        doc["nn"] = nn_info
     doc["reference_changes_after_trial"] = _changes(cfg)
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     return doc

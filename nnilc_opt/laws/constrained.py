@@ -142,17 +142,21 @@ class ConstrainedNormOptimalILC:
         vmin, vmax = self.limits(model)
         prior = self.prior_margin(model, vmin, vmax)
         return Workspace(self, model, loop, structure=structure, solver=solver, vmin=vmin, vmax=vmax,
-                         margin=prior, prior_margin=prior, last_result=None, v_pred=None, pred_errors=[], last_trial=None,
+                         margin=prior, prior_margin=prior, seed_prior=self.friction_margin(model, vmin, vmax), last_result=None, v_pred=None, pred_errors=[], last_trial=None,
                          seed_errors=[], pending_seed=False, last_u_applied=None,
                          setup_time_s=time.perf_counter() - t0)
+
+    def friction_margin(self, model: Rig, vmin: float, vmax: float) -> float:
+        r""":math:`\kappa (F_s + |F_{off}|)/K`: the friction the nominal model knows of, as a command."""
+        fr = model.friction
+        force = getattr(fr, "Fs", 0.0) + abs(getattr(fr, "offset", 0.0))
+        return float(min(self.margin_factor * force / model.actuator.gain, 0.95 * 0.5 * (vmax - vmin)))
 
     def prior_margin(self, model: Rig, vmin: float, vmax: float) -> float:
         """The margin before any measurement (see ``margin_V``)."""
         if self.margin_V is not None:
             return float(self.margin_V)
-        fr = model.friction
-        force = getattr(fr, "Fs", 0.0) + abs(getattr(fr, "offset", 0.0))
-        return float(min(self.margin_factor * force / model.actuator.gain, 0.95 * 0.5 * (vmax - vmin)))
+        return self.friction_margin(model, vmin, vmax)
 
     # ------------------------------------------------------------------ update
     def observe(self, ws: Workspace, v_measured: np.ndarray) -> float | None:
@@ -232,11 +236,13 @@ class ConstrainedNormOptimalILC:
         The command of the first trial on ``r_new`` is predicted by the linear model,
         :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, and the margin is raised to
         :math:`\kappa \max_k |v_j - (T_{vr} r_j + T_{vu} u_j)|`, the nonlinear residual
-        (friction, noise) of the last measured command (the prior margin before any
-        measurement), and to :math:`\kappa` times the largest prediction error observed on
-        earlier first trials of a reference (the prior margin until one has been observed); then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds
-        and for a kept learned signal alike, so the law respects its limits from the
-        first trial on a new reference.
+        (friction, noise) of the last measured command, and to :math:`\kappa` times the
+        largest prediction error observed on earlier first trials of a reference
+        (until one has been observed: :math:`\kappa (F_s + |F_{off}|)/K`, the friction the
+        nominal model knows of, as a command: the linear prediction misses the breakaway);
+        then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN
+        seeds and for a kept learned signal alike, so the law respects its limits from
+        the first trial on a new reference.
         """
         from .. import qp
 
@@ -245,7 +251,7 @@ class ConstrainedNormOptimalILC:
         L = ws.loop
         if ws.last_trial is None:
             # nothing measured yet: the unmodelled part of the command is unknown
-            u_prev, resid = np.zeros(N), ws.prior_margin
+            u_prev, resid = np.zeros(N), max(ws.prior_margin, ws.seed_prior)
         else:
             r_prev, v_prev, u_meas = ws.last_trial
             u_prev = ws.last_trial[2]
@@ -260,7 +266,7 @@ class ConstrainedNormOptimalILC:
         if ws.seed_errors:
             m = max(m, self.margin_factor * max(ws.seed_errors))
         else:
-            m = max(m, ws.prior_margin)
+            m = max(m, ws.prior_margin, ws.seed_prior)
         ws.margin = float(min(m, 0.95 * 0.5 * (ws.vmax - ws.vmin)))
         ws.pending_seed = True
         if ws.vmin + ws.margin >= ws.vmax - ws.margin:
