@@ -137,6 +137,12 @@ class RunConfig:
     single: bool
     raw: dict
 
+    def with_(self, **kw) -> "RunConfig":
+        """A copy with some fields replaced (e.g. a shorter ``schedule`` for a quick run)."""
+        from dataclasses import replace
+
+        return replace(self, **kw)
+
     @property
     def N(self) -> int:
         if self.schedule is None:
