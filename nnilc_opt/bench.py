@@ -95,10 +95,53 @@ def _law_cases(quick: bool) -> list[dict]:
     ]
 
 
+def _constrained_cases(quick: bool) -> list[dict]:
+    """The constrained-NOILC update as it runs in a campaign (warm-started, verified), against
+    the unconstrained Riccati NOILC update (N = 6000) and the naive condensed cvxpy QP (N = 1000)."""
+    from .laws import ConstrainedNormOptimalILC, NormOptimalILC
+    from .loop import Schedule, SimulatedPlant, run_campaign
+    from .plant import rig_preset
+    from .qp import condensed_cvxpy_solve
+    from .signals import Reference
+
+    rig = rig_preset()
+    law = ConstrainedNormOptimalILC()
+    out = []
+    per_n = {}
+    for N in (1000, 3000, 6000):
+        trials = 6 if quick else 10
+        c = run_campaign(law, rig, SimulatedPlant(rig),
+                         Schedule.single(Reference(frequency_hz=0.5, duration_s=N * rig.ts), trials))
+        upd = c.series("update_time_s")[2:]  # warm-started updates (trial 3 on)
+        per_n[N] = (float(statistics.median(upd)), c)
+    t6, c6 = per_n[6000]
+    e = c6.records[-1].trial.e
+    u = c6.records[-1].trial.u
+    ric = NormOptimalILC(we=law.we, wdu=law.wdu, wu=law.wu)
+    ws = ric.prepare(rig, 6000)
+    t_ric = median_time(lambda: ric.update(ws, u, e), repeat=5)
+    frac = float(np.mean([r.info.get("qp_iterations", 0) for r in c6.records[2:]]))
+    out.append(case("constrained-noilc-update-warm", 6000, t6, "unconstrained-noilc-riccati-update", t_ric,
+                    mean_pdas_iterations=frac))
+    for N in (1000, 3000):
+        out.append(case(f"constrained-noilc-update-warm-growth", N, per_n[N][0], "constrained-noilc-update-warm N=6000",
+                        t6, time_ratio_6000_over_n=t6 / per_n[N][0], n_ratio=6000 / N))
+    # N = 1000 against the condensed (dense lifted) cvxpy formulation of the same QP
+    t1, c1 = per_n[1000]
+    law1 = ConstrainedNormOptimalILC()
+    ws1 = law1.prepare(rig, 1000)
+    rec = c1.records[-1]
+    data = law1.qp_data(ws1, rec.trial.u, rec.trial.e, rec.trial.v)
+    t_cvx = median_time(lambda: condensed_cvxpy_solve(ws1.structure, data), repeat=1, warmup=0)
+    out.append(case("constrained-noilc-update-warm", 1000, t1, "condensed-cvxpy-qp (same problem)", t_cvx))
+    return out
+
+
 def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
     """Run every benchmark group and return the list of cases."""
-    groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases)]
-    extra = [("constrained", "nnilc_opt.qp_bench", "benchmark_cases"),
+    groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases),
+              ("constrained", _constrained_cases)]
+    extra = [("qp", "nnilc_opt.qp_bench", "benchmark_cases"),
              ("stability", "nnilc_opt.stability", "bench_cases"),
              ("nn", "nnilc_opt.nn", "bench_cases")]
     out: list[dict] = []
@@ -116,7 +159,9 @@ def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
         except ImportError:
             continue
         cases = getattr(m, fn)()
-        out.extend(cases)
-    if only:
-        out = [c for c in out if only in c["name"] or True]
+        for c in cases:
+            if name == "qp":
+                # qp_bench reports median/baseline; report every ratio as a speed-up (baseline/median)
+                c = dict(c, name=f"qp-{c['name']}", ratio=c["baseline_median_s"] / c["median_s"])
+            out.append(c)
     return out
