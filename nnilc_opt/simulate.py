@@ -20,9 +20,11 @@ L-stability matters: with paper Table 1 verbatim the bristle damping gives a
 time constant of about 1 µs, a million times shorter than the sample time.
 Without friction the mechanics are linear and are advanced exactly (ZOH).
 
-The whole trial is one CasADi ``mapaccum`` over the per-sample step function,
-evaluated in CasADi's virtual machine; a batch of references is a ``map`` of
-that function (see ``docs/rig-model.md`` for the choice and the measured times).
+The per-sample step function is built symbolically in CasADi with the rig's
+numbers substituted, generated as C, and run by a small C driver (a loop over the
+samples, an OpenMP loop over the trials of a batch) compiled once per rig and
+cached; without a C compiler the same function runs as a CasADi ``mapaccum`` in
+its virtual machine (see ``docs/rig-model.md`` for the choice and the measured times).
 The anti-windup is conditional integration: on a sample where the request is
 outside the limits, the integrator state of the controller is held if its update
 would drive the request further out.
@@ -54,6 +56,8 @@ __all__ = ["simulate_trial", "simulate_batch", "SimOptions", "python_reference_t
 #: Sub-steps per 1 ms sample that meet the accuracy criterion of docs/rig-model.md.
 DEFAULT_SUBSTEPS = 8
 _GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+#: C compiler flags of the kernel (no fast-math: floor, comparisons and NaN must keep IEEE semantics).
+_CFLAGS = ("-O2", "-shared", "-fPIC", "-fopenmp")
 
 
 @dataclass(frozen=True)
@@ -235,33 +239,96 @@ def _cache_dir() -> Path:
     return Path(d) if d else Path.home() / ".cache" / "nnilc_opt" / "kernels"
 
 
-def _compile(F: ca.Function, tag: str) -> ca.Function | None:
-    """Generate C for ``F``, compile it once (cached by the hash of the source), load it.
+_DRIVER = r"""
+#include <string.h>
+/* Trial driver: runs the CasADi-generated step function over N samples for B trials.
+   W is (B, N, 3) row-major [r, u, noise]; O is (B, N, 5); S0 is (B, NS). */
+int nnilc_run(int N, int B, const double* S0, const double* W, double* O) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  stepb_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  int fail = 0;
+  #pragma omp parallel for reduction(|:fail) schedule(static)
+  for (int b = 0; b < B; ++b) {
+    double s[NS], sn[NS];
+    const casadi_real* arg[sz_arg > 2 ? sz_arg : 2];
+    casadi_real* res[sz_res > 2 ? sz_res : 2];
+    casadi_int iw[sz_iw + 1];
+    casadi_real w[sz_w + 1];
+    memcpy(s, S0 + (long)b * NS, sizeof(double) * NS);
+    for (int k = 0; k < N; ++k) {
+      long idx = (long)b * N + k;
+      arg[0] = s; arg[1] = W + 3 * idx;
+      res[0] = sn; res[1] = O + 5 * idx;
+      if (stepb(arg, res, iw, w, 0)) { fail = 1; break; }
+      memcpy(s, sn, sizeof(double) * NS);
+    }
+  }
+  return fail;
+}
+"""
 
-    Returns ``None`` when no C compiler is available; callers then use the
-    virtual machine (same numbers, slower).
+
+class _CompiledKernel:
+    """The CasADi-generated C step function with a C loop over samples and an OpenMP loop over trials.
+
+    Justification (docs/rig-model.md): CasADi's ``mapaccum`` evaluates a whole trial, but its nested
+    map structure and the DM conversion of its inputs and outputs cost more than the integration
+    itself; a 30-line driver around the generated step function removes both.
     """
+
+    def __init__(self, lib, ns: int):
+        import ctypes
+
+        self._fn = lib.nnilc_run
+        self._fn.restype = ctypes.c_int
+        P = ctypes.POINTER(ctypes.c_double)
+        self._fn.argtypes = [ctypes.c_int, ctypes.c_int, P, P, P]
+        self._ptr = lambda a: a.ctypes.data_as(P)
+        self.ns = ns
+        self._lib = lib
+
+    def run(self, S0: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """``S0`` (B, ns), ``W`` (B, N, 3) -> outputs (B, N, 5)."""
+        S0 = np.ascontiguousarray(S0, dtype=np.float64)
+        W = np.ascontiguousarray(W, dtype=np.float64)
+        B, N, _ = W.shape
+        O = np.empty((B, N, 5))
+        if self._fn(int(N), int(B), self._ptr(S0), self._ptr(W), self._ptr(O)) != 0:
+            from .errors import SolverError
+
+            raise SolverError("simulator kernel: the generated step function reported an evaluation error")
+        return O
+
+
+def _compile_kernel(step: ca.Function, ns: int) -> _CompiledKernel | None:
+    """Generate C for ``step`` plus the driver, compile once (cached by source hash), load it.
+
+    Returns ``None`` when no C compiler is available (or ``NNILC_OPT_NO_COMPILE`` is set); callers
+    then use CasADi's virtual machine (same numbers, slower).
+    """
+    import ctypes
+
     if os.environ.get("NNILC_OPT_NO_COMPILE"):
         return None
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     if cc is None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
-        cg.add(F)
+        cg = ca.CodeGenerator("stepb.c", {"with_header": False})
+        cg.add(step)
         cg.generate(tmp + os.sep)
-        src = Path(tmp, f"{tag}.c").read_bytes()
-        digest = hashlib.sha256(src + ca.__version__.encode()).hexdigest()[:20]
+        src = Path(tmp, "stepb.c").read_bytes() + f"\n#define NS {ns}\n".encode() + _DRIVER.encode()
+        digest = hashlib.sha256(src + ca.__version__.encode() + " ".join(_CFLAGS).encode()).hexdigest()[:20]
         d = _cache_dir()
-        so = d / f"{tag}_{digest}.so"
+        so = d / f"nnilc_kernel_{digest}.so"
         if not so.exists():
             try:
                 d.mkdir(parents=True, exist_ok=True)
-                Path(tmp, f"{tag}.c").write_bytes(src)
-                tmp_so = Path(tmp, f"{tag}.so")
-                flags = ["-O2", "-shared", "-fPIC", "-fopenmp"]
-                subprocess.run([cc, *flags, str(Path(tmp, f"{tag}.c")), "-o", str(tmp_so)],
-                               check=True, capture_output=True, timeout=120)
+                c_file = Path(tmp, "kernel.c")
+                c_file.write_bytes(src)
+                tmp_so = Path(tmp, "kernel.so")
+                subprocess.run([cc, *_CFLAGS, str(c_file), "-o", str(tmp_so)], check=True, capture_output=True,
+                               timeout=120)
                 # atomic publish so that concurrent processes never load a half-written file
                 part = d / f".{so.name}.{os.getpid()}"
                 shutil.copyfile(tmp_so, part)
@@ -269,8 +336,8 @@ def _compile(F: ca.Function, tag: str) -> ca.Function | None:
             except (OSError, subprocess.SubprocessError):
                 return None
     try:
-        return ca.external(F.name(), str(so))
-    except RuntimeError:
+        return _CompiledKernel(ctypes.CDLL(str(so)), ns)
+    except OSError:
         return None
 
 
@@ -284,26 +351,31 @@ def _baked_step(st: _Structure, pvals: tuple) -> ca.Function:
     return ca.Function("stepb", [s, w], list(out[:2]))
 
 
+@lru_cache(maxsize=128)
+def _kernel(st: _Structure, pvals: tuple) -> _CompiledKernel | None:
+    step = _baked_step(st, pvals)
+    return _compile_kernel(step, step.size1_in(0))
+
+
 @lru_cache(maxsize=64)
-def _trial_function(st: _Structure, pvals: tuple, N: int, compiled: bool = True) -> ca.Function:
-    """Whole-trial function (s0, W) -> (S, O): compiled C when possible, else CasADi's VM."""
-    F = _baked_step(st, pvals).mapaccum("trial", N)
-    if compiled:
-        G = _compile(F, f"nnilc_trial_{N}")
-        if G is not None:
-            return G
-    return F
+def _vm_trial_function(st: _Structure, pvals: tuple, N: int) -> ca.Function:
+    """Whole-trial function (s0, W) -> (S, O) in CasADi's virtual machine (no compiler needed)."""
+    return _baked_step(st, pvals).mapaccum("trial", N)
 
 
-@lru_cache(maxsize=32)
-def _batch_function(st: _Structure, pvals: tuple, N: int, B: int, compiled: bool = True) -> ca.Function:
-    """``B`` trials of one rig at once: an OpenMP-parallel map in the compiled kernel."""
-    T = _baked_step(st, pvals).mapaccum("trial", N)
-    if compiled:
-        G = _compile(T.map(B, "openmp"), f"nnilc_batch_{N}_{B}")
-        if G is not None:
-            return G
-    return T.map(B, "thread", 2)
+def _run(rig: Rig, options: SimOptions, S0: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Outputs (B, N, 5) for initial states S0 (B, ns) and inputs W (B, N, 3)."""
+    st, pv = _structure(rig, options), tuple(_params(rig, options.substeps))
+    k = _kernel(st, pv) if options.compiled else None
+    if k is not None:
+        return k.run(S0, W)
+    B, N, _ = W.shape
+    F = _vm_trial_function(st, pv, N)
+    out = np.empty((B, N, 5))
+    for b in range(B):
+        _, O = F(S0[b], W[b].T)
+        out[b] = np.asarray(O).T
+    return out
 
 
 def _initial_state(rig: Rig) -> np.ndarray:
@@ -351,10 +423,9 @@ def simulate_trial(rig: Rig, r, u=None, seed: int | None = 0, *, options: SimOpt
     u = np.zeros(N) if u is None else as_signal(u, "u", N)
     nz = _noise(rig, N, seed, noise)
     t0 = time.perf_counter()
-    F = _trial_function(_structure(rig, options), tuple(_params(rig, options.substeps)), N, options.compiled)
-    W = np.vstack([r, u, nz])
-    S, O = F(_initial_state(rig), W)
-    O = np.asarray(O)
+    W = np.empty((1, N, 3))
+    W[0, :, 0], W[0, :, 1], W[0, :, 2] = r, u, nz
+    O = _run(rig, options, _initial_state(rig)[None, :], W)[0].T
     dt = time.perf_counter() - t0
     return Trial(r=r, y=O[0].copy(), y_true=O[1].copy(), u=u, v=O[2].copy(), v_applied=O[3].copy(),
                  saturated=O[4] > 0.5,
@@ -374,11 +445,9 @@ def simulate_batch(rig: Rig, R, U=None, seeds=None, *, options: SimOptions = Sim
     if len(seeds) != B:
         raise SignalError(f"seeds: expected {B} seeds, got {len(seeds)}")
     NZ = np.vstack([_noise(rig, N, s, None) for s in seeds])
-    F = _batch_function(_structure(rig, options), tuple(_params(rig, options.substeps)), N, B, options.compiled)
-    W = np.vstack([R.reshape(1, -1), U.reshape(1, -1), NZ.reshape(1, -1)])
-    S0 = np.tile(_initial_state(rig)[:, None], (1, B))
-    _, O = F(S0, W)
-    O = np.asarray(O).reshape(5, B, N)
+    W = np.stack([R, U, NZ], axis=-1)
+    S0 = np.tile(_initial_state(rig)[None, :], (B, 1))
+    O = np.moveaxis(_run(rig, options, S0, W), -1, 0)
     return [Trial(r=R[b], y=O[0, b].copy(), y_true=O[1, b].copy(), u=U[b], v=O[2, b].copy(),
                   v_applied=O[3, b].copy(), saturated=O[4, b] > 0.5,
                   meta={"rig": rig.name, "architecture": rig.architecture, "seed": seeds[b],
