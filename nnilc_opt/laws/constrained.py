@@ -175,20 +175,25 @@ class ConstrainedNormOptimalILC:
     def qp_data(self, ws: Workspace, u: np.ndarray, e: np.ndarray, v: np.ndarray):
         from .. import qp
 
+        lo, hi = self._bounds(ws, v, u)
+        rho = self.wdu + self.wu
+        return qp.QPData(zref=e, Wz=2.0 * self.we, r=2.0 * rho, q=2.0 * self.wu * u, lo=lo, hi=hi)
+
+    def _bounds(self, ws: Workspace, v_base: np.ndarray, u_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the constraint rows on the change ``w``: tightened command limits around
+        ``v_base``, optional slew rate, optional bounds on ``u_base + w``."""
         N = ws.N
         m = ws.margin
-        lo = [np.full(N, ws.vmin + m) - v]
-        hi = [np.full(N, ws.vmax - m) - v]
+        lo = [np.full(N, ws.vmin + m) - v_base]
+        hi = [np.full(N, ws.vmax - m) - v_base]
         if self.slew_V_per_sample is not None:
-            dv = np.diff(v, prepend=0.0)
+            dv = np.diff(v_base, prepend=0.0)
             lo.append(-self.slew_V_per_sample - dv)
             hi.append(self.slew_V_per_sample - dv)
         if self.u_min is not None or self.u_max is not None:
-            lo.append(np.full(N, -np.inf if self.u_min is None else self.u_min) - u)
-            hi.append(np.full(N, np.inf if self.u_max is None else self.u_max) - u)
-        rho = self.wdu + self.wu
-        return qp.QPData(zref=e, Wz=2.0 * self.we, r=2.0 * rho, q=2.0 * self.wu * u,
-                         lo=np.column_stack(lo), hi=np.column_stack(hi))
+            lo.append(np.full(N, -np.inf if self.u_min is None else self.u_min) - u_base)
+            hi.append(np.full(N, np.inf if self.u_max is None else self.u_max) - u_base)
+        return np.column_stack(lo), np.column_stack(hi)
 
     def verify(self, ws: Workspace, v: np.ndarray, w: np.ndarray) -> tuple[bool, np.ndarray, float]:
         """Independent check of the predicted command with the lifted operator."""
@@ -253,8 +258,7 @@ class ConstrainedNormOptimalILC:
             # nothing measured yet: the unmodelled part of the command is unknown
             u_prev, resid = np.zeros(N), max(ws.prior_margin, ws.seed_prior)
         else:
-            r_prev, v_prev, u_meas = ws.last_trial
-            u_prev = ws.last_trial[2]
+            r_prev, v_prev, u_prev = ws.last_trial
             # nonlinear residual of the last measured command w.r.t. the linear prediction
             resid = float(np.max(np.abs(v_prev - (L.T_vr @ r_prev + L.T_vu @ ws.last_u_applied))))
         base = L.T_vr @ r_new + L.T_vu @ u_prev
@@ -273,18 +277,8 @@ class ConstrainedNormOptimalILC:
             ws.seed_status = "fallback-infeasible"
             ws.v_pred = None
             return np.zeros(N)
-        m = ws.margin
-        lo = [np.full(N, ws.vmin + m) - base]
-        hi = [np.full(N, ws.vmax - m) - base]
-        if self.slew_V_per_sample is not None:
-            dv = np.diff(base, prepend=0.0)
-            lo.append(-self.slew_V_per_sample - dv)
-            hi.append(self.slew_V_per_sample - dv)
-        if self.u_min is not None or self.u_max is not None:
-            lo.append(np.full(N, -np.inf if self.u_min is None else self.u_min) - u_prev)
-            hi.append(np.full(N, np.inf if self.u_max is None else self.u_max) - u_prev)
-        data = qp.QPData(zref=np.zeros(N), Wz=0.0, r=2.0, q=-2.0 * (u_c - u_prev),
-                         lo=np.column_stack(lo), hi=np.column_stack(hi))
+        lo, hi = self._bounds(ws, base, u_prev)
+        data = qp.QPData(zref=np.zeros(N), Wz=0.0, r=2.0, q=-2.0 * (u_c - u_prev), lo=lo, hi=hi)
         res = ws.solver.solve(data)
         if res.status != "optimal" or not np.all(np.isfinite(res.w)):
             ws.seed_status = f"seed-fallback-{res.status}"
