@@ -23,9 +23,33 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
+    """The stability check of one variant of a run configuration (``[stability]`` table optional).
+
+    ``[stability.uncertainty]`` sets the uncertainty set (see ``docs/stability.md``); ``N`` defaults
+    to the task's trial length (6000 when the config has no task).
+    """
+    from .errors import ConfigError
+    from .stability import UncertaintySet, check
+
+    v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
+    if v is None:
+        raise ConfigError(f"--variant: {variant!r} is not in the configuration ({[x.name for x in cfg.variants]})")
+    st = cfg.raw.get("stability", {}) or {}
+    unknown = set(st) - {"uncertainty", "N"}
+    if unknown:
+        raise ConfigError(f"stability: unknown key(s) {sorted(unknown)}; expected 'uncertainty', 'N'")
+    if N is None:
+        N = int(st.get("N", cfg.N if cfg.schedule is not None else 6000))
+    unc = UncertaintySet.from_mapping(st.get("uncertainty")) if robust else None
+    f_ref = 0.5
+    if cfg.schedule is not None:
+        f_ref = float(getattr(cfg.schedule.segments[0][0], "frequency_hz", 0.5))
+    return check(cfg.model, v.law, N, uncertainty=unc, plant=cfg.plant, reference_hz=f_ref)
+
+
 def _cmd_check(args) -> int:
     from .config import load_config
-    from .stability import check_config
 
     cfg = load_config(args.config)
     report = check_config(cfg, variant=args.variant, N=args.N, robust=not args.no_robust)
@@ -37,7 +61,8 @@ def _cmd_check(args) -> int:
     if args.json:
         print(json.dumps(doc, indent=2, default=float))
     else:
-        print(report.summary() if hasattr(report, "summary") else json.dumps(doc, indent=2, default=float))
+        print(f"{report.verdict}: spectral radius {doc['spectral_radius']}, lifted norm {doc['lifted_norm']}, "
+              f"frequency sup {doc['frequency_sup']} at {doc['worst_frequency_hz']} Hz")
     return 0
 
 

@@ -181,7 +181,7 @@ def _filter(spec: dict | None, where: str) -> FilterSettings:
 def parse_config(raw: dict, path: str = "<config>") -> RunConfig:
     """Validate a configuration table (see ``docs/config.md``)."""
     raw = _take(raw, path, {"rig", "plant", "task", "law", "filter", "variants", "seed", "seeding", "nn",
-                            "on_reference_change", "name", "description"})
+                            "on_reference_change", "name", "description", "stability"})
     model = build_rig(raw.get("rig"), "rig")
     plant = build_rig({**(raw.get("rig") or {}), **raw["plant"]}, "plant") if "plant" in raw else model
     schedule = _schedule(raw["task"]) if "task" in raw else None

@@ -38,3 +38,24 @@ def test_bad_reference_and_config_give_specific_errors(tmp_path, capsys):
     bad.write_text('[task]\nreference = "sine:0.5:20"\nfoo = 1\n[law]\ntype = "noilc"\n')
     assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "unknown key(s) ['foo']" in capsys.readouterr().err
+
+
+def test_check_json_keys_and_plots(tmp_path, capsys):
+    from pathlib import Path
+
+    cfg = Path(__file__).resolve().parents[1] / "examples" / "paper_single_task.toml"
+    assert main(["check", str(cfg), "--json", "--plot", str(tmp_path), "--N", "2000"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for k in ("asymptotic", "spectral_radius", "monotonic", "lifted_norm", "frequency_condition", "frequency_sup",
+              "worst_frequency_hz", "q_dc_gain", "beta_range", "robust"):
+        assert k in doc, k
+    assert doc["monotonic"] is True and doc["lifted_norm"] < 1
+    assert {"worst_lifted_norm", "worst_parameters"} <= set(doc["robust"])
+    assert len(doc["plots"]) == 4 and all(Path(p).stat().st_size > 10_000 for p in doc["plots"])
+
+
+def test_check_bad_stability_table(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[law]\ntype = "plant-inversion"\n[stability.uncertainty]\nM = 0.1\nmass = 2\n')
+    assert main(["check", str(bad), "--json"]) == 2
+    assert "unknown key(s) ['mass']" in capsys.readouterr().err
