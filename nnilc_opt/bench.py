@@ -1,4 +1,9 @@
-"""``nnilc-opt bench``: every benchmark prints its ratio against a baseline measured in the same run."""
+"""``nnilc-opt bench``: every benchmark prints its ratio against a baseline measured in the same run.
+
+Each case is ``{"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"}`` with
+``ratio = baseline_median_s / median_s`` (a speed-up: > 1 means faster than the baseline), plus
+case-specific extras (iterations, memory).
+"""
 
 from __future__ import annotations
 
@@ -160,8 +165,16 @@ def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
             continue
         cases = getattr(m, fn)()
         for c in cases:
-            if name == "qp":
-                # qp_bench reports median/baseline; report every ratio as a speed-up (baseline/median)
-                c = dict(c, name=f"qp-{c['name']}", ratio=c["baseline_median_s"] / c["median_s"])
+            if c.get("baseline_median_s") is None:
+                # a memory record, not a timing: attach it to the timing case it belongs to
+                extra = {k: v for k, v in c.items() if k not in ("name", "n", "median_s", "baseline",
+                                                                   "baseline_median_s", "ratio")}
+                extra["memory_growth_ratio"] = c.get("ratio")
+                if out:
+                    out[-1].update(extra)
+                continue
+            # every ratio is reported as a speed-up: baseline_median_s / median_s
+            c = dict(c, name=f"{name}-{c['name']}" if not c["name"].startswith(name) else c["name"],
+                     ratio=c["baseline_median_s"] / c["median_s"])
             out.append(c)
     return out

@@ -84,7 +84,8 @@ def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
             f"u_l+NN reaches the conventional {n}th-trial MSE after {r['nn_trials_to_conventional_final']} trials"
             for law, r in rr.items())
 
-    summary = line("Training references", rows) + ". " + line("Unseen", rows_u) + "."
+    summary = (line("Fig. 10 references (0.6/0.7/0.8 Hz, 20 mm; not among the training frequencies)", rows) + ". "
+               + line("Unseen amplitude and frequencies (0.65/0.75/0.85 Hz, 15 mm)", rows_u) + ".")
     metrics = {"variants": {k: c.metrics() for k, c in res.items()}, "per_law": rows, "unseen": rows_u,
                "unseen_mse": series_u, "nn": {k: v for k, v in info.items() if k != "references"},
                "training_references": info.get("references")}
