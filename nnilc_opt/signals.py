@@ -293,8 +293,17 @@ class Campaign:
         return out
 
     def metrics(self) -> dict:
-        """The per-trial lists written to ``metrics.json``."""
-        return {
+        """The per-trial lists written to ``metrics.json``.
+
+        Besides the fixed keys, every numeric diagnostic a law reports in its update info
+        (e.g. constrained NOILC's ``prediction_error_V`` and ``margin_V``) becomes a per-trial
+        list (``None`` on trials that did not report it).
+        """
+        extra = sorted({k for rec in self.records for k, v in rec.info.items()
+                        if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        info = {k: [(float(rec.info[k]) if isinstance(rec.info.get(k), (int, float)) else None)
+                    for rec in self.records] for k in extra}
+        return {**info, **{
             "law": self.law,
             "trials": self.trials,
             "mse_mm2": [float(x) for x in self.series("mse_mm2")],
@@ -304,4 +313,4 @@ class Campaign:
             "update_time_s": [float(x) for x in self.series("update_time_s")],
             "reference": [rec.reference_label for rec in self.records],
             "seeded": [bool(rec.seeded) for rec in self.records],
-        }
+        }}

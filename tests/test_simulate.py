@@ -72,8 +72,9 @@ def test_python_loop_equals_compiled_kernel():
     assert np.array_equal(tr.y_true, vm.y_true) or np.allclose(tr.y_true, vm.y_true, atol=1e-12)
 
 
-def test_without_friction_matches_linear_lifted_loop():
-    rig = rig_preset(friction="none").with_(sensor=QUIET)
+@pytest.mark.parametrize("arch", ["serial", "parallel"])
+def test_without_friction_matches_linear_lifted_loop(arch):
+    rig = rig_preset(friction="none", architecture=arch).with_(sensor=QUIET)
     r = Reference(amplitude_mm=2.0).samples(TS)
     u = 0.1 * np.sin(2 * np.pi * 1.3 * np.arange(r.size) * TS)
     tr = simulate_trial(rig, r, u, seed=None)
