@@ -169,8 +169,8 @@ def _schedule(task: dict, where="task") -> Schedule:
 def _filter(spec: dict | None, where: str) -> FilterSettings:
     if spec is None:
         return FilterSettings()
-    spec = _take(spec, where, {"mode", "Qn", "R"})
-    kw = {"mode": spec.get("mode", "none")}
+    spec = _take(spec, where, {"mode", "Qn", "R", "model"})
+    kw = {"mode": spec.get("mode", "none"), "model": spec.get("model", "actuator")}
     if "Qn" in spec:
         kw["Qn"] = tuple(tuple(float(x) for x in row) for row in spec["Qn"])
     if "R" in spec:

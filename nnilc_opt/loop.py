@@ -124,18 +124,22 @@ class FilterSettings:
     """Filtering of the measured output before the update (paper Sec. II-C).
 
     ``mode``: ``"none"``, ``"kalman"`` (causal, as on the rig) or ``"rts"``
-    (whole-trial Rauch-Tung-Striebel smoother, zero lag). The filter model is the
-    nominal actuator (two states, position mm and velocity mm/s) driven by the
-    applied command; ``Qn`` and ``R`` default to paper Table 2.
+    (whole-trial Rauch-Tung-Striebel smoother, zero lag). ``model``: ``"actuator"``,
+    the nominal actuator (two states, position mm and velocity mm/s) driven by the
+    applied command, or ``"kinematic"``, a constant-velocity model with no input
+    (the velocity a random walk). ``Qn`` and ``R`` default to paper Table 2.
     """
 
     mode: Literal["none", "kalman", "rts"] = "none"
     Qn: tuple = ((1e-5, 0.0), (0.0, 1e4))
     R: float = 1.0
+    model: Literal["actuator", "kinematic"] = "actuator"
 
     def __post_init__(self):
         if self.mode not in ("none", "kalman", "rts"):
             raise ConfigError(f"filter.mode: expected 'none', 'kalman' or 'rts', got {self.mode!r}")
+        if self.model not in ("actuator", "kinematic"):
+            raise ConfigError(f"filter.model: expected 'actuator' or 'kinematic', got {self.model!r}")
 
 
 #: Seeder hook: (new reference r, ts, context dict) -> initial learned signal for it.
@@ -147,9 +151,14 @@ def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
         return trial.y
     from .estimation import KalmanSettings, actuator_two_state_model, filter_trial
 
+    ks = KalmanSettings(Qn=fs.Qn, R=fs.R)
+    if fs.model == "kinematic":
+        F = np.array([[1.0, model.ts], [0.0, 1.0]])
+        B = np.zeros((2, 1))
+        H = np.array([[1.0, 0.0]])
+        return filter_trial(trial.y, np.zeros_like(trial.y), F, B, H, ks, mode=fs.mode)
     a = model.actuator
     F, B, H = actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts)
-    ks = KalmanSettings(Qn=fs.Qn, R=fs.R)
     return filter_trial(trial.y, trial.v_applied, F, B, H, ks, mode=fs.mode)
 
 
