@@ -10,6 +10,7 @@ STUDIES = [
     "fig6_reference_change",
     "fig9_frequencies",
     "fig10_nn_augmented",
+    "nn_features",
     "kalman_bandwidth",
     "laws_compared",
     "robustness",

@@ -1,0 +1,70 @@
+"""Which inputs and which third-layer activation should the effort network use?
+
+Question: the paper feeds the network the reference's position and velocity and names ReLU for the
+first two hidden layers only. On the Fig. 10 task (plant-inversion ILC, default rig), with the same
+converged efforts of 30 training references, compare the first-trial MSE of NN-seeded trials on the
+Fig. 10 references (0.6/0.7/0.8 Hz, 20 mm) and on unseen ones (0.65/0.75/0.85 Hz, 15 mm) for:
+position + velocity (ReLU third layer, our default), the same with a linear third layer, and the
+documented extra features (+ smoothed sign of velocity, + acceleration).
+Expected answer (the paper's choice): position + velocity suffice; the extras change little.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from nnilc_opt import nn
+from nnilc_opt.augment import NNSeeder, converged_efforts, train_effort_model
+from nnilc_opt.filters import QFilter
+from nnilc_opt.laws import PlantInversionILC
+from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
+from nnilc_opt.nn_workflow import training_references
+from nnilc_opt.plant import rig_preset
+from nnilc_opt.signals import Reference
+
+CLAIM = "(design choice) the network's inputs (position, velocity) and the third hidden layer's activation."
+
+VARIANTS = {
+    "pos+vel, ReLU (default)": dict(features=("position", "velocity"), third_activation="relu"),
+    "pos+vel, linear 3rd layer": dict(features=("position", "velocity"), third_activation="linear"),
+    "pos+vel+sign(v)": dict(features=("position", "velocity", "sign_velocity"), third_activation="relu"),
+    "pos+vel+acc": dict(features=("position", "velocity", "acceleration"), third_activation="relu"),
+}
+
+
+def main(out: Path, quick: bool = False) -> dict:
+    rig = rig_preset(friction="default")
+    dur = 3.0 if quick else 6.0
+    spec = {"train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6 if quick else 30}, "train_amplitude_mm": 20.0}
+    refs = training_references(spec, dur)
+    law = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts))
+    eff = converged_efforts(law, rig, SimulatedPlant(rig), refs, trials=8 if quick else 15, seed=7919)
+    R = [r.samples(rig.ts) for r in refs]
+    tests = {
+        "fig10": Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), 1) for f in (0.6, 0.7, 0.8))),
+        "unseen": Schedule(tuple((Reference(frequency_hz=f, amplitude_mm=15.0, duration_s=dur), 1) for f in (0.65, 0.75, 0.85))),
+    }
+    table = {}
+    for name, kw in VARIANTS.items():
+        model = train_effort_model(rig, R, eff, nn.NNSettings(epochs=20 if quick else 100, seed=0, **kw))
+        row = {"final_training_loss": getattr(model.training.runs[-1], "final_loss", None)}
+        for tname, sched in tests.items():
+            c = run_campaign(law, rig, SimulatedPlant(rig), sched, seeder=NNSeeder(rig, model, "linear+nn"))
+            row[f"first_trial_mse_{tname}"] = [float(x) for x in c.series("mse_mm2")]
+        table[name] = row
+    lines = ["| network | first-trial MSE, Fig. 10 refs [mm²] | first-trial MSE, unseen refs [mm²] |", "|---|---|---|"]
+    for k, r in table.items():
+        f = ", ".join(f"{x:.3g}" for x in r["first_trial_mse_fig10"])
+        u = ", ".join(f"{x:.3g}" for x in r["first_trial_mse_unseen"])
+        lines.append(f"| {k} | {f} | {u} |")
+    mean = {k: float(np.mean(r["first_trial_mse_fig10"] + r["first_trial_mse_unseen"])) for k, r in table.items()}
+    best = min(mean, key=mean.get)
+    summary = "\n\n" + "\n".join(lines) + f"\n\nLowest mean first-trial MSE: {best} ({mean[best]:.3g} mm²; default {mean['pos+vel, ReLU (default)']:.3g} mm²)."
+    return {"name": "nn_features", "claim": CLAIM, "reproduced": None, "summary": summary, "figures": [],
+            "metrics": {"table": table, "mean_first_trial_mse_mm2": mean}, "deviations": []}
+
+
+if __name__ == "__main__":
+    from studies._cli import run_module
+
+    run_module(main)
