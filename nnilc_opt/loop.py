@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Literal, Protocol, Sequence
 
 import numpy as np
@@ -146,20 +147,26 @@ class FilterSettings:
 Seeder = Callable[[np.ndarray, float, dict], np.ndarray]
 
 
-def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
-    if fs.mode == "none":
-        return trial.y
-    from .estimation import KalmanSettings, actuator_two_state_model, filter_trial
+@lru_cache(maxsize=32)
+def _filter_model(fs: FilterSettings, model: Rig):
+    """(F, B, H, KalmanSettings) of the filter: built once per (settings, model), not per trial."""
+    from .estimation import KalmanSettings, actuator_two_state_model
 
     ks = KalmanSettings(Qn=fs.Qn, R=fs.R)
     if fs.model == "kinematic":
-        F = np.array([[1.0, model.ts], [0.0, 1.0]])
-        B = np.zeros((2, 1))
-        H = np.array([[1.0, 0.0]])
-        return filter_trial(trial.y, np.zeros_like(trial.y), F, B, H, ks, mode=fs.mode)
+        return np.array([[1.0, model.ts], [0.0, 1.0]]), np.zeros((2, 1)), np.array([[1.0, 0.0]]), ks
     a = model.actuator
-    F, B, H = actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts)
-    return filter_trial(trial.y, trial.v_applied, F, B, H, ks, mode=fs.mode)
+    return (*actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts), ks)
+
+
+def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
+    if fs.mode == "none":
+        return trial.y
+    from .estimation import filter_trial
+
+    F, B, H, ks = _filter_model(fs, model)
+    u = np.zeros_like(trial.y) if fs.model == "kinematic" else trial.v_applied
+    return filter_trial(trial.y, u, F, B, H, ks, mode=fs.mode)
 
 
 def _safe(u_next: np.ndarray, N: int) -> str | None:
