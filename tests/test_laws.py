@@ -140,6 +140,8 @@ def test_law_settings_are_validated():
         ConstrainedNormOptimalILC(we=-1.0)
     with pytest.raises(SamplingTimeError, match="q.ts"):
         PlantInversionILC(q=QFilter.butterworth(4, 70.0, 2e-3)).prepare(rig_preset(), 100)
+    with pytest.raises(SamplingTimeError, match="PDTypeILC.q.ts"):
+        PDTypeILC(q=QFilter.butterworth(2, 5.0, 2e-3)).prepare(rig_preset(), 100)
     with pytest.raises(ParameterError, match="'lifted' builds an N×N matrix"):
         NormOptimalILC(method="lifted").prepare(rig_preset(), 6000)
 

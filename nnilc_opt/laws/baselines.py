@@ -41,6 +41,10 @@ class PDTypeILC:
 
     def prepare(self, model: Rig, N: int) -> Workspace:
         loop = model_loop(model, N)
+        if self.q is not None and abs(self.q.ts - model.ts) > 1e-12:
+            from ..errors import SamplingTimeError
+
+            raise SamplingTimeError(f"PDTypeILC.q.ts: expected the model's ts = {model.ts}, got {self.q.ts}")
         return Workspace(self, model, loop, d=loop.relative_degree(1e-12))
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
