@@ -42,7 +42,8 @@ def _cmd_simulate(args) -> int:
         "friction_diagnostic": diag.to_dict(),
     }
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
-    plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts)
+    plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts,
+               limits=(rig.v_min, rig.v_max))
     print(json.dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))
     for w in diag.warnings:
         print(f"warning: {w}", file=sys.stderr)

@@ -66,7 +66,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
 
         write_campaign(out / f"{v.name}.h5", campaign_to_log(camp, cfg.plant, name=v.name))
         plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
-                   ts=cfg.model.ts)
+                   ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
     plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
              title="MSE per trial")
     metrics = {k: c.metrics() for k, c in results.items()}
