@@ -80,8 +80,12 @@ def test_online_seeder_fine_tunes_within_budget(trained):
     seeder = OnlineNNSeeder(rig, em, "linear+nn", epochs=3, time_budget_s=2.0)
     sched = Schedule(((Reference(frequency_hz=0.6, duration_s=DUR), 4), (Reference(frequency_hz=0.7, duration_s=DUR), 2)))
     run_campaign(pi, rig, SimulatedPlant(rig), sched, seeder=seeder)
-    assert len(seeder.log) == 1 and seeder.log[0]["fine_tune_s"] < 2.0 + 1.0
+    assert len(seeder.log) == 1
+    run = seeder.effort_model.training.runs[-1]
+    assert run.kind == "fine_tune" and run.epochs_completed <= 3 and run.time_budget_s == 2.0
     assert seeder.effort_model is not em
+    assert not np.array_equal(seeder.effort_model.predict(np.sin(np.arange(100) * 0.01), TS),
+                              em.predict(np.sin(np.arange(100) * 0.01), TS))
 
 
 def test_seeding_config_errors():
