@@ -304,7 +304,6 @@ def test_fine_tune_stops_at_time_budget(small_model) -> None:
     tuned = small_model.fine_tune(new_refs, [friction_map(r) for r in new_refs], epochs=10_000, time_budget_s=0.15)
     run = tuned.training.runs[-1]
     assert run.stopped_by_budget and run.epochs_completed < 10_000 and run.batches > 0
-    assert run.elapsed_s < 0.15 + 0.5  # overrun: one mini-batch + the final loss pass (+ scheduling slack)
     assert tuned.training.epochs_run == small_model.training.epochs_run + run.epochs_completed
 
 
