@@ -26,7 +26,7 @@ import scipy.fft as sfft
 import scipy.linalg as sla
 from scipy.sparse.linalg import LinearOperator
 
-from .errors import ParameterError, SamplingTimeError, SignalError, SolverError
+from .errors import ParameterError, SamplingTimeError, SignalError
 from .plant import DiscreteSS, Rig
 
 __all__ = [
@@ -186,21 +186,6 @@ class ToeplitzOperator(LinearOperator):
         if isinstance(other, ToeplitzOperator):
             return self.compose(other)
         return super().__matmul__(other)
-
-    def solve(self, y, shift: int = 0) -> np.ndarray:
-        """Solve ``G u = y`` by forward substitution of the Toeplitz system (O(N²); small N only).
-
-        With ``shift = d`` the relative degree is removed first: ``u`` solves
-        ``h_{d+k}``-Toeplitz ``u = y[d:]`` and its last ``d`` samples are zero.
-        """
-        y = np.asarray(y, dtype=float)
-        h = self.h[shift:]
-        if h[0] == 0:
-            raise SolverError("G: first Markov parameter after the shift is zero; increase shift")
-        M = sla.toeplitz(h, np.zeros(h.size))
-        u = np.zeros(self.N)
-        u[: self.N - shift] = sla.solve_triangular(M, y[shift:], lower=True)
-        return u
 
 
 class _TransposedToeplitz(LinearOperator):
