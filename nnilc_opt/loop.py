@@ -169,23 +169,13 @@ def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
     return filter_trial(trial.y, u, F, B, H, ks, mode=fs.mode)
 
 
-def _safe(u_next: np.ndarray, N: int) -> str | None:
-    """Why a learned signal may not be sent to the plant (None if it may)."""
-    if u_next is None:
-        return "rejected-none"
-    u_next = np.asarray(u_next)
-    if u_next.shape != (N,):
-        return "rejected-shape"
-    if not np.all(np.isfinite(u_next)):
-        return "rejected-nonfinite"
-    return None
-
-
 def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int = 0,
                  filter: FilterSettings = FilterSettings(), seeder: Seeder | None = None,
                  on_reference_change: Literal["keep", "zero"] = "keep", u0=None,
-                 progress: Callable[[int, TrialRecord], None] | None = None, label: str | None = None) -> Campaign:
-    """Run ``law`` for ``schedule.trials`` trials against ``plant``.
+                 progress: Callable[[int, TrialRecord], None] | None = None, label: str | None = None,
+                 guard=None, resume: tuple | None = None,
+                 checkpoint: Callable[[int, TrialRecord, "ILCSession"], None] | None = None) -> Campaign:
+    """Run ``law`` for ``schedule.trials`` trials against ``plant``, through an :class:`~nnilc_opt.session.ILCSession`.
 
     Parameters
     ----------
@@ -205,11 +195,19 @@ def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int
         last learned signal (``on_reference_change="keep"``) or resets it.
     u0 : array_like, optional
         Initial learned signal of the first trial (default zero).
+    guard : SessionGuard, optional
+        Divergence guard of the session (default :class:`~nnilc_opt.session.SessionGuard`).
+    resume : (state, records), optional
+        Continue a campaign from a saved session state and the records of its finished trials.
+    checkpoint : callable, optional
+        ``checkpoint(j, record, session)`` after every trial (e.g. to journal it durably).
 
     Returns
     -------
     Campaign
     """
+    from .session import ILCSession, SessionGuard
+
     refs = schedule.expand()
     N = int(round(refs[0].duration_s / model.ts))
     if abs(plant.rig.ts - model.ts) > 1e-12:
@@ -218,59 +216,26 @@ def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int
         raise ParameterError(
             f"plant.rig.architecture: expected the model's {model.architecture!r}, got {plant.rig.architecture!r}")
     t0 = time.perf_counter()
-    ws = law.prepare(model, N)
+    sess = ILCSession(law, model, N, filter=filter, seeder=seeder, on_reference_change=on_reference_change, u0=u0,
+                      guard=SessionGuard() if guard is None else guard)
     prep_time = time.perf_counter() - t0
-    u = np.zeros(N) if u0 is None else as_signal(u0, "u0", N)
-    records: list[TrialRecord] = []
-    last_label = None
-    context: dict = {"law": law, "workspace": ws, "model": model, "records": records}
-    for j, ref in enumerate(refs):
-        r = ref.samples(model.ts)
-        seeded = False
-        if ref.label != last_label:
-            if last_label is not None or seeder is not None:
-                if seeder is not None:
-                    cand = seeder(r, model.ts, {**context, "previous_u": u, "j": j})
-                    why = _safe(cand, N)
-                    if why is not None:
-                        raise SignalError(f"seeder: returned an unusable learned signal ({why})")
-                    u = np.asarray(cand, float)
-                    seeded = True
-                elif on_reference_change == "zero":
-                    u = np.zeros(N)
-                if hasattr(law, "on_reference_change"):
-                    u = law.on_reference_change(ws, r, u)
-            last_label = ref.label
-        trial = plant.run(r, u, seed + j)
-        bad = [nm for nm in ("y", "v") if not np.all(np.isfinite(getattr(trial, nm)))]
-        if bad:
-            # a corrupted measurement never reaches the law: keep the last safe learned signal
-            rec = TrialRecord(j=j, trial=trial, y_filtered=trial.y, u_next=u.copy(), reference_label=ref.label,
-                              status=f"rejected-nonfinite-measurement:{','.join(bad)}", update_time_s=0.0,
-                              seeded=seeded, info={})
-            records.append(rec)
-            if progress is not None:
-                progress(j, rec)
-            continue
-        y_f = _filter_output(filter, model, trial)
-        e = r - y_f
-        t1 = time.perf_counter()
-        upd = law.update(ws, u, e, trial)
-        dt = time.perf_counter() - t1
-        status = upd.status
-        why = _safe(upd.u, N)
-        if why is not None:
-            u_next = u.copy()
-            status = why
-        else:
-            u_next = np.asarray(upd.u, float)
-        info = dict(upd.info)
-        rec = TrialRecord(j=j, trial=trial, y_filtered=y_f, u_next=u_next, reference_label=ref.label,
-                          status=status, update_time_s=dt, seeded=seeded, info=info)
-        records.append(rec)
+    start = 0
+    if resume is not None:
+        state, done = resume
+        sess.restore(state)
+        sess.records = list(done)
+        start = sess.j
+        if len(done) != start:
+            raise ParameterError(f"resume: the state is at trial {start} but {len(done)} records were given")
+    for j in range(start, len(refs)):
+        ref = refs[j]
+        u = sess.begin(ref.samples(model.ts), ref.label)
+        trial = plant.run(sess.r, u, seed + j)
+        rec = sess.end(trial)
+        if checkpoint is not None:
+            checkpoint(j, rec, sess)
         if progress is not None:
             progress(j, rec)
-        u = u_next
-    return Campaign(law=label or getattr(law, "name", type(law).__name__), records=tuple(records),
+    return Campaign(law=label or getattr(law, "name", type(law).__name__), records=tuple(sess.records),
                     meta={"prepare_time_s": prep_time, "model": model.name, "plant": plant.rig.name,
                           "architecture": model.architecture, "filter": filter.mode, "seed": seed})

@@ -237,6 +237,41 @@ class Controller:
         return cls(Ac, Br, By, Cc, kpv, -kpv - kd, ts, integrator=None, name="emps",
                    description=f"v = kp*kv*(qg-qm) - kv*dq, kp={kp:g} 1/s, kv={kv:g} V/(m/s) (EMPS benchmark)")
 
+    def requested_command(self, r_c: np.ndarray, y: np.ndarray, v_min: float, v_max: float,
+                          v_add: np.ndarray | None = None) -> np.ndarray:
+        r"""The command this controller requests for a logged trial (zero initial state).
+
+        .. math::
+
+            v_k = C_c x_k + D_r r_{c,k} + D_y y_k + v_{add,k},\qquad
+            x_{k+1} = A_c x_k + B_r r_{c,k} + B_y y_k
+
+        with the conditional-integration anti-windup of the simulator (the integrator
+        state is held on a sample whose request exceeds a limit when the update would
+        drive it further out). ``r_c`` is the controller's reference (``r + u`` in the
+        serial architecture), ``v_add`` the learned signal added to the command in the
+        parallel one. Used to check that a rig log is consistent with the configured
+        controller, independently of the plant and its friction.
+        """
+        Ac = np.atleast_2d(np.asarray(self.Ac, float))
+        Br, By = np.asarray(self.Br, float).reshape(-1), np.asarray(self.By, float).reshape(-1)
+        Cc = np.asarray(self.Cc, float).reshape(-1)
+        r_c, y = np.asarray(r_c, float), np.asarray(y, float)
+        add = np.zeros_like(r_c) if v_add is None else np.asarray(v_add, float)
+        x = np.zeros(Ac.shape[0])
+        v = np.empty_like(r_c)
+        i = self.integrator
+        for k in range(r_c.size):
+            vk = float(Cc @ x) + self.Dr * r_c[k] + self.Dy * y[k] + add[k]
+            v[k] = vk
+            xn = Ac @ x + Br * r_c[k] + By * y[k]
+            if i is not None:
+                inc = xn[i] - x[i]
+                if (vk > v_max and inc > 0) or (vk < v_min and inc < 0):
+                    xn[i] = x[i]
+            x = xn
+        return v
+
     def ss(self) -> DiscreteSS:
         """Controller as a two-input (r, y) one-output DiscreteSS."""
         Ac = np.atleast_2d(np.asarray(self.Ac, dtype=float))

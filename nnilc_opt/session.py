@@ -1,0 +1,484 @@
+r"""The persistent ILC session: one object, one code path, for the simulator and the real rig.
+
+An :class:`ILCSession` is built once (law, nominal model, trial length, filter, seeding,
+guards). Between two trials it does exactly this:
+
+.. code-block:: text
+
+    u_j, v̂_j   <- session.begin(r_j, label)     seed at a reference change, predict the command
+    trial_j    <- plant or rig runs (r_j, u_j)
+    record_j   <- session.end(trial_j)          filter, e = r - y, law update, checks, guards
+
+and its whole state (the law's workspace state such as constrained NOILC's margin and
+last prediction, the trial index, the reference segment, the last measured trial, the
+guards' history and the identity of the seeding network) can be saved after every trial
+to a session file (checksummed, written atomically) and restored in another process.
+:func:`nnilc_opt.loop.run_campaign` drives the simulated plant through this class; the
+``nnilc-opt session`` commands drive a real rig with it, one process per trial. Same
+inputs give bit-identical learned signals either way.
+
+Predicted command (every law)
+    :math:`\hat v_{j+1} = v_j + T_{vr}(r_{j+1} - r_j) + T_{vu}(u_{j+1} - u_j)`: the last
+    **requested** command plus the lifted increment, so its error is the trial-to-trial
+    change of what the linear model misses (friction, noise), not the friction itself.
+    Before any trial it is the linear prediction :math:`T_{vr} r + T_{vu} u`. Its error is
+    reported on every trial after the first (``command_prediction_error_V``).
+
+Guards (every law)
+    * a learned signal that is non-finite, of the wrong shape, or outside its physical
+      bound (serial: :math:`|r + u|` within the sensor range; parallel: :math:`|u|` within
+      the command span) is never issued: the last safe signal is kept and the trial marked;
+    * divergence: the MSE, or the requested command beyond the limits, growing on
+      ``divergence_trials`` consecutive trials by a factor of at least
+      ``divergence_growth`` (the command only while the MSE does not fall) is reported
+      with the evidence, and (``on_divergence="hold"``,
+      the default) learning stops and the learned signal of the best trial is kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import numpy as np
+
+from .atomic import atomic_write_bytes, sha256_bytes
+from .errors import ConfigError, ParameterError, SignalError
+from .plant import Rig
+from .signals import Trial, TrialRecord, as_signal
+
+__all__ = ["SessionGuard", "ILCSession", "SessionFileError", "pack_state", "unpack_state",
+           "write_state_file", "read_state_file", "predicted_command", "learned_signal_bounds"]
+
+SESSION_MAGIC = b"NNILC-STATE v1\n"
+
+
+class SessionFileError(ConfigError):
+    """A session or journal file is corrupt, truncated, or belongs to another configuration."""
+
+
+# --------------------------------------------------------------------------- state (de)serialization
+def _is_plain(v) -> bool:
+    return v is None or isinstance(v, (bool, int, float, str, np.integer, np.floating, np.bool_))
+
+
+def pack_state(obj, arrays: dict[str, np.ndarray], path: str = "s"):
+    """``obj`` as JSON-able data; arrays go to ``arrays`` under unique keys.
+
+    Supported: None, bool, int, float (inf/NaN too), str, numpy scalars and arrays, lists,
+    tuples, dicts with string keys, and dataclass instances of :mod:`nnilc_opt` (e.g. the QP
+    warm start). Raises ``TypeError`` for anything else.
+    """
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return {"__float__": repr(float(obj))}
+    if obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            raise TypeError(f"{path}: object arrays are not state")
+        key = f"a{len(arrays)}"
+        arrays[key] = np.ascontiguousarray(obj)
+        return {"__array__": key}
+    if isinstance(obj, tuple):
+        return {"__tuple__": [pack_state(x, arrays, f"{path}[{i}]") for i, x in enumerate(obj)]}
+    if isinstance(obj, list):
+        return [pack_state(x, arrays, f"{path}[{i}]") for i, x in enumerate(obj)]
+    if isinstance(obj, dict):
+        if not all(isinstance(k, str) for k in obj):
+            raise TypeError(f"{path}: dict keys must be strings")
+        return {"__dict__": {k: pack_state(v, arrays, f"{path}.{k}") for k, v in obj.items()}}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type) and type(obj).__module__.startswith("nnilc_opt."):
+        fields = {f.name: pack_state(getattr(obj, f.name), arrays, f"{path}.{f.name}")
+                  for f in dataclasses.fields(obj)}
+        return {"__dataclass__": f"{type(obj).__module__}:{type(obj).__qualname__}", "fields": fields}
+    raise TypeError(f"{path}: {type(obj).__name__} is not serializable state")
+
+
+def unpack_state(data, arrays: dict[str, np.ndarray]):
+    """Inverse of :func:`pack_state`."""
+    if isinstance(data, list):
+        return [unpack_state(x, arrays) for x in data]
+    if isinstance(data, dict):
+        if "__float__" in data:
+            return float(data["__float__"])
+        if "__array__" in data:
+            return np.array(arrays[data["__array__"]])
+        if "__tuple__" in data:
+            return tuple(unpack_state(x, arrays) for x in data["__tuple__"])
+        if "__dict__" in data:
+            return {k: unpack_state(v, arrays) for k, v in data["__dict__"].items()}
+        if "__dataclass__" in data:
+            import importlib
+
+            mod, name = data["__dataclass__"].split(":")
+            if not mod.startswith("nnilc_opt."):
+                raise SessionFileError(f"state: refusing to build {mod}:{name}")
+            cls = importlib.import_module(mod)
+            for part in name.split("."):
+                cls = getattr(cls, part)
+            return cls(**{k: unpack_state(v, arrays) for k, v in data["fields"].items()})
+        raise SessionFileError(f"state: unknown entry {sorted(data)}")
+    return data
+
+
+def write_state_file(path: str | Path, obj, kind: str, what: str = "session") -> Path:
+    """Write ``obj`` (see :func:`pack_state`) to ``path``: magic line, SHA-256 line, npz payload; atomically."""
+    arrays: dict[str, np.ndarray] = {}
+    doc = {"kind": kind, "state": pack_state(obj, arrays)}
+    buf = io.BytesIO()
+    np.savez(buf, __meta__=np.frombuffer(json.dumps(doc, allow_nan=True).encode("utf-8"), dtype=np.uint8), **arrays)
+    payload = buf.getvalue()
+    return atomic_write_bytes(path, SESSION_MAGIC + sha256_bytes(payload).encode() + b"\n" + payload, what=what)
+
+
+def read_state_file(path: str | Path, kind: str, what: str = "session"):
+    """Read a file written by :func:`write_state_file`; every defect raises :class:`SessionFileError`."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise SessionFileError(f"{what}: {p}: no such file") from None
+    except IsADirectoryError:
+        raise SessionFileError(f"{what}: {p} is a directory, expected a {kind} file") from None
+    except OSError as exc:
+        raise SessionFileError(f"{what}: {p}: cannot be read ({exc.strerror or exc})") from None
+    if not raw.startswith(SESSION_MAGIC):
+        raise SessionFileError(f"{what}: {p} is not a nnilc_opt {kind} file (bad header)")
+    rest = raw[len(SESSION_MAGIC):]
+    digest, _, payload = rest.partition(b"\n")
+    if len(digest) != 64 or sha256_bytes(payload) != digest.decode("ascii", "replace"):
+        raise SessionFileError(f"{what}: {p}: checksum mismatch (truncated or modified file)")
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        doc = json.loads(arrays.pop("__meta__").tobytes().decode("utf-8"))
+    except Exception as exc:  # noqa: BLE001 - any decoding failure of a checksummed file is a format error
+        raise SessionFileError(f"{what}: {p}: unreadable payload ({exc})") from None
+    if doc.get("kind") != kind:
+        raise SessionFileError(f"{what}: {p} holds a {doc.get('kind')!r} file, expected {kind!r}")
+    return unpack_state(doc["state"], arrays)
+
+
+# --------------------------------------------------------------------------- guards and helpers
+@dataclass(frozen=True)
+class SessionGuard:
+    """Guards the session applies to every law.
+
+    Parameters
+    ----------
+    divergence_trials : int
+        ``K``: consecutive growing trials that make a divergence (>= 2).
+    divergence_growth : float
+        Overall growth factor over those ``K`` trials that counts (> 1).
+    on_divergence : {"hold", "continue"}
+        ``"hold"`` stops learning and keeps the learned signal of the best trial of the
+        segment; ``"continue"`` only reports.
+    """
+
+    divergence_trials: int = 3
+    divergence_growth: float = 2.0
+    on_divergence: Literal["hold", "continue"] = "hold"
+
+    def __post_init__(self):
+        if isinstance(self.divergence_trials, bool) or not isinstance(self.divergence_trials, int) \
+                or self.divergence_trials < 2:
+            raise ConfigError(f"guard.divergence_trials: expected an integer >= 2, got {self.divergence_trials!r}")
+        if isinstance(self.divergence_growth, bool) or not isinstance(self.divergence_growth, (int, float)) \
+                or not np.isfinite(self.divergence_growth) or self.divergence_growth <= 1.0:
+            raise ConfigError(f"guard.divergence_growth: expected a finite number > 1, got {self.divergence_growth!r}")
+        if self.on_divergence not in ("hold", "continue"):
+            raise ConfigError(f"guard.on_divergence: expected 'hold' or 'continue', got {self.on_divergence!r}")
+
+
+def learned_signal_bounds(model: Rig, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Physical bounds of a learned signal: serial, ``r + u`` within the sensor range (mm);
+    parallel, ``|u|`` within the command span (V)."""
+    if model.architecture == "serial":
+        half = model.sensor.stroke_mm / 2.0
+        return -half - r, half - r
+    span = model.v_max - model.v_min
+    return np.full(r.size, -span), np.full(r.size, span)
+
+
+def predicted_command(loop, r_new, u_new, last: tuple | None) -> np.ndarray:
+    r""":math:`\hat v = v_j + T_{vr}(r_{new} - r_j) + T_{vu}(u_{new} - u_j)`, or the linear
+    :math:`T_{vr} r + T_{vu} u` when ``last = (r_j, u_j, v_j)`` is None."""
+    if last is None:
+        return loop.T_vr @ r_new + loop.T_vu @ u_new
+    r_j, u_j, v_j = last
+    return v_j + loop.T_vr @ (r_new - r_j) + loop.T_vu @ (u_new - u_j)
+
+
+def _why_unsafe(u: Any, N: int) -> str | None:
+    if u is None:
+        return "rejected-none"
+    u = np.asarray(u)
+    if u.shape != (N,):
+        return "rejected-shape"
+    if not np.issubdtype(u.dtype, np.number) or not np.all(np.isfinite(u)):
+        return "rejected-nonfinite"
+    return None
+
+
+_BUILT = "_session_built"
+
+
+def workspace_state(ws) -> dict:
+    """The per-trial state of a law workspace: every serializable attribute except the
+    arrays ``prepare`` built (those are rebuilt by ``prepare`` on restore)."""
+    if not hasattr(ws, "__dict__"):
+        return {}
+    built = getattr(ws, _BUILT, {})
+    out = {}
+    for k, v in vars(ws).items():
+        if k == _BUILT or k in ("law", "model", "loop", "N"):
+            continue
+        if isinstance(v, np.ndarray) and built.get(k) is v:
+            continue  # unchanged array built by prepare
+        try:
+            pack_state(v, {}, k)
+        except TypeError:
+            continue  # a built object (solver, factorization, ...)
+        out[k] = v
+    return out
+
+
+def _mark_built(ws) -> None:
+    try:
+        setattr(ws, _BUILT, {k: v for k, v in vars(ws).items() if isinstance(v, np.ndarray)})
+    except (AttributeError, TypeError):  # a workspace without __dict__ (None, slots): nothing is marked
+        pass
+
+
+def _fingerprint(law, model: Rig, N: int, filt, guard) -> str:
+    return sha256_bytes(repr((law, model, int(N), filt, guard)).encode("utf-8"))
+
+
+# --------------------------------------------------------------------------- the session
+class ILCSession:
+    r"""A persistent ILC session (see the module docstring).
+
+    Parameters
+    ----------
+    law : Law
+        Any law with ``prepare(model, N)`` and ``update(ws, u, e, trial)``; an optional
+        ``on_reference_change(ws, r_new, u_candidate)`` hook is called at a reference change.
+    model : Rig
+        The nominal model.
+    N : int
+        Trial length (samples).
+    filter : FilterSettings, optional
+        Filtering of the measured output before the update.
+    seeder : callable, optional
+        ``seeder(r, ts, context) -> u``: the learned signal a new reference starts from. Its
+        ``identity`` attribute (e.g. the effort network's checksum), if any, is saved with the
+        state and checked on restore.
+    on_reference_change : {"keep", "zero"}
+        Without a seeder: keep the last learned signal or restart from zero.
+    u0 : array_like, optional
+        Learned signal of the first trial (default zero).
+    guard : SessionGuard
+    """
+
+    def __init__(self, law, model: Rig, N: int, *, filter=None, seeder: Callable | None = None,
+                 on_reference_change: Literal["keep", "zero"] = "keep", u0=None,
+                 guard: SessionGuard = SessionGuard()):
+        from .loop import FilterSettings
+
+        if on_reference_change not in ("keep", "zero"):
+            raise ConfigError(f"on_reference_change: expected 'keep' or 'zero', got {on_reference_change!r}")
+        if not isinstance(guard, SessionGuard):
+            raise ConfigError(f"guard: expected a SessionGuard, got {type(guard).__name__}")
+        self.law, self.model, self.N = law, model, int(N)
+        self.filter = FilterSettings() if filter is None else filter
+        self.seeder, self.on_reference_change, self.guard = seeder, on_reference_change, guard
+        self.ws = law.prepare(model, self.N)
+        _mark_built(self.ws)
+        loop = getattr(self.ws, "loop", None)
+        if loop is None:
+            from .lifted import LiftedLoop
+
+            loop = LiftedLoop.from_rig(model, self.N)
+        self.loop = loop
+        self.fingerprint = _fingerprint(law, model, self.N, self.filter, guard)
+        self.j = 0
+        self.u = np.zeros(self.N) if u0 is None else as_signal(u0, "u0", self.N).copy()
+        self.r: np.ndarray | None = None            # reference of the issued trial
+        self.label: str | None = None               # its label
+        self.seeded = False                          # was the issued signal seeded
+        self.v_pred: np.ndarray | None = None       # predicted command of the issued trial
+        self.last: tuple | None = None               # (r, u, v requested) of the last measured trial
+        self.seg_mse: list[float] = []
+        self.seg_vmax: list[float] = []
+        self.best: tuple | None = None               # (mse, u) of the best trial of the segment
+        self.holding: str | None = None              # why learning stopped, if it did
+        self.records: list[TrialRecord] = []        # in-process only (not part of the saved state)
+        self.issued = False
+
+    # ---------------------------------------------------------------- identity
+    @property
+    def seeder_identity(self) -> str | None:
+        if self.seeder is None:
+            return None
+        ident = getattr(self.seeder, "identity", None)
+        return str(ident) if ident is not None else type(self.seeder).__name__
+
+    # ---------------------------------------------------------------- begin a trial
+    def begin(self, r, label: str) -> np.ndarray:
+        """The learned signal for the next trial on reference ``r`` (seeded at a reference change).
+
+        Returns a copy; the session remembers what it issued and its predicted command
+        (:attr:`v_pred`).
+        """
+        r = as_signal(r, "r", self.N)
+        if self.issued:
+            raise ParameterError(f"session: trial {self.j} was issued and not yet observed (call end(trial) first)")
+        self.seeded = False
+        if label != self.label:
+            if self.label is not None or self.seeder is not None:
+                if self.seeder is not None:
+                    cand = self.seeder(r, self.model.ts, {"law": self.law, "workspace": self.ws, "model": self.model,
+                                                          "records": self.records, "previous_u": self.u, "j": self.j})
+                    why = _why_unsafe(cand, self.N)
+                    if why is not None:
+                        raise SignalError(f"seeder: returned an unusable learned signal ({why})")
+                    self.u = np.asarray(cand, float).copy()
+                    self.seeded = True
+                elif self.on_reference_change == "zero":
+                    self.u = np.zeros(self.N)
+                hook = getattr(self.law, "on_reference_change", None)
+                if hook is not None:
+                    self.u = np.asarray(hook(self.ws, r, self.u), float)
+                if self.label is not None:
+                    self.seg_mse, self.seg_vmax, self.best = [], [], None
+            self.label = label
+        self.r = r.copy()
+        self.v_pred = predicted_command(self.loop, self.r, self.u, self.last)
+        self.issued = True
+        return self.u.copy()
+
+    # ---------------------------------------------------------------- end a trial
+    def end(self, trial: Trial) -> TrialRecord:
+        """Observe the trial that ran with the issued signal; return its record (the next
+        learned signal is :attr:`u`)."""
+        import time
+
+        from .loop import _filter_output
+
+        if not self.issued:
+            raise ParameterError(f"session: no trial was issued for trial {self.j} (call begin(r, label) first)")
+        j, u = self.j, self.u
+        self.issued = False
+        self.j += 1
+        bad = [nm for nm in ("y", "v") if not np.all(np.isfinite(getattr(trial, nm)))]
+        info: dict = {}
+        if self.v_pred is not None and not bad:
+            info["command_prediction_error_V"] = float(np.max(np.abs(trial.v - self.v_pred)))
+        if bad:
+            rec = TrialRecord(j=j, trial=trial, y_filtered=trial.y, u_next=u.copy(), reference_label=self.label,
+                              status=f"rejected-nonfinite-measurement:{','.join(bad)}", update_time_s=0.0,
+                              seeded=self.seeded, info=info)
+            self.records.append(rec)
+            return rec
+        y_f = _filter_output(self.filter, self.model, trial)
+        e = self.r - y_f
+        mse_j, vmax_j = float(trial.mse_mm2), float(trial.max_abs_command_V)
+        self.seg_mse.append(mse_j)
+        self.seg_vmax.append(vmax_j)
+        if self.best is None or mse_j < self.best[0]:
+            self.best = (mse_j, np.asarray(trial.u, float).copy())
+        self.last = (self.r.copy(), np.asarray(trial.u, float).copy(), np.asarray(trial.v, float).copy())
+        dt = 0.0
+        if self.holding is None:
+            div = self._divergence()
+            if div is not None:
+                info["divergence"] = div
+                if self.guard.on_divergence == "hold":
+                    self.holding = f"diverged at trial {j}: {div}"
+        if self.holding is not None:
+            u_next = self.best[1].copy() if self.best is not None else u.copy()
+            status = "holding-diverged" if "divergence" in info else "holding"
+            info["holding"] = self.holding
+        else:
+            t1 = time.perf_counter()
+            upd = self.law.update(self.ws, u, e, trial)
+            dt = time.perf_counter() - t1
+            info.update(upd.info)
+            status = upd.status
+            why = _why_unsafe(upd.u, self.N)
+            if why is None:
+                lo, hi = learned_signal_bounds(self.model, self.r)
+                un = np.asarray(upd.u, float)
+                out = float(max(np.max(un - hi), np.max(lo - un), 0.0))
+                if out > 0:
+                    why, info["learned_signal_excess"] = "rejected-learned-signal-bound", out
+            if why is not None:
+                u_next, status = u.copy(), why
+            else:
+                u_next = np.asarray(upd.u, float).copy()
+        v_next = predicted_command(self.loop, self.r, u_next, self.last)
+        lo_v, hi_v = self.model.v_min, self.model.v_max
+        info["predicted_max_abs_command_V"] = float(np.max(np.abs(v_next)))
+        info["predicted_violation_V"] = float(max(np.max(v_next - hi_v), np.max(lo_v - v_next), 0.0))
+        self.u = u_next
+        rec = TrialRecord(j=j, trial=trial, y_filtered=y_f, u_next=u_next.copy(), reference_label=self.label,
+                          status=status, update_time_s=dt, seeded=self.seeded, info=info)
+        self.records.append(rec)
+        return rec
+
+    def _divergence(self) -> str | None:
+        K, g = self.guard.divergence_trials, self.guard.divergence_growth
+        for name, hist, unit, need_out in (("MSE", self.seg_mse, "mm²", False),
+                                           ("max requested command", self.seg_vmax, "V", True)):
+            if len(hist) < K + 1:
+                continue
+            w = hist[-(K + 1):]
+            growing = all(b > a * (1 + 1e-9) for a, b in zip(w, w[1:])) and w[-1] >= g * w[0]
+            if need_out:
+                # a command that grows while the error falls is learning, not diverging
+                m = self.seg_mse[-(K + 1):]
+                growing = growing and w[-1] > max(abs(self.model.v_min), abs(self.model.v_max)) and m[-1] >= m[0]
+            if growing:
+                trials = f"{self.j - K - 1}-{self.j - 1}"
+                return f"{name} grew on {K} consecutive trials ({trials}): " + " -> ".join(f"{x:.4g}" for x in w) + f" {unit}"
+        return None
+
+    # ---------------------------------------------------------------- persistence
+    def state(self) -> dict:
+        """The whole state as plain data (see :func:`pack_state`)."""
+        return {"fingerprint": self.fingerprint, "seeder_identity": self.seeder_identity, "j": self.j,
+                "u": self.u, "r": self.r, "label": self.label, "seeded": self.seeded, "v_pred": self.v_pred,
+                "last": self.last, "seg_mse": list(self.seg_mse), "seg_vmax": list(self.seg_vmax),
+                "best": self.best, "holding": self.holding, "issued": self.issued,
+                "workspace": workspace_state(self.ws)}
+
+    def restore(self, state: dict, where: str = "session") -> "ILCSession":
+        """Restore a :meth:`state` (refused when it was made with another law, model, N or seeder)."""
+        if state.get("fingerprint") != self.fingerprint:
+            raise SessionFileError(f"{where}: the saved session was made with another law, model, trial length, "
+                                   "filter or guard than this configuration")
+        if state.get("seeder_identity") != self.seeder_identity:
+            raise SessionFileError(f"{where}: the saved session was seeded by {state.get('seeder_identity')!r}, "
+                                   f"this configuration by {self.seeder_identity!r} (effort network differs)")
+        for k in ("j", "u", "r", "label", "seeded", "v_pred", "last", "best", "holding", "issued"):
+            setattr(self, k, state[k])
+        self.seg_mse, self.seg_vmax = list(state["seg_mse"]), list(state["seg_vmax"])
+        for k, v in state["workspace"].items():
+            setattr(self.ws, k, v)
+        return self
+
+    def save(self, path: str | Path) -> Path:
+        """Write the state to ``path`` atomically (checksummed)."""
+        return write_state_file(path, self.state(), "session")
+
+    def load(self, path: str | Path) -> "ILCSession":
+        """Restore the state saved in ``path``."""
+        return self.restore(read_state_file(path, "session"), where=str(path))
