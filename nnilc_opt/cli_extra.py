@@ -7,8 +7,14 @@ import sys
 
 
 def _cmd_identify(args) -> int:
+    from .errors import ConfigError
     from .rig.identify import IdentificationOptions, identify_main
+    from .rig.load import requires_map
 
+    for log, flag, given in ((args.log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
+        if log is not None and given is None and requires_map(log):
+            raise ConfigError(f"{log!r} needs a MAP file saying which variables are which channels: give it "
+                              f"with {flag} MAP (e.g. examples/emps_map.toml)")
     opts = IdentificationOptions(friction=args.friction)
     identify_main(args.log, args.map, json_out=args.json, validate_path=args.validate,
                   validate_map=args.validate_map, options=opts)

@@ -213,6 +213,11 @@ class IdentificationResult:
     options : IdentificationOptions
     validation : mapping or None
         Fits on the validation campaign, if one was given.
+    known_inputs, disturbances : tuple of str
+        Channels used as known inputs inside the command (replayed) and as
+        known forces (added to the force), see :func:`identify`.
+    warnings : tuple of str
+        Extra channels of the campaign that identification did not use.
     """
 
     M_kg: float
@@ -244,6 +249,9 @@ class IdentificationResult:
     ts: float
     options: IdentificationOptions = field(default_factory=IdentificationOptions)
     validation: Mapping[str, Any] | None = None
+    known_inputs: tuple[str, ...] = ()
+    disturbances: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
 
     def body(self) -> RigidBodyFriction:
         """The identified plant as a :class:`~nnilc_opt.rig.replay.RigidBodyFriction`."""
@@ -291,6 +299,8 @@ class IdentificationResult:
             ts=self.ts,
             options={k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items()},
         )
+        d.update(known_inputs=list(self.known_inputs), disturbances=list(self.disturbances),
+                 warnings=list(self.warnings))
         if self.validation is not None:
             d["validation"] = dict(self.validation)
         return d
@@ -309,6 +319,7 @@ class _Segment:
     force_N: np.ndarray          # gtau*u + known disturbance
     disturbance_N: np.ndarray
     learned: np.ndarray          # learned signal in its own unit (V or position)
+    known_V: np.ndarray          # known inputs already inside u (replayed, never added to the force)
 
 
 def _segments(campaign: _lf.CampaignLog, options: IdentificationOptions, gtau: float) -> list[_Segment]:
@@ -321,10 +332,7 @@ def _segments(campaign: _lf.CampaignLog, options: IdentificationOptions, gtau: f
             f"campaign {campaign.name!r} has no complete trial (trials {list(campaign.trial_indices)} are "
             "all partial); set IdentificationOptions(include_partial=True) to use them"
         )
-    dist_names = [c for c in options.disturbance_channels if c in campaign.channel_names]
-    for c in dist_names:
-        if campaign.units[c] != "N":
-            raise SignalError(f"disturbance channel {c!r} has unit {campaign.units[c]!r}, expected 'N'")
+    dist_names, known_names = _input_channels(campaign, options)
     groups: list[list[_lf.TrialLog]] = []
     join = options.segments == "auto" and campaign.attrs.get("continuous_record") is True
     for tr in trials:
@@ -340,6 +348,7 @@ def _segments(campaign: _lf.CampaignLog, options: IdentificationOptions, gtau: f
     for g in groups:
         cat = {name: np.concatenate([tr.channels[name] for tr in g]) for name in campaign.channel_names}
         d = sum((cat[c] for c in dist_names), np.zeros_like(cat["reference"]))
+        known = sum((cat[c] for c in known_names), np.zeros_like(cat["reference"]))
         out.append(_Segment(
             trial_indices=tuple(tr.index for tr in g),
             r_m=cat["reference"] * scale,
@@ -348,7 +357,49 @@ def _segments(campaign: _lf.CampaignLog, options: IdentificationOptions, gtau: f
             force_N=gtau * cat["command"] + d,
             disturbance_N=d,
             learned=cat["learned_signal"] * learned_scale,
+            known_V=known,
         ))
+    return out
+
+
+def _input_channels(campaign: _lf.CampaignLog, options: IdentificationOptions) -> tuple[list[str], list[str]]:
+    """Known disturbances (N, added to the force) and known inputs (V, already inside the command).
+
+    Disturbances: the channels named in ``options.disturbance_channels`` that
+    the campaign has, plus every channel with role ``"disturbance"``. Known
+    inputs: every channel with role ``"known_input"``. A channel cannot be
+    both (it would be counted twice).
+    """
+    roles = campaign.channel_roles
+    known = list(campaign.channels_with_role("known_input"))
+    both = [c for c in options.disturbance_channels if c in known]
+    if both:
+        raise SignalError(
+            f"channel {both[0]!r} has role 'known_input' (already inside the command) but is also listed in "
+            "IdentificationOptions.disturbance_channels (a force added to gtau*command): it would be counted "
+            "twice; remove it from disturbance_channels"
+        )
+    dist = [c for c in campaign.channel_names
+            if (c in options.disturbance_channels or roles.get(c) == "disturbance") and c not in known]
+    for c in dist:
+        if campaign.units[c] != "N":
+            raise SignalError(f"disturbance channel {c!r} has unit {campaign.units[c]!r}, expected 'N'")
+    for c in known:
+        if campaign.units[c] != "V":
+            raise SignalError(f"known-input channel {c!r} has unit {campaign.units[c]!r}, expected 'V'")
+    return dist, known
+
+
+def _ignored_channels(campaign: _lf.CampaignLog, options: IdentificationOptions) -> list[str]:
+    """Extra channels identification does not use, as warnings."""
+    dist, known = _input_channels(campaign, options)
+    out = []
+    for c in campaign.channel_names:
+        if c in _lf.REQUIRED_CHANNELS or c in dist or c in known:
+            continue
+        out.append(f"channel {c!r} ({campaign.units[c]}) is not used by identification; if it is a known "
+                   "input already inside the command give it role = 'known_input' (V) in the map, if it is "
+                   "a known force not in the command role = 'disturbance' (N)")
     return out
 
 
@@ -455,7 +506,7 @@ def _simulate_segments(body: RigidBodyFriction, ctrl: CascadeController, segs: l
     for seg in segs:
         dq, _ = _filtered_derivatives(seg.q_m, ctrl.ts, options)
         ref = seg.r_m + seg.learned if architecture == "serial" else seg.r_m
-        uff = seg.learned if architecture == "parallel" else None
+        uff = seg.known_V + seg.learned if architecture == "parallel" else seg.known_V
         sims.append(simulate_loop(body, ctrl, ref, float(seg.q_m[0]), float(dq[0]), feedforward_V=uff,
                                   disturbance_N=seg.disturbance_N, substeps=options.substeps))
     return sims
@@ -509,8 +560,8 @@ def identify(
     options : IdentificationOptions, optional
     validate : CampaignLog, optional
         Cross-validation campaign: the identified body is simulated with
-        *its* controller, reference, learned signal and known disturbances,
-        and the fits are returned in ``result.validation``.
+        *its* controller, reference, learned signal, known inputs and known
+        disturbances, and the fits are returned in ``result.validation``.
 
     Returns
     -------
@@ -518,6 +569,15 @@ def identify(
 
     Notes
     -----
+    Known signals. A channel with role ``"disturbance"`` (N; also any channel
+    named in ``options.disturbance_channels``) is a force not in the command:
+    :math:`\\tau_k = g_\\tau u_k + d_k`. A channel with role ``"known_input"``
+    (V) is already inside the logged command :math:`u_k = u^{fb}_k + u^{ff}_k + w_k`
+    (e.g. the EMPS pulses at the amplifier input), so the IDIM force stays
+    :math:`g_\\tau u_k` (adding it again counts it twice) and the closed-loop
+    replay adds :math:`w_k` to the simulated controller output before
+    saturation, :math:`u^{sim}_k = \\mathrm{sat}(u^{fb}_k + u^{ff}_k + w_k)`.
+
     Least squares, benchmark eq. (10): :math:`\\hat\\theta = \\Phi^+ y`, with
     :math:`\\sigma_{\\hat\\theta_i} = \\sigma_v \\sqrt{[(\\Phi^\\top\\Phi)^{-1}]_{ii}}`.
     """
@@ -531,6 +591,7 @@ def identify(
     ctrl = controller_from_log(campaign.controller, campaign.ts, campaign.command_limits)
     segs = _segments(campaign, options, ctrl.gtau)
     rows = [_idim_rows(s, campaign.ts, options) for s in segs]
+    dist_names, known_names = _input_channels(campaign, options)
 
     vs: float | None = None
     if options.friction == "stribeck":
@@ -584,6 +645,8 @@ def identify(
         tracking_error_spread_rms_mm=_error_spread_mm(campaign),
         controller={"kp": ctrl.kp, "kv": ctrl.kv, "gtau": ctrl.gtau},
         command_limits=(ctrl.u_min, ctrl.u_max), ts=campaign.ts, options=options,
+        known_inputs=tuple(known_names), disturbances=tuple(dist_names),
+        warnings=tuple(_ignored_channels(campaign, options)),
     )
     body = draft.body()
     rep = _fit_report(body, campaign, options)
@@ -676,20 +739,10 @@ def emps_rig_parameters(result: IdentificationResult) -> dict[str, Any]:
 
 
 def load_log(path: str | Path, map_path: str | Path | None = None) -> _lf.CampaignLog:
-    """Load a campaign from ``.h5``/``.hdf5`` (no map), ``.mat`` (map required) or CSV."""
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix in (".h5", ".hdf5"):
-        if map_path is not None:
-            raise ConfigError(f"map file {str(map_path)!r} given for HDF5 log {str(p)!r}; HDF5 logs need no map")
-        return _lf.read_campaign(p)
-    if suffix == ".mat":
-        if map_path is None:
-            raise ConfigError(f"log {str(p)!r} is a .mat file: a MAP file is required (e.g. examples/emps_map.toml)")
-        return _lf.import_mat(p, map=map_path)
-    if suffix == ".csv" or p.is_dir():
-        return _lf.import_csv(p, map=map_path)
-    raise ConfigError(f"log {str(p)!r}: unknown type {suffix!r}, expected .h5, .hdf5, .mat, .csv or a CSV folder")
+    """Every trial of a log (partial ones included): :func:`nnilc_opt.rig.load.load_log`."""
+    from nnilc_opt.rig.load import load_log as _load
+
+    return _load(path, map_path, include_partial=True)
 
 
 def identify_main(
@@ -714,6 +767,8 @@ def identify_main(
     result = identify(campaign, options, validate=validation)
     out = result.to_json_dict()
     out["log"] = str(log_path)
+    out["import_warnings"] = list(campaign.import_warnings) + (
+        list(validation.import_warnings) if validation is not None else [])
     out["trials_detected"] = {
         "complete": [tr.index for tr in campaign.trials if tr.complete],
         "partial": [{"index": tr.index, "samples": tr.n_samples} for tr in campaign.trials if not tr.complete],
@@ -750,8 +805,13 @@ def _summary(d: Mapping[str, Any]) -> str:
     ]
     if d.get("tracking_error_spread_rms_mm") is not None:
         lines.append(f"trial-to-trial error spread rms: {d['tracking_error_spread_rms_mm']:.5f} mm")
+    if d.get("known_inputs"):
+        lines.append(f"known inputs inside the command (replayed, not added to the force): {d['known_inputs']}")
+    if d.get("disturbances"):
+        lines.append(f"known disturbances added to the force: {d['disturbances']}")
     if "validation" in d:
         v = d["validation"]
         lines.append(f"validation: position fit {100 * v['position_fit_rel']:.5f} %, error-trace fit "
                      f"{100 * v['error_trace_fit_rel']:.3f} % (trials {v['trial_indices']})")
+    lines += [f"warning: {w}" for w in [*d.get("import_warnings", []), *d.get("warnings", [])]]
     return "\n".join(lines)

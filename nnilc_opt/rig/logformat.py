@@ -415,6 +415,20 @@ class CampaignLog:
             raise _fail(None, "learned_signal", f"unit mismatch: unit is {units['learned_signal']!r}, "
                         f"expected {want!r} for the {self.architecture!r} architecture")
         object.__setattr__(self, "units", MappingProxyType({k: units[k] for k in ["time", *names]}))
+        roles = self.attrs.get("channel_roles")
+        if roles is not None:
+            if not isinstance(roles, Mapping):
+                raise _fail(None, "attrs.channel_roles", f"is {roles!r}, expected a JSON object channel -> role")
+            for cname, role in roles.items():
+                if cname not in names or cname in REQUIRED_CHANNELS:
+                    raise _fail(None, "attrs.channel_roles", f"names {cname!r}, which is not an extra channel "
+                                f"of the trials (extra channels: {[c for c in names if c not in REQUIRED_CHANNELS]})")
+                if role not in _mapfile.CHANNEL_ROLES:
+                    raise _fail(None, "attrs.channel_roles", f"role of {cname!r} is {role!r}, expected one of "
+                                f"{sorted(_mapfile.CHANNEL_ROLES)}")
+                if units[cname] != _mapfile.CHANNEL_ROLES[role]:
+                    raise _fail(None, cname, f"unit mismatch: unit is {units[cname]!r}, a {role!r} channel "
+                                f"must be in {_mapfile.CHANNEL_ROLES[role]!r}")
 
         for tr in trials:
             if tr.time is not None and tr.time.size > 1:
@@ -441,6 +455,22 @@ class CampaignLog:
     def position_unit(self) -> str:
         """Unit of ``reference`` and ``measured_output`` (``"mm"`` or ``"m"``)."""
         return self.units["reference"]
+
+    @property
+    def channel_roles(self) -> dict[str, str]:
+        """``{channel: role}`` from ``attrs["channel_roles"]`` (see :data:`~nnilc_opt.rig.mapfile.CHANNEL_ROLES`)."""
+        return dict(self.attrs.get("channel_roles", {}))
+
+    def channels_with_role(self, role: str) -> tuple[str, ...]:
+        """Channels declaring ``role`` (``"known_input"`` or ``"disturbance"``), in channel order."""
+        roles = self.channel_roles
+        return tuple(c for c in self.channel_names if roles.get(c) == role)
+
+    @property
+    def import_warnings(self) -> tuple[str, ...]:
+        """Warnings recorded by a mapped import (``attrs["import_warnings"]``): unused map constants,
+        file variables no map entry names."""
+        return tuple(self.attrs.get("import_warnings", ()))
 
     @property
     def trial_indices(self) -> tuple[int, ...]:
@@ -539,8 +569,10 @@ def _h5py():
 def write_campaign(path: str | Path, campaign: CampaignLog) -> Path:
     """Write ``campaign`` to an HDF5 file (format :data:`FORMAT_VERSION`).
 
-    The file is written to a temporary name in the same folder and renamed
-    into place, so a crash never leaves a half-written log under ``path``.
+    The file is written to a temporary name in the same folder, flushed to
+    the disk (``os.fsync``) and renamed into place (``os.replace``), so a
+    crash or an error never leaves a half-written log under ``path``: a file
+    already there stays as it was.
     Datasets carry Fletcher-32 checksums, metadata carries HDF5's own
     checksums (``libver="latest"``) and the root holds
     :func:`content_digest`.
@@ -589,12 +621,24 @@ def write_campaign(path: str | Path, campaign: CampaignLog) -> Path:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
+        _fsync_path(tmp)
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+    with contextlib.suppress(OSError):  # make the rename durable (not possible on every platform)
+        _fsync_path(target.parent if str(target.parent) else Path("."), directory=True)
     return target
+
+
+def _fsync_path(path: str | Path, *, directory: bool = False) -> None:
+    """Flush a closed file (or a folder entry) to the disk: ``open`` + ``os.fsync``."""
+    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class _Loc:
@@ -1219,8 +1263,19 @@ def _campaign_from_variables(
             attrs={"record_start_sample": s},
         ))
     units = {"time": "s", **{k: cs.unit for k, cs in spec.channels.items()}}
+    used = spec.names_used()
+    unmapped = sorted(set(variables) - used)
+    unused_constants = sorted(set(spec.constants) - used)
+    kind = "column" if col_units is not None else "variable"
+    warnings = [f"map file {spec.path!r}: constant {c!r} is defined in [constants] but no expression uses it"
+                for c in unused_constants]
+    warnings += [f"file {str(path)!r}: {kind} {v!r} is named by no map entry and is not imported"
+                 for v in unmapped]
     attrs = {**dict(spec.attrs), "imported_from": path.name, "map": Path(spec.path).name, "split": split,
-             "continuous_record": len(trials) > 1}
+             "continuous_record": len(trials) > 1, "unmapped_variables": unmapped,
+             "import_warnings": warnings}
+    if spec.channel_roles:
+        attrs["channel_roles"] = spec.channel_roles
     return CampaignLog(
         ts=spec.ts, units=units, command_limits=spec.command_limits, controller=controller,
         architecture=spec.architecture, trials=tuple(trials), name=spec.name,

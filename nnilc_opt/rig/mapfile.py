@@ -50,6 +50,7 @@ __all__ = [
     "unit_scale",
     "detect_period",
     "PERIOD_RTOL",
+    "CHANNEL_ROLES",
 ]
 
 MAP_VERSION = "1.0"
@@ -59,6 +60,19 @@ MAP_VERSION = "1.0"
 #: by a program repeats to rounding (EMPS: 5e-16 m on 0.25 m, i.e. 2e-15
 #: relative); 1e-9 is far above rounding and far below any real difference.
 PERIOD_RTOL = 1e-9
+
+#: Roles an extra channel may declare (``role = "..."`` in ``[channels.<name>]``),
+#: each with the unit it must have:
+#:
+#: ``"known_input"`` (V)
+#:     A known, non-learned signal that is *already inside* the logged
+#:     ``command`` (e.g. test pulses added at the amplifier input). Identification
+#:     does not add it to the force again (the force is ``gtau * command``) and
+#:     replay adds it to the simulated controller output before saturation.
+#: ``"disturbance"`` (N)
+#:     A known force acting on the body that is *not* in the command.
+#:     Identification adds it to ``gtau * command`` and replay to the drive force.
+CHANNEL_ROLES: Mapping[str, str] = MappingProxyType({"known_input": "V", "disturbance": "N"})
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
@@ -203,6 +217,7 @@ class ChannelSpec:
     """How one log channel is computed from the source variables.
 
     ``value = scale * expr`` where ``scale`` converts ``from_unit`` to ``unit``.
+    ``role`` is ``None`` for a plain channel or one of :data:`CHANNEL_ROLES`.
     """
 
     name: str
@@ -210,6 +225,7 @@ class ChannelSpec:
     unit: str
     from_unit: str
     scale: float
+    role: str | None = None
 
 
 @dataclass(frozen=True)
@@ -269,6 +285,20 @@ class MapSpec:
     attrs: Mapping[str, Any] = field(default_factory=dict)
     csv_delimiter: str = ","
 
+    def names_used(self) -> frozenset[str]:
+        """Every name an expression of the map refers to (channels, time, controller parameters)."""
+        exprs = [cs.expr for cs in self.channels.values()] + list(self.controller_parameters.values())
+        if self.time is not None:
+            exprs.append(self.time.expr)
+        return frozenset(n for e in exprs for n in e.names)
+
+    @property
+    def channel_roles(self) -> dict[str, str]:
+        """``{channel: role}`` of the channels that declare a role."""
+        return {k: cs.role for k, cs in self.channels.items() if cs.role is not None}
+
+
+_REQUIRED = ("reference", "measured_output", "command", "learned_signal")
 
 _TOP_KEYS = {
     "map_version", "format", "name", "source", "architecture", "reference_id",
@@ -334,6 +364,12 @@ def parse_map(text: str, *, path: str = "<string>") -> MapSpec:
         if not _NAME.match(cname) or cname == "time":
             raise LogFormatError(f"{w}, table 'channels': {cname!r} is not a valid channel name")
         channels[cname] = _channel_spec(cname, cdoc, f"{w}, key 'channels.{cname}'", default_unit=None)
+        role = channels[cname].role
+        if role is not None and cname in _REQUIRED:
+            raise LogFormatError(
+                f"{w}, key 'channels.{cname}.role': is {role!r}, but {cname!r} is a required channel; "
+                "a role is for extra channels only"
+            )
 
     limits = _table(doc, "limits", w)
     cmd = limits.get("command")
@@ -439,9 +475,10 @@ def _channel_spec(name: str, cdoc: Any, where: str, *, default_unit: str | None)
         cdoc = {"expr": cdoc}
     if not isinstance(cdoc, dict):
         raise LogFormatError(f"{where}: expected a table with 'expr' and 'unit' or an expression string")
-    unknown = set(cdoc) - {"expr", "unit", "from_unit", "scale"}
+    allowed = {"expr", "unit", "from_unit", "scale"} | ({"role"} if name != "time" else set())
+    unknown = set(cdoc) - allowed
     if unknown:
-        raise LogFormatError(f"{where}: unknown keys {sorted(unknown)} (allowed: expr, unit, from_unit, scale)")
+        raise LogFormatError(f"{where}: unknown keys {sorted(unknown)} (allowed: {', '.join(sorted(allowed))})")
     if "expr" not in cdoc:
         raise LogFormatError(f"{where}: missing 'expr'")
     expr = parse_expression(cdoc["expr"], where=where + ".expr")
@@ -472,7 +509,20 @@ def _channel_spec(name: str, cdoc: Any, where: str, *, default_unit: str | None)
         scale = implied
     elif scale is None:
         scale = 1.0
-    return ChannelSpec(name=name, expr=expr, unit=unit, from_unit=from_unit, scale=float(scale))
+    role = cdoc.get("role")
+    if role is not None:
+        if role not in CHANNEL_ROLES:
+            raise LogFormatError(
+                f"{where}.role: is {role!r}, expected one of {sorted(CHANNEL_ROLES)} "
+                "('known_input': a known signal already inside the logged command, V; "
+                "'disturbance': a known force not in the command, N)"
+            )
+        if unit != CHANNEL_ROLES[role]:
+            raise LogFormatError(
+                f"{where}.unit: unit mismatch: is {unit!r}, a {role!r} channel must be in "
+                f"{CHANNEL_ROLES[role]!r}"
+            )
+    return ChannelSpec(name=name, expr=expr, unit=unit, from_unit=from_unit, scale=float(scale), role=role)
 
 
 def detect_period(reference: np.ndarray, *, rtol: float = PERIOD_RTOL) -> int | None:

@@ -1,0 +1,241 @@
+"""One entry point for rig logs as labs have them: HDF5 campaign logs, MATLAB ``.mat`` and CSV.
+
+:func:`load_log` reads any of
+
+* an HDF5 campaign log (``nnilc-rig-log``, recognised by the HDF5 signature,
+  whatever its suffix), via :func:`~nnilc_opt.rig.logformat.read_campaign`;
+* a MATLAB ``.mat`` file through a MAP file, via
+  :func:`~nnilc_opt.rig.logformat.import_mat`;
+* a CSV file or folder: the toolkit's own CSV export without a map, a foreign
+  CSV with one, via :func:`~nnilc_opt.rig.logformat.import_csv`;
+
+and keeps the trials asked for. No parsing is duplicated here: the readers
+and their validation live in :mod:`~nnilc_opt.rig.logformat` and
+:mod:`~nnilc_opt.rig.mapfile`. Every error is a
+:class:`~nnilc_opt.errors.LogFormatError` naming the file, the trial and the
+field. The formats are specified in ``docs/log-format.md``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+from nnilc_opt.errors import LogFormatError
+from nnilc_opt.rig import logformat as _lf
+from nnilc_opt.rig import mapfile as _mapfile
+
+__all__ = ["load_log", "select_trials", "parse_trial_spec", "log_kind", "requires_map", "summary_line"]
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_SPEC_ITEM = re.compile(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?\Z")
+
+TrialSpec = str | int | Sequence[int] | None
+
+
+def _fail(file: str, trial: object, fld: str, msg: str) -> LogFormatError:
+    t = "n/a" if trial is None else trial
+    return LogFormatError(f"file {file!r}, trial {t}, field {fld!r}: {msg}")
+
+
+def log_kind(path: str | Path) -> str:
+    """What :func:`load_log` will read ``path`` as: ``"hdf5"``, ``"mat"``, ``"csv"`` or ``"csv-dir"``.
+
+    HDF5 is recognised by its 8-byte signature at the start of the file (a
+    MATLAB v7.3 file is HDF5 too; its ``.mat`` suffix wins, and
+    :func:`~nnilc_opt.rig.logformat.import_mat` refuses it with a clear
+    message).
+
+    Raises
+    ------
+    LogFormatError
+        If the path does not exist or has an unknown type.
+    """
+    p = Path(path)
+    file = str(p)
+    if p.is_dir():
+        return "csv-dir"
+    if not p.is_file():
+        raise _fail(file, None, "<file>", "does not exist or is not a regular file or folder")
+    suffix = p.suffix.lower()
+    if suffix == ".mat":
+        return "mat"
+    if suffix == ".csv":
+        return "csv"
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(len(_HDF5_SIGNATURE))
+    except OSError as exc:
+        raise _fail(file, None, "<file>", f"cannot be read: {exc}") from None
+    if head == _HDF5_SIGNATURE or suffix in (".h5", ".hdf5"):
+        return "hdf5"
+    raise _fail(file, None, "<file>", f"unknown log type (suffix {suffix!r}, not HDF5); expected an HDF5 "
+                "campaign log, a .mat file or a .csv file/folder")
+
+
+def requires_map(path: str | Path) -> bool:
+    """``True`` when ``path`` can only be read with a MAP file (a ``.mat`` or a foreign CSV)."""
+    kind = log_kind(path)
+    if kind == "mat":
+        return True
+    if kind == "csv":
+        try:
+            with open(path, encoding="utf-8", errors="replace") as fh:
+                first = fh.readline()
+        except OSError:
+            return False
+        return not first.startswith(_lf.CSV_MAGIC)
+    return False
+
+
+def parse_trial_spec(spec: TrialSpec, available: Sequence[int], *, file: str = "<in-memory>") -> tuple[int, ...]:
+    """Trial indices named by ``spec``, sorted, each checked against ``available``.
+
+    Parameters
+    ----------
+    spec : str, int or sequence of int
+        ``"0-2"`` (inclusive range), ``"1,3"``, ``"0-1,3"``, a single index,
+        or a sequence of ints. Indices are the trials' ``index`` j, not their
+        positions.
+    available : sequence of int
+        Trial indices present in the log.
+    file : str
+        Named in error messages.
+
+    Raises
+    ------
+    LogFormatError
+        For a malformed spec, an empty selection, a reversed range or an
+        index the log does not have.
+    """
+    have = set(int(j) for j in available)
+    wanted: list[int] = []
+    if isinstance(spec, bool):
+        raise _fail(file, None, "trials", f"is {spec!r}, expected '0-2', '1,3' or a sequence of ints")
+    if isinstance(spec, int):
+        wanted = [spec]
+    elif isinstance(spec, str):
+        if not spec.strip():
+            raise _fail(file, None, "trials", "is empty, expected e.g. '0-2' or '1,3'")
+        for item in spec.split(","):
+            m = _SPEC_ITEM.match(item)
+            if not m:
+                raise _fail(file, None, "trials", f"item {item.strip()!r} of {spec!r} is not an index or a "
+                            "range 'a-b' (expected e.g. '0-2' or '1,3')")
+            a = int(m.group(1))
+            b = a if m.group(2) is None else int(m.group(2))
+            if b < a:
+                raise _fail(file, None, "trials", f"range {item.strip()!r} is reversed (expected a-b with a <= b)")
+            wanted.extend(range(a, b + 1))
+    elif isinstance(spec, Sequence):
+        for v in spec:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise _fail(file, None, "trials", f"contains {v!r}, expected non-negative integer indices")
+            wanted.append(int(v))
+        if not wanted:
+            raise _fail(file, None, "trials", "is an empty sequence, expected at least one trial index")
+    else:
+        raise _fail(file, None, "trials", f"is {type(spec).__name__}, expected '0-2', '1,3' or a sequence of ints")
+    for j in wanted:
+        if j not in have:
+            raise _fail(file, j, "trials", f"no such trial in the log (trials: {sorted(have)})")
+    return tuple(sorted(set(wanted)))
+
+
+def load_log(
+    path: str | Path,
+    map: str | Path | _mapfile.MapSpec | None = None,  # noqa: A002
+    trials: TrialSpec = None,
+    include_partial: bool = False,
+) -> _lf.CampaignLog:
+    """Read a rig log (HDF5, ``.mat`` + MAP, CSV [+ MAP]) and keep the selected trials.
+
+    Parameters
+    ----------
+    path : str or Path
+        HDF5 campaign log, ``.mat`` file, CSV file or folder of CSV files.
+    map : str, Path or MapSpec, optional
+        MAP file (``docs/log-format.md``); required for ``.mat`` and foreign
+        CSV, refused for HDF5 (the log describes itself).
+    trials : str, int or sequence of int, optional
+        Trial indices to keep (:func:`parse_trial_spec`); default: every
+        complete trial.
+    include_partial : bool
+        Keep trials flagged ``complete=False`` (a record's short last piece).
+        Without it a partial trial named in ``trials`` is an error, and
+        partial trials are left out of the default selection.
+
+    Returns
+    -------
+    CampaignLog
+        The campaign with the selected trials (metadata, ``attrs`` such as the
+        split, channel roles and import warnings unchanged). When every trial
+        is kept it is the campaign as read.
+
+    Raises
+    ------
+    LogFormatError
+        Unreadable or malformed log, missing or superfluous map, bad trial
+        selection; the message names file, trial and field.
+    """
+    if not isinstance(include_partial, bool):
+        raise LogFormatError(f"include_partial is {include_partial!r}, expected True or False")
+    p = Path(path)
+    file = str(p)
+    kind = log_kind(p)
+    if kind == "hdf5":
+        if map is not None:
+            raise _fail(file, None, "map", "a MAP file was given for an HDF5 campaign log; HDF5 logs describe "
+                        "themselves and need no map")
+        campaign = _lf.read_campaign(p)
+    elif kind == "mat":
+        if map is None:
+            raise _fail(file, None, "map", "a .mat file needs a MAP file saying which variables are which "
+                        "channels (CLI: --map MAP; e.g. examples/emps_map.toml)")
+        campaign = _lf.import_mat(p, map=map)
+    else:
+        if map is None and requires_map(p):
+            raise _fail(file, None, "map", f"a CSV file not written by export_csv (no '{_lf.CSV_MAGIC}' first "
+                        "line) needs a MAP file saying which columns are which channels (CLI: --map MAP)")
+        campaign = _lf.import_csv(p, map=map)
+    return select_trials(campaign, trials, include_partial, file=file)
+
+
+def select_trials(
+    campaign: _lf.CampaignLog, trials: TrialSpec = None, include_partial: bool = False, *, file: str = "<in-memory>"
+) -> _lf.CampaignLog:
+    """The trial selection of :func:`load_log` applied to a campaign already read (``file`` names it in errors)."""
+    if trials is None:
+        keep = [tr.index for tr in campaign.trials if tr.complete or include_partial]
+        if not keep:
+            partial = [tr.index for tr in campaign.trials]
+            raise _fail(file, partial[0], "complete", f"every trial of the log is partial (trials {partial}); "
+                        "pass include_partial=True (CLI: --include-partial) to use them")
+    else:
+        keep = list(parse_trial_spec(trials, campaign.trial_indices, file=file))
+        if not include_partial:
+            for j in keep:
+                tr = campaign.trial(j)
+                if not tr.complete:
+                    full = campaign.attrs.get("split", {}).get("trial_length") if isinstance(
+                        campaign.attrs.get("split"), dict) else None
+                    of = f" of {full}" if full else ""
+                    raise _fail(file, j, "complete", f"trial {j} is partial ({tr.n_samples}{of} samples); pass "
+                                "include_partial=True (CLI: --include-partial) to select it")
+    if keep == list(campaign.trial_indices):
+        return campaign
+    return campaign.select(keep)
+
+
+def summary_line(campaign: _lf.CampaignLog, path: str | Path) -> str:
+    """One line: file, trials (complete/partial), samples, sample time, channels with units and roles."""
+    complete = [tr.index for tr in campaign.trials if tr.complete]
+    partial = [tr.index for tr in campaign.trials if not tr.complete]
+    samples = sum(tr.n_samples for tr in campaign.trials)
+    roles = campaign.channel_roles
+    chans = ", ".join(f"{c}[{campaign.units[c]}]" + (f"({roles[c]})" if c in roles else "")
+                      for c in campaign.channel_names)
+    part = f", partial {partial}" if partial else ""
+    return (f"{path}: {len(campaign.trials)} trials (complete {complete}{part}), {samples} samples, "
+            f"ts {campaign.ts:g} s, {campaign.architecture}, channels: {chans}")
