@@ -5,9 +5,10 @@ sensor reads the position, the controller computes the requested command
 ``v[k]`` from the (learned-signal-modified) reference and the reading, the
 amplifier saturates it to ``[v_min, v_max]`` and holds it over
 ``[k ts, (k+1) ts)`` (zero-order hold) while the mechanics with friction are
-integrated with ``substeps`` steps of a linearly implicit, L-stable,
-second-order Rosenbrock method (ROS2, Verwer et al., SIAM J. Sci. Comput. 20(4),
-1999) using the exact Jacobian:
+integrated with ``substeps`` sub-steps of length ``h = ts / substeps``.
+
+**LuGre**: a linearly implicit, L-stable, second-order Rosenbrock method (ROS2,
+Verwer et al., SIAM J. Sci. Comput. 20(4), 1999) using the exact Jacobian:
 
 .. math::
 
@@ -18,13 +19,40 @@ second-order Rosenbrock method (ROS2, Verwer et al., SIAM J. Sci. Comput. 20(4),
 
 L-stability matters: with paper Table 1 verbatim the bristle damping gives a
 time constant of about 1 µs, a million times shorter than the sample time.
+
+**Static friction** :math:`F(v) = g(v)\\tanh(v/v_\\epsilon) + F_v v + F_0`: an implicit
+(Moreau-type) step. The smooth sign is taken at the *new* velocity, the Stribeck
+magnitude :math:`g` at the old one, the spring by the trapezoid rule:
+
+.. math::
+
+    a\\, v_{n+1} + h\\, g(v_n) \\tanh(v_{n+1}/v_\\epsilon) = b,\\quad
+    a = M + h (C + F_v) + \\tfrac{1}{2} h^2 K_s,\\quad
+    b = M v_n + h\\left(F_a - F_0 - K_s x_n - \\tfrac{1}{2} h K_s v_n\\right),\\quad
+    x_{n+1} = x_n + \\tfrac{1}{2} h (v_n + v_{n+1}).
+
+The left side is strictly increasing in :math:`v_{n+1}`, so the root is unique for
+every step size; it is found by a fixed number of Newton steps started from a lower
+bound (monotone convergence, see :func:`_static_velocity`). As
+:math:`v_\\epsilon \\to 0` this is the stick/slip projection ("stick if
+:math:`|b| \\le h g`, else slide with the sign of :math:`b`"). A linearly implicit
+(Rosenbrock) step does not work here: its Jacobian is taken where the smooth sign is
+either flat (sliding) or steep (sticking), and the step chatters across
+:math:`v = 0` with an amplitude of :math:`h F_s / M \\gg v_\\epsilon` (measured:
+33.97 mm RMS error at 8 substeps instead of 2.79 mm, docs/rig-model.md).
+The scheme is first order; at the default 8 substeps the RMS tracking error of the
+default sine is within 5e-4 (relative) of a 512-substep solution.
+
 Without friction the mechanics are linear and are advanced exactly (ZOH).
 
 The per-sample step function is built symbolically in CasADi with the rig's
 numbers substituted, generated as C, and run by a small C driver (a loop over the
 samples, an OpenMP loop over the trials of a batch) compiled once per rig and
-cached; without a C compiler the same function runs as a CasADi ``mapaccum`` in
-its virtual machine (see ``docs/rig-model.md`` for the choice and the measured times).
+cached (directory ``$NNILC_OPT_CACHE_DIR``, default ``~/.cache/nnilc_opt/kernels``;
+the library's SHA-256 is recorded in a sidecar at build time and checked on the
+exact bytes that are loaded; see :func:`_compile_kernel`); without a C compiler the
+same function runs as a CasADi ``mapaccum`` in its virtual machine (see
+``docs/rig-model.md`` for the choice and the measured times).
 The anti-windup is conditional integration: on a sample where the request is
 outside the limits, the integrator state of the controller is held if its update
 would drive the request further out.
@@ -39,6 +67,8 @@ import shutil
 import subprocess
 import tempfile
 import time
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from dataclasses import dataclass
 from functools import lru_cache
@@ -51,7 +81,8 @@ from .friction import LuGreFriction, NoFriction, StaticFriction
 from .plant import Rig
 from .signals import Trial, as_signal
 
-__all__ = ["simulate_trial", "simulate_batch", "SimOptions", "python_reference_trial", "DEFAULT_SUBSTEPS"]
+__all__ = ["simulate_trial", "simulate_batch", "SimOptions", "python_reference_trial", "DEFAULT_SUBSTEPS",
+           "KernelCacheWarning", "kernel_cache_dir"]
 
 #: Sub-steps per 1 ms sample that meet the accuracy criterion of docs/rig-model.md.
 DEFAULT_SUBSTEPS = 8
@@ -60,18 +91,36 @@ _GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 _CFLAGS = ("-O2", "-shared", "-fPIC", "-fopenmp")
 
 
+class KernelCacheWarning(RuntimeWarning):
+    """A cached simulator kernel failed its SHA-256 check (corrupt or foreign file) and was rebuilt."""
+
+
+def _check_substeps(substeps) -> int:
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or not 1 <= substeps <= 1000:
+        raise ParameterError(f"substeps: expected an integer in [1, 1000], got {substeps!r}")
+    return int(substeps)
+
+
+def _check_bool(name: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name}: expected True or False, got {value!r}")
+    return bool(value)
+
+
 @dataclass(frozen=True)
 class SimOptions:
-    """Integration options.
+    """Integration options (every option is honoured by the compiled kernel, CasADi's virtual
+    machine and :func:`python_reference_trial` alike).
 
     Parameters
     ----------
     substeps : int
-        ROS2 steps per sample interval (>= 1).
+        Integration sub-steps per sample interval, in [1, 1000] (ROS2 steps for LuGre,
+        implicit Moreau-type steps for static friction; unused without friction, which is exact).
     quantize : bool
         Apply the sensor's quantization (the noise level is set by ``seed``/``noise``).
     compiled : bool
-        Use the C-compiled kernel (cached under ``~/.cache/nnilc_opt``); ``False``
+        Use the C-compiled kernel (cached in :func:`kernel_cache_dir`); ``False``
         evaluates the same function in CasADi's virtual machine.
     """
 
@@ -80,8 +129,9 @@ class SimOptions:
     compiled: bool = True
 
     def __post_init__(self):
-        if not isinstance(self.substeps, (int, np.integer)) or not 1 <= self.substeps <= 1000:
-            raise ParameterError(f"substeps: expected an integer in [1, 1000], got {self.substeps!r}")
+        _check_substeps(self.substeps)
+        _check_bool("quantize", self.quantize)
+        _check_bool("compiled", self.compiled)
 
 
 @dataclass(frozen=True)
@@ -94,17 +144,47 @@ class _Structure:
     architecture: str
     quantize: bool
     substeps: int
+    newton_steps: int = 0
+
+
+#: Friction kinds the simulator integrates (every route: compiled, CasADi VM, Python reference).
+SUPPORTED_FRICTION = ("lugre", "none", "static")
+
+
+def _friction_kind(rig: Rig) -> str:
+    kind = getattr(rig.friction, "kind", None)
+    if kind not in SUPPORTED_FRICTION:
+        raise ParameterError(f"rig.friction: expected a friction model of kind {list(SUPPORTED_FRICTION)}, "
+                             f"got {type(rig.friction).__name__} (kind {kind!r})")
+    return kind
+
+
+def _static_newton_steps(rig: Rig, substeps: int) -> int:
+    """Newton steps that solve the implicit static-friction equation to 1e-14 (relative).
+
+    The stiffness of the equation is :math:`\\kappa = h F_s / (a v_\\epsilon)` (largest
+    Stribeck magnitude); measured on a grid of right-hand sides (``tests/test_simulate.py``),
+    monotone Newton from the lower bound needs at most ``5 + 2 log10(kappa)`` steps for
+    kappa in [1e-3, 1e8]; we take one more.
+    """
+    a, fr = rig.actuator, rig.friction
+    h = rig.ts / substeps
+    am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
+    kappa = h * max(fr.Fs, fr.Fc) / (am * fr.v_eps)
+    return 6 + int(math.ceil(2.0 * math.log10(max(kappa, 1.0))))
 
 
 def _structure(rig: Rig, options: SimOptions) -> _Structure:
+    kind = _friction_kind(rig)
     nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
-    return _Structure(rig.friction.kind, nc, rig.controller.integrator, rig.architecture,
-                      bool(options.quantize and rig.sensor.bits), int(options.substeps))
+    newton = _static_newton_steps(rig, int(options.substeps)) if kind == "static" else 0
+    return _Structure(kind, nc, rig.controller.integrator, rig.architecture,
+                      bool(options.quantize and rig.sensor.bits), int(options.substeps), newton)
 
 
 _PHYS = ("iM", "C", "Ks", "gain", "vmin", "vmax", "noise", "lsb", "ilsb", "stroke", "h")
 _FRIC = {"lugre": ("sigma0", "sigma1", "sigma2", "Fc", "dF", "ivs"),
-         "static": ("Fc", "dF", "ivs", "Fv", "iveps", "offset"),
+         "static": ("Fc", "dF", "ivs", "Fv", "veps", "offset"),
          "none": ("E00", "E01", "E10", "E11", "G0", "G1")}
 
 
@@ -117,7 +197,7 @@ def _params(rig: Rig, substeps: int) -> np.ndarray:
     if isinstance(fr, LuGreFriction):
         p += [fr.sigma0, fr.sigma1, fr.sigma2, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs]
     elif isinstance(fr, StaticFriction):
-        p += [fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, 1.0 / fr.v_eps, fr.offset]
+        p += [fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset]
     else:
         import scipy.linalg as sla
 
@@ -132,18 +212,49 @@ def _params(rig: Rig, substeps: int) -> np.ndarray:
     return np.asarray(p, dtype=float)
 
 
-def _mech_rhs(kind: str, P: dict, s, Fa):
-    """Continuous dynamics f(s) of the mechanics for a constant actuator force Fa (SI)."""
-    x, v = s[0], s[1]
+def _mech_rhs(P: dict, s, Fa):
+    """Continuous LuGre dynamics f(s) of the mechanics for a constant actuator force Fa (SI)."""
+    x, v, z = s[0], s[1], s[2]
     w = v * P["ivs"]
     g = P["Fc"] + P["dF"] * ca.exp(-w * w)
-    if kind == "lugre":
-        z = s[2]
-        zd = v - P["sigma0"] * ca.fabs(v) / g * z
-        F = P["sigma0"] * z + P["sigma1"] * zd + P["sigma2"] * v
-        return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"], zd)
-    F = g * ca.tanh(v * P["iveps"]) + P["Fv"] * v + P["offset"]
-    return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"])
+    zd = v - P["sigma0"] * ca.fabs(v) / g * z
+    F = P["sigma0"] * z + P["sigma1"] * zd + P["sigma2"] * v
+    return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"], zd)
+
+
+def _static_velocity(beta, kappa, steps: int, ops=math):
+    """Root :math:`s` of :math:`s + \\kappa \\tanh s = \\beta` (:math:`\\kappa \\ge 0`), the scaled
+    new velocity :math:`v_{n+1}/v_\\epsilon` of the implicit static-friction step.
+
+    The left side is odd, strictly increasing and concave on :math:`s \\ge 0`, so with
+    :math:`\\beta \\ge 0` Newton's method started below the root increases monotonically
+    to it. Start: :math:`s_0 = \\max(\\beta / (1 + \\kappa),\\ \\beta - \\kappa)`, a lower bound
+    (``tanh s <= s`` and ``tanh s <= 1``); it is the exact answer in the linear part of the
+    sticking cone and in deep sliding. ``ops`` supplies ``tanh``/``fabs``/sign: ``math``
+    for Python floats, :mod:`casadi` for symbols (a fixed number of ``steps``, no branch).
+    """
+    if ops is math:
+        sg = math.copysign(1.0, beta) if beta != 0.0 else 0.0
+        ab = abs(beta)
+        s = max(ab / (1.0 + kappa), ab - kappa)
+    else:
+        sg = ca.sign(beta)
+        ab = ca.fabs(beta)
+        s = ca.fmax(ab / (1.0 + kappa), ab - kappa)
+    for _ in range(steps):
+        t = ops.tanh(s)
+        s = s - (s + kappa * t - ab) / (1.0 + kappa * (1.0 - t * t))
+    return sg * s
+
+
+def _static_substep(x, v, Fa, M, C, Ks, Fc, dF, ivs, Fv, veps, offset, h, steps, ops=math):
+    """One implicit static-friction sub-step (module docstring): returns ``(x_{n+1}, v_{n+1})``."""
+    w = v * ivs
+    g = Fc + dF * ops.exp(-w * w)
+    a = M + h * (C + Fv) + 0.5 * h * h * Ks
+    b = M * v + h * (Fa - offset - Ks * x - 0.5 * h * Ks * v)
+    vn = veps * _static_velocity(b / (a * veps), h * g / (a * veps), steps, ops)
+    return x + 0.5 * h * (v + vn), vn
 
 
 def _wsolve(W, b):
@@ -176,6 +287,8 @@ def _step_function(st: _Structure) -> ca.Function:
     """
     nm = 3 if st.friction == "lugre" else 2
     nc = st.nc
+    if st.friction not in SUPPORTED_FRICTION:
+        raise ParameterError(f"friction: expected one of {list(SUPPORTED_FRICTION)}, got {st.friction!r}")
     names = list(_PHYS) + list(_FRIC[st.friction])
     npar = len(names) + nc * nc + 3 * nc + 2
     p = ca.SX.sym("p", npar)
@@ -214,11 +327,17 @@ def _step_function(st: _Structure) -> ca.Function:
         # exact ZOH of the linear mechanics (E, G precomputed from expm)
         xm_next = ca.vertcat(P["E00"] * xm[0] + P["E01"] * xm[1] + P["G0"] * Fa,
                              P["E10"] * xm[0] + P["E11"] * xm[1] + P["G1"] * Fa)
+    elif st.friction == "static":
+        xs, vs_ = xm[0], xm[1]
+        for _ in range(st.substeps):
+            xs, vs_ = _static_substep(xs, vs_, Fa, 1.0 / P["iM"], P["C"], P["Ks"], P["Fc"], P["dF"], P["ivs"],
+                                      P["Fv"], P["veps"], P["offset"], P["h"], st.newton_steps, ops=ca)
+        xm_next = ca.vertcat(xs, vs_)
     else:
         h = P["h"]
         sm = ca.SX.sym("sm", nm)
         fa = ca.SX.sym("fa")
-        f_sym = _mech_rhs(st.friction, P, sm, fa)
+        f_sym = _mech_rhs(P, sm, fa)
         fJ = ca.Function("fJ", [sm, fa, p], [f_sym, ca.jacobian(f_sym, sm)])
         cur = xm
         for _ in range(st.substeps):
@@ -234,9 +353,14 @@ def _step_function(st: _Structure) -> ca.Function:
     return ca.Function("step", [s, w, p], [s_next, out]).expand()
 
 
-def _cache_dir() -> Path:
-    d = os.environ.get("NNILC_OPT_CACHE")
-    return Path(d) if d else Path.home() / ".cache" / "nnilc_opt" / "kernels"
+def kernel_cache_dir() -> Path:
+    """Directory of the compiled simulator kernels.
+
+    ``$NNILC_OPT_CACHE_DIR`` when set (and not empty), else ``~/.cache/nnilc_opt/kernels``.
+    Read on every kernel build, so it can be changed at run time (tests use a temporary one).
+    """
+    d = os.environ.get("NNILC_OPT_CACHE_DIR")
+    return Path(d).expanduser() if d else Path.home() / ".cache" / "nnilc_opt" / "kernels"
 
 
 _DRIVER = r"""
@@ -300,14 +424,108 @@ class _CompiledKernel:
         return O
 
 
-def _compile_kernel(step: ca.Function, ns: int) -> _CompiledKernel | None:
-    """Generate C for ``step`` plus the driver, compile once (cached by source hash), load it.
+_SIDECAR = ".sha256"
+#: Cache files already reported as corrupt or foreign in this process (each is reported once).
+_WARNED: set[str] = set()
 
-    Returns ``None`` when no C compiler is available (or ``NNILC_OPT_NO_COMPILE`` is set); callers
-    then use CasADi's virtual machine (same numbers, slower).
+
+def _sidecar(so: Path) -> Path:
+    return so.with_name(so.name + _SIDECAR)
+
+
+def _verified_bytes(so: Path) -> bytes | None:
+    """The bytes of ``so`` if their SHA-256 equals the one recorded in its sidecar, else ``None``."""
+    try:
+        data = so.read_bytes()
+        recorded = _sidecar(so).read_text().split()[0]
+    except (OSError, IndexError, UnicodeDecodeError):
+        return None
+    return data if hashlib.sha256(data).hexdigest() == recorded else None
+
+
+@contextmanager
+def _build_lock(path: Path):
+    """Exclusive advisory lock (``flock``) held while one process builds a kernel; a no-op where
+    ``fcntl`` does not exist (the atomic publication below still keeps readers safe)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(path, "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file in ``path``'s directory, then ``os.replace`` it onto ``path``."""
+    fd, part = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), 0o644)  # mkstemp's 0600 would hide a shared cache from other users
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(part, path)
+    except BaseException:
+        try:
+            os.unlink(part)
+        except OSError:
+            pass
+        raise
+
+
+def _load_private_copy(data: bytes, where: Path):
+    """``dlopen`` a process-private copy of verified bytes (unlinked once loaded).
+
+    Loading the cache file itself would leave a gap between the check and the load, and a
+    later truncation or overwrite of the shared file would change the mapped code under the
+    running process; the private copy is exactly the bytes whose hash was checked.
     """
     import ctypes
 
+    last = None
+    for d in (where, Path(tempfile.gettempdir())):
+        try:
+            fd, path = tempfile.mkstemp(dir=d, prefix=".nnilc_load_", suffix=".so")
+        except OSError as exc:
+            last = exc
+            continue
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            return ctypes.CDLL(path)
+        except OSError as exc:
+            last = exc
+        finally:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+    raise last if last is not None else OSError("no directory to load the kernel from")
+
+
+def _compile_kernel(step: ca.Function, ns: int) -> _CompiledKernel | None:
+    """Generate C for ``step`` plus the driver, compile once (cached by source hash), load it.
+
+    Cache protocol (directory :func:`kernel_cache_dir`): the library
+    ``nnilc_kernel_<source hash>.so`` has a sidecar ``<name>.so.sha256`` (``sha256sum``
+    format) holding the SHA-256 of the library, written at build time. Before loading, the
+    library's bytes are hashed and compared with the sidecar; a missing sidecar, a truncated,
+    overwritten or foreign library fails the check, is reported once per process
+    (:class:`KernelCacheWarning`) and rebuilt. Builds run under an exclusive lock file
+    (``.<name>.lock``), re-check the cache after taking it (another process may have just
+    built the kernel), compile in a private temporary directory and publish the library and
+    then the sidecar each by ``os.replace`` of a temporary file in the cache directory, so a
+    concurrent reader sees either the old or the new file, never a partial one.
+
+    Returns ``None`` when no C compiler is available (or ``NNILC_OPT_NO_COMPILE`` is set), or
+    the cache directory cannot be used; callers then use CasADi's virtual machine (same numbers,
+    slower).
+    """
     if os.environ.get("NNILC_OPT_NO_COMPILE"):
         return None
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
@@ -319,24 +537,31 @@ def _compile_kernel(step: ca.Function, ns: int) -> _CompiledKernel | None:
         cg.generate(tmp + os.sep)
         src = Path(tmp, "stepb.c").read_bytes() + f"\n#define NS {ns}\n".encode() + _DRIVER.encode()
         digest = hashlib.sha256(src + ca.__version__.encode() + " ".join(_CFLAGS).encode()).hexdigest()[:20]
-        d = _cache_dir()
+        d = kernel_cache_dir()
         so = d / f"nnilc_kernel_{digest}.so"
-        if not so.exists():
+        data = _verified_bytes(so)
+        if data is None:
             try:
                 d.mkdir(parents=True, exist_ok=True)
-                c_file = Path(tmp, "kernel.c")
-                c_file.write_bytes(src)
-                tmp_so = Path(tmp, "kernel.so")
-                subprocess.run([cc, *_CFLAGS, str(c_file), "-o", str(tmp_so)], check=True, capture_output=True,
-                               timeout=120)
-                # atomic publish so that concurrent processes never load a half-written file
-                part = d / f".{so.name}.{os.getpid()}"
-                shutil.copyfile(tmp_so, part)
-                os.replace(part, so)
+                with _build_lock(d / f".{so.name}.lock"):
+                    data = _verified_bytes(so)
+                    if data is None:
+                        if (so.exists() or _sidecar(so).exists()) and str(so) not in _WARNED:
+                            _WARNED.add(str(so))
+                            warnings.warn(f"simulator kernel cache: {so} does not match the SHA-256 recorded in "
+                                          f"{_sidecar(so).name} (corrupt or foreign file); rebuilding it",
+                                          KernelCacheWarning, stacklevel=2)
+                        Path(tmp, "kernel.c").write_bytes(src)
+                        # relative names and cwd=tmp: the library does not embed the random temp path
+                        subprocess.run([cc, *_CFLAGS, "kernel.c", "-o", "kernel.so"], check=True,
+                                       capture_output=True, timeout=120, cwd=tmp)
+                        data = Path(tmp, "kernel.so").read_bytes()
+                        _atomic_write(so, data)
+                        _atomic_write(_sidecar(so), f"{hashlib.sha256(data).hexdigest()}  {so.name}\n".encode())
             except (OSError, subprocess.SubprocessError):
                 return None
     try:
-        return _CompiledKernel(ctypes.CDLL(str(so)), ns)
+        return _CompiledKernel(_load_private_copy(data, d), ns)
     except OSError:
         return None
 
@@ -454,16 +679,47 @@ def simulate_batch(rig: Rig, R, U=None, seeds=None, *, options: SimOptions = Sim
                         "substeps": options.substeps}) for b in range(B)]
 
 
-def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
+def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFAULT_SUBSTEPS, *,
+                           quantize: bool = True) -> np.ndarray:
     """The same model in a plain Python per-step loop (benchmark baseline and cross-check).
 
-    Returns the true position in mm. Only LuGre and no friction are supported.
+    Supports every friction kind of :data:`SUPPORTED_FRICTION` and the options of
+    :class:`SimOptions` that change the numbers (``substeps``, ``quantize``), with the
+    same integrators as the kernel (ROS2 for LuGre, the implicit step for static friction,
+    and for no friction ROS2 on the linear mechanics, which equals the exact ZOH to
+    integration accuracy).
+
+    Parameters
+    ----------
+    rig : Rig
+    r, u : array_like, shape (N,)
+        Reference (mm) and learned signal; ``u`` zero when omitted.
+    noise : array_like, shape (N,), optional
+        Unit-variance sensor noise sequence (zero when omitted).
+    substeps : int
+        Sub-steps per sample, as :attr:`SimOptions.substeps`.
+    quantize : bool
+        As :attr:`SimOptions.quantize`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        The true position in mm.
     """
-    r = np.asarray(r, float)
+    if not isinstance(rig, Rig):
+        raise ParameterError(f"rig: expected a Rig, got {type(rig).__name__}")
+    kind = _friction_kind(rig)
+    substeps = _check_substeps(substeps)
+    quantize = _check_bool("quantize", quantize)
+    r = as_signal(r, "r")
     N = r.shape[0]
-    u = np.zeros(N) if u is None else np.asarray(u, float)
-    noise = np.zeros(N) if noise is None else np.asarray(noise, float)
+    u = np.zeros(N) if u is None else as_signal(u, "u", N)
+    noise = np.zeros(N) if noise is None else as_signal(noise, "noise", N)
     a, fr, ctrl, sen = rig.actuator, rig.friction, rig.controller, rig.sensor
+    static = kind == "static"
+    if static:
+        newton = _static_newton_steps(rig, substeps)
+        sp = (a.M, a.C, a.Ks, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset)
     Ac = np.atleast_2d(np.asarray(ctrl.Ac, float))
     Br = np.asarray(ctrl.Br, float).reshape(-1)
     By = np.asarray(ctrl.By, float).reshape(-1)
@@ -504,7 +760,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     for k in range(N):
         x_mm = 1000.0 * xm[0]
         y = x_mm + sen.noise_std_mm * noise[k]
-        if sen.bits:
+        if quantize and sen.bits:
             q = sen.lsb_mm
             y = min(max(q * math.floor(y / q + 0.5), -sen.stroke_mm / 2), sen.stroke_mm / 2 - q)
         out[k] = x_mm
@@ -519,6 +775,12 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
                 xcn[i] = xc[i]
         xc = xcn
         Fa = a.gain * v_app
+        if static:
+            xs, vs_ = xm[0], xm[1]
+            for _ in range(substeps):
+                xs, vs_ = _static_substep(xs, vs_, Fa, *sp, h, newton)
+            xm = np.array([xs, vs_])
+            continue
         for _ in range(substeps):
             f0, J = f_and_J(xm, Fa)
             W = eye - _GAMMA * h * J
