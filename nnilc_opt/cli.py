@@ -4,12 +4,76 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
 from .errors import NnilcError
 
-__all__ = ["main"]
+__all__ = ["main", "output_dir", "seed", "duration_s"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, ``PROG: error: MESSAGE``, exit status 2."""
+
+    def error(self, message):  # noqa: D102 - argparse API
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _one_line(text) -> str:
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def output_dir(text: str) -> str:
+    """Argument type of an output directory: it exists as a directory or can be created, and is writable.
+
+    Checked before any work is done, without creating anything: the path must not be an existing
+    file, no component of it may be a file, and the nearest existing ancestor must be a writable
+    directory.
+    """
+    if not text:
+        raise argparse.ArgumentTypeError("expected a directory path, got ''")
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} exists and is not a directory")
+    anc = p
+    while not anc.exists():
+        if anc.parent == anc:
+            break
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: the path component {str(anc)!r} is a file, not a directory")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        what = "is not writable" if anc == p else f"cannot be created: {str(anc)!r} is not writable"
+        raise argparse.ArgumentTypeError(f"{text!r} {what}")
+    return text
+
+
+def seed(text: str) -> int:
+    """Argument type of a seed: an integer in [0, 2**32)."""
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 4294967295], got {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 4294967295], got {text!r}")
+    return v
+
+
+def duration_s(text: str) -> float:
+    """Argument type of a trial duration in s: finite, > 0, at most the configuration's limit."""
+    from .config import N_MAX
+
+    hi = N_MAX * 1e-3
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 < v <= hi):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds in (0, {hi:g}] (at most {N_MAX} samples at "
+                                         f"1 kHz), got {text!r}")
+    return v
 
 
 def _cmd_simulate(args) -> int:
@@ -75,7 +139,7 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nnilc-opt", description="Neural-network-augmented, optimization-centric ILC.")
+    p = _Parser(prog="nnilc-opt", description="Neural-network-augmented, optimization-centric ILC.")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     s = sub.add_parser("simulate", help="one PI-only trial of a rig preset on the nonlinear simulator")
@@ -83,14 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--friction", default=None, help="none | paper-table1 | default | static")
     s.add_argument("--architecture", default="serial", choices=["serial", "parallel"])
     s.add_argument("--reference", default="sine:0.5:20", help="sine:FREQ_HZ:AMP_MM")
-    s.add_argument("--duration", type=float, default=6.0)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", required=True)
+    s.add_argument("--duration", type=duration_s, default=6.0)
+    s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--out", required=True, type=output_dir)
     s.set_defaults(func=_cmd_simulate)
 
     r = sub.add_parser("run", help="run a TOML configuration (every variant) and write metrics.json")
     r.add_argument("config")
-    r.add_argument("--out", required=True)
+    r.add_argument("--out", required=True, type=output_dir)
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 
@@ -106,19 +170,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extra_commands(sub) -> None:
     """Commands whose modules are imported lazily (stability, NN, rig logs, reproduction)."""
-    from . import cli_extra, cli_log
+    from . import cli_extra, cli_log, cli_session
 
     cli_extra.register(sub)
     cli_log.register(sub)
+    cli_session.register(sub)
 
 
 def main(argv=None) -> int:
+    """Run ``nnilc-opt``; every expected error is one line ``nnilc-opt CMD: error: ...`` and exit status 2.
+
+    Expected errors: bad input (every :class:`~nnilc_opt.errors.NnilcError`), bad arguments (argparse),
+    and operating-system errors on a named file (an unreadable input, an unwritable output). Any other
+    exception is a bug and keeps its traceback.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except NnilcError as exc:
-        print(f"nnilc-opt {args.cmd}: error: {exc}", file=sys.stderr)
+        print(f"nnilc-opt {args.cmd}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        names = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
+        print(f"nnilc-opt {args.cmd}: error: {names}: {exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

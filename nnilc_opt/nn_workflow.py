@@ -29,18 +29,25 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import RunConfig, build_law, load_config
-from .errors import ConfigError
+from .config import (SEED_MAX, TRIALS_MAX, RunConfig, _as_float, _as_floats, _as_int, _as_list, _as_str, _take,
+                     build_law, load_config)
+from .errors import ConfigError, ModelFileError, NnilcError
 from .loop import SimulatedPlant
 from .signals import Reference
 
-__all__ = ["NNSpec", "parse_nn", "obtain_effort_model", "build_seeders", "train_main", "training_references"]
+__all__ = ["NNSpec", "parse_nn", "validate_nn", "check_loaded_model", "obtain_effort_model", "build_seeders", "train_main", "training_references"]
 
 _NN_SETTINGS = {"epochs", "batch_size", "learning_rate", "seed", "third_activation", "features", "hidden",
                 "v_smooth_mm_s", "num_threads"}
-_KEYS = {"model", "train_law", "train_frequencies_hz", "train_references", "train_amplitude_mm", "train_trials",
-         "exclude_frequencies_hz", "exclude_width_hz"} | _NN_SETTINGS
+_TRAIN_KEYS = {"train_law", "train_frequencies_hz", "train_references", "train_amplitude_mm", "train_trials",
+               "exclude_frequencies_hz", "exclude_width_hz"}
+_KEYS = {"model"} | _TRAIN_KEYS | _NN_SETTINGS
 _SEED_KEYS = {"mode", "online", "online_epochs", "online_time_budget_s"}
+#: Most training references (sines) of one ``[nn]`` table.
+REFERENCES_MAX = 1000
+#: Bytes per training sample and feature column kept while training (raw and normalized features, the
+#: target, the converged effort, float64 torch copies): counted from ``augment``/``nn.fit``, not measured.
+_NN_BYTES_PER_SAMPLE_COLUMN = 8 * 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,11 +59,102 @@ class NNSpec:
     settings: dict = field(default_factory=dict)
 
 
+def _settings(raw: dict, where: str = "nn") -> dict:
+    """The NNSettings keys of an ``[nn]`` table, typed and range-checked (names of features are checked by
+    :class:`nnilc_opt.nn.NNSettings` when the network is built)."""
+    out: dict = {}
+    for k in sorted(set(raw) & _NN_SETTINGS):
+        v, w = raw[k], f"{where}.{k}"
+        if k == "hidden":
+            out[k] = tuple(_as_int(h, f"{w}[{i}]", 1, 1024) for i, h in enumerate(_as_list(v, w, "layer widths", 1, 16)))
+        elif k == "features":
+            out[k] = tuple(_as_str(f, f"{w}[{i}]") for i, f in enumerate(_as_list(v, w, "feature names", 1, 4)))
+        elif k == "third_activation":
+            out[k] = _as_str(v, w, ("relu", "linear"))
+        elif k == "v_smooth_mm_s":
+            out[k] = _as_float(v, w, 0.0, lo_open=True, unit="mm/s")
+        elif k == "learning_rate":
+            out[k] = _as_float(v, w, 0.0, 1.0, lo_open=True)
+        elif k == "epochs":
+            out[k] = _as_int(v, w, 1, 100_000)
+        elif k == "batch_size":
+            out[k] = _as_int(v, w, 1, 2**20)
+        elif k == "seed":
+            out[k] = _as_int(v, w, 0, SEED_MAX - 1)
+        elif k == "num_threads":
+            out[k] = _as_int(v, w, 1, 256)
+    return out
+
+
+def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
+    """Check the types and ranges of an ``[nn]`` table; return the training set's memory estimate (bytes).
+
+    A table with ``model`` loads a saved network: then no training key may be given, and the network
+    settings given must match what the file stores (checked when it is loaded, see
+    :func:`obtain_effort_model`).
+    """
+    raw = _take(raw, where, _KEYS)
+    if "model" in raw and "train_law" in raw:
+        raise ConfigError(f"{where}: give either 'model' (load a saved effort model) or 'train_law' (train one), not both")
+    if "model" not in raw and "train_law" not in raw:
+        raise ConfigError(f"{where}: give either 'model' (a saved effort model) or 'train_law' (train one)")
+    if "model" in raw:
+        _as_str(raw["model"], f"{where}.model")
+        stray = sorted(set(raw) & (_TRAIN_KEYS - {"train_law"}))
+        if stray:
+            raise ConfigError(f"{where}.{stray[0]}: only used to train a network (with {where}.train_law); "
+                              f"{where}.model loads a trained one")
+    settings = _settings(raw, where)
+    if "train_law" not in raw:
+        return 0
+    build_law(raw["train_law"], cfg.model.ts, f"{where}.train_law")
+    ts = cfg.model.ts
+    nyq = 0.5 / ts
+    if "train_references" in raw and "train_frequencies_hz" in raw:
+        raise ConfigError(f"{where}: give either train_references or train_frequencies_hz, not both")
+    if "train_references" in raw:
+        refs = _as_list(raw["train_references"], f"{where}.train_references", "reference strings", 1, REFERENCES_MAX)
+        for i, r in enumerate(refs):
+            _as_str(r, f"{where}.train_references[{i}]")
+        for k in ("train_amplitude_mm", "exclude_frequencies_hz", "exclude_width_hz"):
+            if k in raw:
+                raise ConfigError(f"{where}.{k}: applies to train_frequencies_hz, not to train_references")
+        count = len(refs)
+    else:
+        w = f"{where}.train_frequencies_hz"
+        f = _take(raw.get("train_frequencies_hz", {}), w, {"start", "stop", "count"})
+        for k in ("start", "stop", "count"):
+            if "train_frequencies_hz" in raw and k not in f:
+                raise ConfigError(f"{w}.{k}: required (expected {{start, stop, count}})")
+        start = _as_float(f.get("start", 0.5), f"{w}.start", 0.0, nyq, lo_open=True, hi_open=True, unit="Hz")
+        stop = _as_float(f.get("stop", 0.9), f"{w}.stop", 0.0, nyq, lo_open=True, hi_open=True, unit="Hz")
+        if stop < start:
+            raise ConfigError(f"{w}.stop: expected a value >= start = {start:g} Hz, got {stop:g}")
+        count = _as_int(f.get("count", 30), f"{w}.count", 1, REFERENCES_MAX)
+        if "train_amplitude_mm" in raw:
+            _as_float(raw["train_amplitude_mm"], f"{where}.train_amplitude_mm", 0.0, lo_open=True, unit="mm")
+        if "exclude_frequencies_hz" in raw:
+            _as_floats(raw["exclude_frequencies_hz"], f"{where}.exclude_frequencies_hz", 0, REFERENCES_MAX, lo=0.0)
+        if "exclude_width_hz" in raw:
+            _as_float(raw["exclude_width_hz"], f"{where}.exclude_width_hz", 0.0, unit="Hz")
+    if "train_trials" in raw:
+        _as_int(raw["train_trials"], f"{where}.train_trials", 1, TRIALS_MAX)
+    dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
+    N = int(round(dur / ts))
+    n_feat = len(settings.get("features", ("position", "velocity")))
+    return count * N * (n_feat + 2) * _NN_BYTES_PER_SAMPLE_COLUMN
+
+
 def training_references(spec: dict, duration_s: float) -> tuple[Reference, ...]:
     """The training references of an ``[nn]`` table (sines), optionally with excluded bands."""
     amp = float(spec.get("train_amplitude_mm", 20.0))
     if "train_references" in spec:
-        refs = [Reference.parse(s, duration_s) for s in spec["train_references"]]
+        refs = []
+        for i, s in enumerate(spec["train_references"]):
+            try:
+                refs.append(Reference.parse(s, duration_s))
+            except NnilcError as exc:
+                raise ConfigError(f"nn.train_references[{i}]: {exc}") from None
     else:
         f = spec.get("train_frequencies_hz", {"start": 0.5, "stop": 0.9, "count": 30})
         try:
@@ -73,18 +171,40 @@ def training_references(spec: dict, duration_s: float) -> tuple[Reference, ...]:
 
 
 def parse_nn(cfg: RunConfig) -> NNSpec | None:
+    """The ``[nn]`` table of ``cfg`` (validated by :func:`validate_nn`), or None without one."""
     raw = cfg.raw.get("nn")
     if raw is None:
         return None
-    unknown = set(raw) - _KEYS
-    if unknown:
-        raise ConfigError(f"nn: unknown key(s) {sorted(unknown)}; expected some of {sorted(_KEYS)}")
-    if "model" not in raw and "train_law" not in raw:
-        raise ConfigError("nn: give either 'model' (a saved effort model) or 'train_law' (train one)")
+    validate_nn(raw, cfg)
     dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
-    settings = {k: (tuple(v) if isinstance(v, list) else v) for k, v in raw.items() if k in _NN_SETTINGS}
+    settings = _settings(raw)
     refs = training_references(raw, dur) if "train_law" in raw else ()
     return NNSpec(raw.get("model"), raw.get("train_law"), refs, int(raw.get("train_trials", 15)), settings)
+
+
+def check_loaded_model(model, spec: NNSpec, ts: float, source: str) -> None:
+    """Refuse a loaded network whose stored settings disagree with the ``[nn]`` table.
+
+    Compared: every NNSettings key the table gives (architecture ``hidden``, ``third_activation``; inputs
+    ``features``; the sign feature's normalization ``v_smooth_mm_s``; the training settings a fine-tune
+    would reuse), and the sampling time the network was trained at against the rig's.
+
+    Raises
+    ------
+    ModelFileError
+        Naming the first differing ``nn.KEY``, the stored and the configured value.
+    """
+    stored = model.settings.to_dict()
+    for k, want in sorted(spec.settings.items()):
+        have = stored[k]
+        have_c = tuple(have) if isinstance(have, list) else have
+        if have_c != want:
+            shown = list(want) if isinstance(want, tuple) else want
+            raise ModelFileError(f"nn.{k}: the model file {source} stores {k} = {have!r}, the configuration says "
+                                 f"{shown!r}; remove nn.{k} or make it match (a loaded network is not rebuilt)")
+    if abs(model.ts - ts) > 1e-12 * ts:
+        raise ModelFileError(f"nn.model: the model file {source} was trained at ts = {model.ts:g} s, the rig's "
+                             f"ts is {ts:g} s")
 
 
 def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = None, progress=None):
@@ -97,6 +217,7 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
         if not p.is_absolute() and base_dir is not None:
             p = base_dir / p
         m = nn.TrainedEffortModel.load(p)
+        check_loaded_model(m, spec, cfg.model.ts, str(p))
         return m, {"source": str(p)}
     law = build_law(spec.train_law, cfg.model.ts, "nn.train_law")
     t0 = time.perf_counter()
@@ -104,7 +225,10 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
                             seed=cfg.seed + 7919)
     t1 = time.perf_counter()
     R = [ref.samples(cfg.model.ts) for ref in spec.references]
-    settings = nn.NNSettings(**spec.settings)
+    try:
+        settings = nn.NNSettings(**spec.settings)
+    except NnilcError as exc:
+        raise ConfigError(f"nn: {exc}") from None
     m = train_effort_model(cfg.model, R, eff, settings)
     t2 = time.perf_counter()
     info = {"source": "trained", "references": [r.label for r in spec.references], "convergence_s": t1 - t0,
