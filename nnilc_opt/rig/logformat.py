@@ -1120,7 +1120,11 @@ def import_mat(path: str | Path, map: str | Path | _mapfile.MapSpec) -> Campaign
     the trial split. With ``split = "auto"`` the record is cut at the
     reference's exact repetition period (:func:`~nnilc_opt.rig.mapfile.detect_period`);
     a shorter final piece becomes a trial flagged ``complete=False``. The
-    split is reported in ``attrs["split"]``.
+    split is reported in ``attrs["split"]``. Channel roles of the map
+    (``role = "known_input"`` / ``"disturbance"``) go to
+    ``attrs["channel_roles"]``; file variables no expression names are listed
+    in ``attrs["unmapped_variables"]`` and, with map constants no expression
+    uses, as sentences in ``attrs["import_warnings"]``.
 
     Raises
     ------
