@@ -473,6 +473,15 @@ def _pick_adjoint(apply, candidates: dict, N: int, who: str) -> Callable:
         "the law's implementation changed: update nnilc_opt.stability")
 
 
+def _law_q(law, ws=None, ts: float | None = None):
+    """The Q-filter a law runs: the prepared workspace's ``q`` if it has one, else ``law.resolved_q(ts)`` / ``law.q``."""
+    if ws is not None and "q" in getattr(ws, "__dict__", {}):
+        return ws.q
+    if hasattr(law, "resolved_q"):
+        return law.resolved_q(ts if ts is not None else ws.loop.dt)
+    return getattr(law, "q", None)
+
+
 def law_update(law, ws) -> LinearUpdate:
     """The :class:`LinearUpdate` of a prepared law (what ``law.update`` does, without its affine terms).
 
@@ -486,7 +495,7 @@ def law_update(law, ws) -> LinearUpdate:
 
     N = ws.N
     dt = ws.loop.dt
-    q = getattr(law, "q", None)
+    q = _law_q(law, ws)
     if q is not None:
         _check_ts(f"{type(law).__name__}.q.ts", q.ts, dt)
     if isinstance(law, PlantInversionILC):
@@ -2450,7 +2459,7 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
     --------
     >>> from nnilc_opt.plant import rig_preset
     >>> from nnilc_opt.laws import PlantInversionILC
-    >>> rep = check(rig_preset("voice-coil", friction="none"), PlantInversionILC(beta=0.8), 500)
+    >>> rep = check(rig_preset("voice-coil", friction="none"), PlantInversionILC(beta=0.8, q=None), 500)
     >>> rep.monotonic, round(rep.lifted_norm, 6)
     (True, 0.2)
     """
@@ -2488,7 +2497,7 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
     else:
         if q is not None:
             raise StabilityConfigError("q: only with a LearningFilter law; the ILC laws carry their own Q (law.q)")
-        lq = getattr(law, "q", None)
+        lq = _law_q(law, ts=model.ts)
         if lq is not None:
             as_qfilter(lq, model.ts, where=f"{type(law).__name__}.q")
         if not hasattr(law, "prepare"):
@@ -2532,7 +2541,8 @@ def _dense_route(model: Rig, law, N: int) -> dict:
     Gd = ws.loop.G.dense()
     eye = np.eye(N)
     Ld = np.column_stack([law.learning_operator(ws, eye[:, i]) for i in range(N)])
-    Qd = law.q.dense(N) if law.q is not None else eye
+    q = _law_q(law, ws)
+    Qd = q.dense(N) if q is not None else eye
     T = Qd @ (eye - Ld @ Gd)
     s = np.linalg.svd(T, compute_uv=False)
     ev = np.linalg.eigvals(T)

@@ -12,6 +12,7 @@ from nnilc_opt.laws import ConstrainedNormOptimalILC, GradientILC, NormOptimalIL
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.loop import LinearPlant, Schedule, run_campaign
 from nnilc_opt.plant import Actuator, Controller, Rig, rig_preset
+from nnilc_opt.session import SessionGuard
 from nnilc_opt.signals import Reference
 from nnilc_opt.stability import (
     LearningFilter,
@@ -38,9 +39,14 @@ def _bw(zero_phase=True):
     return QFilter.butterworth(4, 70.0, TS, zero_phase=zero_phase)
 
 
-def _campaign(law, model, plant, N, trials, u0=None):
-    ref = Reference(kind="smooth-sine", frequency_hz=5.0, amplitude_mm=1.0, duration_s=N * TS, ramp_s=0.05)
-    camp = run_campaign(law, model, LinearPlant(plant, N), Schedule.single(ref, trials), u0=u0)
+def _campaign(law, model, plant, N, trials, u0=None, scale=1.0):
+    """A linear-plant campaign; ``scale`` shrinks reference and ``u0`` (the loop is linear: ratios are unchanged)
+    so that a diverging loop stays inside the session's learned-signal bounds (sensor range) for the whole run."""
+    u0 = None if u0 is None else scale * np.asarray(u0)
+    ref = Reference(kind="smooth-sine", frequency_hz=5.0, amplitude_mm=scale, duration_s=N * TS, ramp_s=0.05)
+    # the session's divergence guard would hold the learned signal: these tests watch the loop diverge on purpose
+    camp = run_campaign(law, model, LinearPlant(plant, N), Schedule.single(ref, trials), u0=u0,
+                        guard=SessionGuard(on_divergence="continue"))
     E = np.array([r.trial.e_true for r in camp.records])
     U = np.array([r.trial.u for r in camp.records])
     return E, U
@@ -62,7 +68,7 @@ def u0():
 
 def test_monotonic_verdict_matches_simulation(rig, u0):
     """Plant inversion, Q = 1, true mass -30 %: ||T|| < 1 and the error contracts by <= ||T|| every trial."""
-    law, plant = PlantInversionILC(beta=0.8), rig.with_(actuator=Actuator(M=0.7))
+    law, plant = PlantInversionILC(beta=0.8, q=None), rig.with_(actuator=Actuator(M=0.7))
     rep = check(rig, law, N_SIM, plant=plant)
     assert rep.verdict == "monotonic" and rep.asymptotic and rep.monotonic
     assert rep.lifted.spectral_radius_method == "diagonal" and rep.lifted.reduced
@@ -77,7 +83,7 @@ def test_monotonic_verdict_matches_simulation(rig, u0):
 
 def test_transient_growth_verdict_matches_simulation(rig, u0):
     """Plant inversion, Q = 1, true mass -50 %: rho < 1 <= ||T||: the error grows for tens of trials, then decays."""
-    law, plant = PlantInversionILC(beta=0.8), rig.with_(actuator=Actuator(M=0.5))
+    law, plant = PlantInversionILC(beta=0.8, q=None), rig.with_(actuator=Actuator(M=0.5))
     rep = check(rig, law, N_SIM, plant=plant)
     assert rep.asymptotic and not rep.monotonic
     assert rep.verdict.startswith("asymptotic")
@@ -87,7 +93,7 @@ def test_transient_growth_verdict_matches_simulation(rig, u0):
     assert rep.spectral_radius == pytest.approx(abs(1 - 0.8 * h_true / h_model), rel=1e-9)
     assert rep.lifted.crosscheck["spectral_radius_rel_diff"] < 1e-9
     assert not rep.frequency_condition and rep.frequency_sup > 1
-    E, _ = _campaign(law, rig, plant, N_SIM, 250, u0)
+    E, _ = _campaign(law, rig, plant, N_SIM, 250, u0, scale=1e-6)
     dn = np.linalg.norm(np.diff(E, axis=0), axis=1)
     assert np.max(dn[1:] / dn[:-1]) > 1.0  # not monotonic
     assert dn.max() / dn[0] > 10.0  # real transient growth
@@ -96,12 +102,12 @@ def test_transient_growth_verdict_matches_simulation(rig, u0):
 
 def test_divergent_verdict_matches_simulation(rig, u0):
     """Plant inversion, beta = 1.9 against a gain +60 % plant: rho = |1 - 1.9 * 1.6| > 1: diverges."""
-    law, plant = PlantInversionILC(beta=1.9), rig.with_(actuator=Actuator(gain=128.0))
+    law, plant = PlantInversionILC(beta=1.9, q=None), rig.with_(actuator=Actuator(gain=128.0))
     rep = check(rig, law, N_SIM, plant=plant)
     assert rep.verdict == "divergent" and not rep.asymptotic
     assert rep.spectral_radius == pytest.approx(abs(1 - 1.9 * 1.6), rel=1e-6)
     assert rep.harte is not None and not rep.harte.condition
-    E, _ = _campaign(law, rig, plant, N_SIM, 30, u0)
+    E, _ = _campaign(law, rig, plant, N_SIM, 30, u0, scale=1e-30)
     dn = np.linalg.norm(np.diff(E, axis=0), axis=1)
     assert dn[-1] / dn[0] > 1e6
     assert np.all(dn[-10:] / dn[-11:-1] > 1.0)
@@ -164,7 +170,7 @@ def test_structured_equals_dense_N500(rig, case):
     if case == "pi-zero-phase":
         law = PlantInversionILC(beta=0.8, q=_bw())
     elif case == "pi-mass":
-        law, plant = PlantInversionILC(beta=0.8), rig.with_(actuator=Actuator(M=0.5))
+        law, plant = PlantInversionILC(beta=0.8, q=None), rig.with_(actuator=Actuator(M=0.5))
     elif case == "pd-causal-q":
         law = PDTypeILC(kp=1.0, kd=0.5, q=_bw(zero_phase=False))
     elif case == "gradient":
@@ -247,7 +253,8 @@ def test_eq20_q_sanity_and_converged_error(rig):
     assert q.e_inf_gain_dc == pytest.approx(expect, rel=1e-9)
     assert any("Eq. 11" in n for n in q.notes)
     ref = Reference(kind="smooth-sine", frequency_hz=0.5, amplitude_mm=20.0, duration_s=N * TS, ramp_s=0.25)
-    camp = run_campaign(law, rig, LinearPlant(rig, N), Schedule.single(ref, 30))
+    # the error first falls, then rises to its converged value: the session's divergence guard would hold trial 1
+    camp = run_campaign(law, rig, LinearPlant(rig, N), Schedule.single(ref, 30), guard=SessionGuard(on_divergence="continue"))
     e0, einf = camp.records[0].trial.e_true, camp.records[-1].trial.e_true
     assert np.linalg.norm(einf) / np.linalg.norm(e0) == pytest.approx(q.e_inf_gain_ref, rel=0.02)
     # with a unit-DC-gain Q the same loop converges to (almost) zero error
@@ -256,7 +263,7 @@ def test_eq20_q_sanity_and_converged_error(rig):
 
 
 def test_harte_beta_range_exact_model(rig):
-    rep = check(rig, PlantInversionILC(beta=0.8), 200)
+    rep = check(rig, PlantInversionILC(beta=0.8, q=None), 200)
     assert rep.harte.condition
     lo, hi = rep.harte.beta_range
     assert lo == 0.0 and hi == pytest.approx(2.0, rel=1e-6)
@@ -351,7 +358,7 @@ def test_bad_configs(rig):
     # sampling times
     slow = Rig(controller=Controller.pi(ts=2e-3), ts=2e-3, friction=rig.friction)
     with pytest.raises(SamplingTimeError, match="plant.ts"):
-        check(rig, PlantInversionILC(beta=0.8), 100, plant=slow)
+        check(rig, PlantInversionILC(beta=0.8, q=None), 100, plant=slow)
     with pytest.raises(SamplingTimeError, match="q.ts"):
         check(rig, PDTypeILC(kp=0.5, q=QFilter.butterworth(4, 70.0, 2e-3)), 100)
     with pytest.raises(SamplingTimeError, match="L.ts"):

@@ -13,7 +13,18 @@ from ..filters import QFilter
 from ..plant import DiscreteSS, Rig
 from .base import Update, Workspace, check_weight, model_loop
 
-__all__ = ["PlantInversionILC", "StableInverse", "stable_inverse"]
+__all__ = ["PlantInversionILC", "StableInverse", "stable_inverse", "DEFAULT_Q_ORDER", "DEFAULT_Q_CUTOFF_HZ",
+           "default_q"]
+
+#: Order of the default Q-filter of :class:`PlantInversionILC` (zero-phase Butterworth).
+DEFAULT_Q_ORDER = 4
+#: Cut-off of the default Q-filter of :class:`PlantInversionILC`, Hz (the paper's 70 Hz design).
+DEFAULT_Q_CUTOFF_HZ = 70.0
+
+
+def default_q(ts: float) -> QFilter:
+    """The default Q of :class:`PlantInversionILC`: 4th-order 70 Hz zero-phase Butterworth at ``ts``."""
+    return QFilter.butterworth(DEFAULT_Q_ORDER, DEFAULT_Q_CUTOFF_HZ, ts, zero_phase=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,14 +159,21 @@ class PlantInversionILC:
     ----------
     beta : float
         Learning gain, 0 < beta <= 2.
-    q : QFilter or None
-        Robustness filter (applied zero-phase if it says so); None means Q = 1.
+    q : QFilter, None or "default"
+        Robustness filter (applied zero-phase if it says so); ``None`` means Q = 1
+        (explicitly unfiltered). ``"default"`` (the default) is :func:`default_q` at the
+        model's sampling time, a 4th-order 70 Hz zero-phase Butterworth: without a Q the
+        inverse passes the sensor noise to the command through :math:`1/P`, and on the
+        voice-coil rig (0.01 mm noise, 16-bit ADC) the converged command's noise alone has
+        a standard deviation of 4.1 V against the ±1.5 V limits (``nnilc-opt check``'s
+        noise analysis; simulated on the nonlinear rig the trial MSE grows from 7.4 to
+        29.6 mm² in 25 trials, ``docs/stability.md``). With the 70 Hz Q it is 3.5 mV.
     inversion : {"stable", "zpetc"}
     zpetc_radius : float
     """
 
     beta: float = 0.8
-    q: QFilter | None = None
+    q: QFilter | None | Literal["default"] = "default"
     inversion: Literal["stable", "zpetc"] = "stable"
     zpetc_radius: float = 0.9
     name: str = "plant-inversion"
@@ -166,17 +184,22 @@ class PlantInversionILC:
             raise ParameterError(f"PlantInversionILC.beta: expected 0 < beta <= 2, got {self.beta}")
         if self.inversion not in ("stable", "zpetc"):
             raise ParameterError(f"PlantInversionILC.inversion: expected 'stable' or 'zpetc', got {self.inversion!r}")
-        if self.q is not None and not isinstance(self.q, QFilter):
-            raise ParameterError(f"PlantInversionILC.q: expected a QFilter or None, got {type(self.q).__name__}")
+        if not (self.q is None or isinstance(self.q, QFilter) or (isinstance(self.q, str) and self.q == "default")):
+            raise ParameterError(f"PlantInversionILC.q: expected a QFilter, None or 'default', got {self.q!r}")
+
+    def resolved_q(self, ts: float) -> QFilter | None:
+        """The Q that runs at sampling time ``ts`` (:func:`default_q` for ``q="default"``)."""
+        return default_q(ts) if isinstance(self.q, str) else self.q
 
     def prepare(self, model: Rig, N: int) -> Workspace:
         loop = model_loop(model, N)
-        if self.q is not None and abs(self.q.ts - model.ts) > 1e-12:
+        q = self.resolved_q(model.ts)
+        if q is not None and abs(q.ts - model.ts) > 1e-12:
             from ..errors import SamplingTimeError
 
-            raise SamplingTimeError(f"PlantInversionILC.q.ts: expected the model's ts = {model.ts}, got {self.q.ts}")
+            raise SamplingTimeError(f"PlantInversionILC.q.ts: expected the model's ts = {model.ts}, got {q.ts}")
         inv = stable_inverse(loop.siso("y", "u"), self.inversion, self.zpetc_radius)
-        return Workspace(self, model, loop, inverse=inv)
+        return Workspace(self, model, loop, inverse=inv, q=q)
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
         """:math:`L e = \\beta \\hat G^{-1} e`."""
@@ -184,4 +207,4 @@ class PlantInversionILC:
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         x = u + self.learning_operator(ws, e)
-        return Update(self.q.apply(x) if self.q is not None else x)
+        return Update(ws.q.apply(x) if ws.q is not None else x)
