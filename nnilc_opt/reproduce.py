@@ -1,7 +1,13 @@
 """``nnilc-opt reproduce``: run every study, write ``REPORT.md``, the figures and ``metrics.json``.
 
-Each study (``studies/``) returns ``{name, claim, reproduced, summary, figures, metrics, deviations}``;
-this module only runs them in order, shows progress, and lays the results out beside the paper's claims.
+Each study (``studies/`` in the repository, installed as the package ``nnilc_opt.studies``) returns
+``{name, claim, reproduced, summary, figures, metrics, deviations}`` (plus ``skipped``, a one-line
+reason, when it could not run); this module only runs them in order, shows progress, and lays the
+results out beside the paper's claims. A study that needs a missing optional extra (torch, for the
+NN studies) or data that do not ship (the EMPS log) is skipped with its one-line reason, never a traceback.
+
+To add a study: put ``studies/NAME.py`` (docstring with Question / Expected answer, ``main(out, quick)``)
+in the repository and add ``"NAME"`` to :data:`STUDIES` below.
 """
 
 from __future__ import annotations
@@ -15,11 +21,37 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["reproduce", "write_report"]
+__all__ = ["STUDIES", "STUDY_PACKAGE", "reproduce", "write_report"]
+
+#: The package that holds the study modules (``studies/`` in the repository).
+STUDY_PACKAGE = "nnilc_opt.studies"
+
+#: The studies, in the order they run (module names inside :data:`STUDY_PACKAGE`).
+STUDIES = [
+    "fig7_pi_friction",
+    "fig5_single_task",
+    "fig6_reference_change",
+    "fig9_frequencies",
+    "fig10_nn_augmented",
+    "nn_features",
+    "kalman_bandwidth",
+    "laws_compared",
+    "robustness",
+    "table1_preset",
+    "emps_ilc",
+]
 
 
-def _verdict(v) -> str:
+def _verdict(v, skipped: str | None = None) -> str:
+    if skipped:
+        return "skipped"
     return {True: "**reproduced**", False: "**not reproduced**", None: "comparison (no paper claim to test)"}[v]
+
+
+def _skipped(name: str, reason: str) -> dict:
+    """The result of a study that could not run (a missing extra or data that do not ship)."""
+    return {"name": name, "claim": "(not run)", "reproduced": None, "skipped": reason, "summary": f"skipped: {reason}",
+            "figures": [], "metrics": {}, "deviations": []}
 
 
 def write_report(results: list[dict], out: Path, quick: bool, timings: dict) -> Path:
@@ -42,10 +74,10 @@ def write_report(results: list[dict], out: Path, quick: bool, timings: dict) -> 
         "|---|---|---|---|",
     ]
     for r in results:
-        lines.append(f"| [{r['name']}](#{r['name']}) | {r['claim']} | {_verdict(r['reproduced'])} | {timings[r['name']]:.0f} s |")
+        lines.append(f"| [{r['name']}](#{r['name']}) | {r['claim']} | {_verdict(r['reproduced'], r.get('skipped'))} | {timings[r['name']]:.0f} s |")
     lines.append("")
     for r in results:
-        lines += [f"## {r['name']}", "", f"**Claim.** {r['claim']}", "", f"**Verdict.** {_verdict(r['reproduced'])}.", "",
+        lines += [f"## {r['name']}", "", f"**Claim.** {r['claim']}", "", f"**Verdict.** {_verdict(r['reproduced'], r.get('skipped'))}.", "",
                   f"**Numbers.** {r['summary']}", ""]
         for f in r.get("figures", []):
             lines += [f"![{r['name']}]({f})", ""]
@@ -57,26 +89,34 @@ def write_report(results: list[dict], out: Path, quick: bool, timings: dict) -> 
 
 
 def reproduce(out: str | Path = "results", quick: bool = False, only: str | None = None) -> dict:
-    """Run the studies listed in ``studies.STUDIES`` (or those whose name contains ``only``)."""
-    import studies
+    """Run the studies listed in :data:`STUDIES` (or those whose name contains ``only``).
+
+    A study that raises :class:`~nnilc_opt.errors.MissingExtraError` (an optional extra such as
+    ``nnilc_opt[nn]`` is not installed) is recorded as skipped with that one-line reason.
+    """
+    from .errors import MissingExtraError
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     shared: dict = {}
     results, timings = [], {}
-    names = [n for n in studies.STUDIES if not only or only in n]
+    names = [n for n in STUDIES if not only or only in n]
     for i, name in enumerate(names):
-        mod = importlib.import_module(f"studies.{name}")
         print(f"[{i + 1}/{len(names)}] {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        kw = {"shared": shared} if "shared" in inspect.signature(mod.main).parameters else {}
-        res = mod.main(out, quick=quick, **kw)
+        try:
+            mod = importlib.import_module(f"{STUDY_PACKAGE}.{name}")
+            kw = {"shared": shared} if "shared" in inspect.signature(mod.main).parameters else {}
+            res = mod.main(out, quick=quick, **kw)
+        except MissingExtraError as exc:
+            res = _skipped(name, str(exc))
         timings[res["name"]] = time.perf_counter() - t0
-        print(f"[{i + 1}/{len(names)}] {name}: {_verdict(res['reproduced'])} ({timings[res['name']]:.1f} s)",
-              file=sys.stderr, flush=True)
+        verdict = _verdict(res["reproduced"], res.get("skipped"))
+        why = f": {res['skipped']}" if res.get("skipped") else ""
+        print(f"[{i + 1}/{len(names)}] {name}: {verdict}{why} ({timings[res['name']]:.1f} s)", file=sys.stderr, flush=True)
         results.append(res)
     metrics = {r["name"]: {"claim": r["claim"], "reproduced": r["reproduced"], "summary": r["summary"],
-                           **r["metrics"]} for r in results}
+                           **({"skipped": r["skipped"]} if r.get("skipped") else {}), **r["metrics"]} for r in results}
     metrics["timings_s"] = timings
     metrics["quick"] = quick
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=float))

@@ -15,23 +15,23 @@ import scipy.io as sio
 from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.plotting import plot_mse
+from nnilc_opt.resources import data_file, example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import SampledReference
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "emps" / "DATA_EMPS.mat"
 CLAIM = "(toolkit claim, not the paper's) ILC cuts the EMPS fixed-controller tracking error >= 10x in 10 trials within +-10 V."
 
 
 def main(out: Path, quick: bool = False) -> dict:
-    if not DATA.exists():
-        return {"name": "emps", "claim": CLAIM, "reproduced": None, "summary": f"skipped: {DATA} not found",
+    data, reason = data_file("emps", "DATA_EMPS.mat")
+    if data is None:
+        return {"name": "emps", "claim": CLAIM, "reproduced": None, "skipped": reason, "summary": f"skipped: {reason}",
                 "figures": [], "metrics": {}, "deviations": []}
-    d = sio.loadmat(DATA)
+    d = sio.loadmat(data)
     qg, qm = d["qg"].ravel() * 1e3, d["qm"].ravel() * 1e3
     measured = float(np.sqrt(np.mean((qg[:6240] - qm[:6240]) ** 2)))
     r = qg[:6240] - qg[0]
-    cfg = load_config(ROOT / "examples" / "emps_ilc.toml")
+    cfg = load_config(example_path("emps_ilc.toml"))
     cfg = cfg.with_(schedule=Schedule.single(SampledReference(r, cfg.model.ts, "emps-qg"), 11))
     res = {v.name: run_variant(cfg, v) for v in cfg.variants}
     rms = {k: [float(np.sqrt(x)) for x in c.series("mse_mm2")] for k, c in res.items()}
@@ -47,6 +47,6 @@ def main(out: Path, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)

@@ -19,12 +19,12 @@ from nnilc_opt.loop import Schedule
 from nnilc_opt.metrics import first_after_changes, trials_to_threshold
 from nnilc_opt.nn_workflow import build_seeders, obtain_effort_model, parse_nn
 from nnilc_opt.plotting import plot_mse
+from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
 
 CLAIM = ("NN-augmented ILC: the initial MSE upon reference changes is significantly lower than with "
          "conventional ILC, and convergence is achieved more rapidly (0.6 -> 0.7 -> 0.8 Hz every 10 trials).")
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _evaluate(cfg, seeders, n):
@@ -54,7 +54,7 @@ def _evaluate(cfg, seeders, n):
 
 
 def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
-    cfg = load_config(EXAMPLES / "multi_task_nn.toml")
+    cfg = load_config(example_path("multi_task_nn.toml"))
     n, dur = (4, 3.0) if quick else (10, 6.0)
     if quick:
         cfg = cfg.with_(schedule=Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8))),
@@ -95,6 +95,6 @@ def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)

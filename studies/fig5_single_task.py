@@ -12,15 +12,15 @@ from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.metrics import db_reduction
 from nnilc_opt.plotting import plot_mse, plot_outputs
+from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
 
 CLAIM = "ILC effectively compensates for friction effects in a single task (0.5 Hz, 20 trials)."
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def main(out: Path, quick: bool = False) -> dict:
-    cfg = load_config(EXAMPLES / "paper_single_task.toml")
+    cfg = load_config(example_path("paper_single_task.toml"))
     if quick:
         cfg = cfg.with_(schedule=Schedule.single(Reference(frequency_hz=0.5, duration_s=3.0), 8))
     camp = run_variant(cfg, cfg.variants[0])
@@ -40,6 +40,6 @@ def main(out: Path, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)

@@ -10,15 +10,15 @@ from pathlib import Path
 from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.plotting import plot_mse
+from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
 
 CLAIM = "Changing the reference 0.5 -> 0.6 Hz after 10 iterations raises the MSE; more iterations are needed to adapt."
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def main(out: Path, quick: bool = False) -> dict:
-    cfg = load_config(EXAMPLES / "reference_change.toml")
+    cfg = load_config(example_path("reference_change.toml"))
     n = 10
     if quick:
         n = 4
@@ -39,6 +39,6 @@ def main(out: Path, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)

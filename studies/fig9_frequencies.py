@@ -12,15 +12,15 @@ from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.metrics import db_reduction
 from nnilc_opt.plotting import plot_mse
+from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
 
 CLAIM = "ILC performance across multiple reference commands (MSE evolution for 0.6, 0.7, 0.8, 0.9 Hz)."
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def main(out: Path, quick: bool = False) -> dict:
-    base = load_config(EXAMPLES / "paper_single_task.toml")
+    base = load_config(example_path("paper_single_task.toml"))
     trials, dur = (6, 3.0) if quick else (20, 6.0)
     series, metrics = {}, {}
     for f in (0.6, 0.7, 0.8, 0.9):
@@ -39,6 +39,6 @@ def main(out: Path, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)

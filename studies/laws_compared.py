@@ -22,15 +22,15 @@ from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
 from nnilc_opt.metrics import trials_to_threshold
 from nnilc_opt.nn_workflow import obtain_effort_model, parse_nn
 from nnilc_opt.plotting import plot_mse
+from nnilc_opt.resources import example_path
 from nnilc_opt.signals import Reference
 
 CLAIM = "(toolkit comparison) plant inversion vs NOILC vs constrained NOILC vs P-type vs gradient ILC, with and without NN seeding."
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 THRESHOLD = 0.05
 
 
 def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
-    cfg = load_config(EXAMPLES / "multi_task_nn.toml")
+    cfg = load_config(example_path("multi_task_nn.toml"))
     n, dur = (4, 3.0) if quick else (10, 6.0)
     sched = Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8)))
     cfg = cfg.with_(schedule=sched)
@@ -86,6 +86,6 @@ def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)
