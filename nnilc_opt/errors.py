@@ -20,6 +20,7 @@ __all__ = [
     "LogFormatError",
     "ModelFileError",
     "StabilityConfigError",
+    "MissingExtraError",
 ]
 
 
@@ -65,3 +66,7 @@ class ModelFileError(NnilcError, ValueError):
 
 class StabilityConfigError(ConfigError):
     """A loop handed to the stability check is ill-posed (unstable Q, β ≤ 0, ...)."""
+
+
+class MissingExtraError(NnilcError, ImportError):
+    """An optional dependency is not installed; the message names the extra that provides it."""

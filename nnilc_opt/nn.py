@@ -52,10 +52,15 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-import torch
 
 from . import __version__ as _NNILC_VERSION
-from .errors import ConfigError, ModelFileError, ParameterError, SignalError
+from .errors import ConfigError, MissingExtraError, ModelFileError, ParameterError, SignalError
+
+try:
+    import torch
+except ImportError as _exc:  # torch is the optional extra ``nn``
+    raise MissingExtraError("the effort network (nnilc_opt.nn) needs torch, which is not installed: "
+                            "pip install nnilc_opt[nn]") from _exc
 
 __all__ = [
     "FEATURES",
