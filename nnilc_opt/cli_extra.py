@@ -21,14 +21,6 @@ def _cmd_identify(args) -> int:
     return 0
 
 
-def _cmd_replay(args) -> int:
-    from .rig.next_trial import replay_main
-
-    meta = replay_main(args.log, args.config, args.out, variant=args.variant, allow_violation=args.allow_violation)
-    print(json.dumps(meta, indent=2, default=float))
-    return 0
-
-
 def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
     """The stability check of one variant of a run configuration (``[stability]`` table optional).
 
@@ -97,14 +89,6 @@ def register(sub) -> None:
     p.add_argument("--validate", default=None, help="second log for cross-validation")
     p.add_argument("--validate-map", default=None)
     p.set_defaults(func=_cmd_identify)
-
-    p = sub.add_parser("replay", help="next trial's learned signal from the last logged trial")
-    p.add_argument("log")
-    p.add_argument("--config", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--variant", default=None)
-    p.add_argument("--allow-violation", action="store_true")
-    p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("check", help="stability check of a configured loop (lifted, frequency, robust)")
     p.add_argument("config")

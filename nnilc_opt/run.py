@@ -1,25 +1,46 @@
-"""Run a configuration: every variant on the task, metrics.json and figures."""
+"""Run a configuration: every variant on the task, transactionally, with resume.
+
+A run folder is a small transaction:
+
+* ``run.json`` is written first with ``"complete": false`` and the configuration's
+  SHA-256, and rewritten with ``"complete": true`` (and the list of files) only at the end;
+* every trial is journaled durably as it ends (``journal/VARIANT/NNNN.trial``: the trial's
+  record and the session state after it, checksummed, written atomically), and the
+  campaign log ``VARIANT.h5`` is rewritten atomically after every trial, so a killed run
+  leaves a valid log of every finished trial;
+* ``--resume`` continues a killed run from its journal (refused when the configuration
+  changed); the metrics and logs equal those of an uninterrupted run (wall-clock timings
+  aside);
+* a folder holding an incomplete run is never silently mixed with a new one: without
+  ``--resume`` it is refused; a complete previous run is replaced (its files removed
+  first, ``run.json`` marking the folder incomplete while the new run is written).
+"""
 
 from __future__ import annotations
 
+import datetime as _dt
+import hashlib
 import json
+import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
-
+from .atomic import atomic_write_text, sha256_file
 from .config import RunConfig
+from .errors import ConfigError
 from .loop import SimulatedPlant, run_campaign
 from .signals import Campaign
 
-__all__ = ["run_config", "run_variant"]
+__all__ = ["run_config", "run_variant", "RunFolder"]
+
+RUN_FORMAT = "nnilc-run v1"
 
 
-def run_variant(cfg: RunConfig, variant, seeder=None, progress=None) -> Campaign:
+def run_variant(cfg: RunConfig, variant, seeder=None, progress=None, resume=None, checkpoint=None) -> Campaign:
     """Run one variant of ``cfg`` on the nonlinear simulated plant."""
     return run_campaign(variant.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed,
                         filter=variant.filter, seeder=seeder, on_reference_change=variant.on_reference_change,
-                        progress=progress, label=variant.name)
+                        progress=progress, label=variant.name, resume=resume, checkpoint=checkpoint)
 
 
 def _changes(cfg: RunConfig) -> list[int]:
@@ -30,43 +51,193 @@ def _changes(cfg: RunConfig) -> list[int]:
     return out
 
 
-def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: dict | None = None) -> dict:
-    """Run every variant of ``cfg``; write ``out/metrics.json`` and figures; return the metrics."""
-    from .errors import ConfigError
+def config_digest(cfg: RunConfig) -> str:
+    """SHA-256 of the configuration's content (its parsed table, keys sorted)."""
+    return hashlib.sha256(json.dumps(cfg.raw, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
+class RunFolder:
+    """The transactional run folder (see the module docstring)."""
+
+    def __init__(self, out: str | Path, cfg: RunConfig):
+        self.out = Path(out)
+        self.cfg = cfg
+        self.digest = config_digest(cfg)
+        if self.out.exists() and not self.out.is_dir():
+            raise ConfigError(f"--out: {self.out} is a file, expected a directory")
+
+    @property
+    def manifest(self) -> Path:
+        return self.out / "run.json"
+
+    def journal_dir(self, variant: str) -> Path:
+        return self.out / "journal" / variant
+
+    def previous(self) -> dict | None:
+        if not self.manifest.exists():
+            return None
+        try:
+            doc = json.loads(self.manifest.read_text())
+            if doc.get("format") != RUN_FORMAT:
+                raise ValueError("format")
+            return doc
+        except (ValueError, OSError, UnicodeDecodeError):
+            return {"complete": False, "corrupt": True}
+
+    def open(self, resume: bool) -> bool:
+        """Prepare the folder; return True when an earlier run is continued."""
+        prev = self.previous()
+        if prev is not None and prev.get("corrupt"):
+            raise ConfigError(f"--out: {self.manifest} is unreadable; remove the folder or choose another --out")
+        if resume and prev is not None and not prev.get("complete", False):
+            if prev.get("config_sha256") != self.digest:
+                raise ConfigError(f"--resume: {self.out} holds a run of another configuration "
+                                  f"(config_sha256 {str(prev.get('config_sha256'))[:12]}..., this one {self.digest[:12]}...)")
+            return True
+        if prev is not None and not prev.get("complete", False):
+            raise ConfigError(f"--out: {self.out} holds an incomplete run (killed?); use --resume to continue it, "
+                              "or remove the folder")
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"--out: cannot create {self.out} ({exc.strerror or exc})") from None
+        self._write(False, [])  # the folder is incomplete from here on
+        if prev is not None:  # replace a complete previous run: its files go first
+            for name in prev.get("files", []):
+                p = self.out / name
+                if p.is_file() and p.name != "run.json":
+                    p.unlink()
+        shutil.rmtree(self.out / "journal", ignore_errors=True)
+        return False
+
+    def _write(self, complete: bool, files: list[str], extra: dict | None = None) -> None:
+        doc = {"format": RUN_FORMAT, "complete": complete, "config": self.cfg.path, "config_sha256": self.digest,
+               "variants": [v.name for v in self.cfg.variants], "trials": self.cfg.schedule.trials,
+               "updated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "files": files}
+        doc.update(extra or {})
+        atomic_write_text(self.manifest, json.dumps(doc, indent=2), what="--out")
+
+    def complete(self, files: list[str], extra: dict | None = None) -> None:
+        self._write(True, sorted(set(files)), extra)
+
+    # journal ---------------------------------------------------------------
+    def journal(self, variant: str, j: int, rec, session) -> None:
+        from .session import write_state_file
+
+        d = self.journal_dir(variant)
+        d.mkdir(parents=True, exist_ok=True)
+        write_state_file(d / f"{j:05d}.trial", {"record": rec, "session": session.state()}, "trial", what="journal")
+
+    def load_journal(self, variant: str) -> tuple[dict, list] | None:
+        """The last saved session state and the records of the contiguous finished trials."""
+        from .session import SessionFileError, read_state_file
+
+        d = self.journal_dir(variant)
+        if not d.is_dir():
+            return None
+        records, state = [], None
+        for j in range(self.cfg.schedule.trials):
+            p = d / f"{j:05d}.trial"
+            if not p.exists():
+                break
+            try:
+                doc = read_state_file(p, "trial", what="journal")
+            except SessionFileError:
+                break  # a damaged last entry: that trial is run again
+            records.append(doc["record"])
+            state = doc["session"]
+        if state is None:
+            return None
+        return state, records
+
+
+def _seeder_identities(seeders: dict, model_file: Path | None) -> None:
+    if model_file is None or not model_file.exists():
+        return
+    ident = sha256_file(model_file)
+    for s in seeders.values():
+        try:
+            s.identity = ident
+        except AttributeError:
+            pass
+
+
+def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: dict | None = None,
+               resume: bool = False) -> dict:
+    """Run every variant of ``cfg``; write ``out/metrics.json``, logs and figures; return the metrics.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+    out : path
+        The run folder (see the module docstring).
+    quiet : bool
+        No progress lines on stderr.
+    seeders : dict, optional
+        Seeder per variant name (default: built from the ``[nn]`` table when a variant seeds).
+    resume : bool
+        Continue the incomplete run in ``out``.
+    """
     from .plotting import plot_mse, plot_trial
+    from .rig.logformat import write_campaign
+    from .rig.next_trial import campaign_to_log
 
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = RunFolder(out, cfg)
+    resuming = folder.open(resume)
+    out = folder.out
     results = {}
     nn_info = None
+    files = ["run.json", "metrics.json", "mse.png"]
+    model_file = out / "effort_model.nnilc"
     if seeders is None and any(v.seeding for v in cfg.variants):
         from .nn_workflow import build_seeders, obtain_effort_model, parse_nn
 
         spec = parse_nn(cfg)
         if spec is None:
             raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
-        if not quiet:
-            print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
-                  file=sys.stderr)
-        effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
-        effort.save(out / "effort_model.nnilc")
+        if resuming and model_file.exists():
+            from . import nn
+
+            effort = nn.TrainedEffortModel.load(model_file)
+            nn_info = {"source": str(model_file), "resumed": True}
+        else:
+            if not quiet:
+                print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
+                      file=sys.stderr)
+            effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+            effort.save(model_file)
         seeders = build_seeders(cfg, effort)
+        if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
+            raise ConfigError("--resume: online fine-tuning changes the network during the run; "
+                              "such a run cannot be resumed (run it again without --resume)")
+        files.append(model_file.name)
+        _seeder_identities(seeders, model_file)
     for v in cfg.variants:
         def prog(j, rec, name=v.name):
             if not quiet:
                 print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
                       f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-        seeder = (seeders or {}).get(v.name)
-        camp = run_variant(cfg, v, seeder=seeder, progress=prog)
-        results[v.name] = camp
-        from .rig.logformat import write_campaign
-        from .rig.next_trial import campaign_to_log
 
-        write_campaign(out / f"{v.name}.h5", campaign_to_log(camp, cfg.plant, name=v.name))
+        log_path = out / f"{v.name}.h5"
+
+        def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
+            folder.journal(name, j, rec, sess)
+            write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
+                                                     name=name))
+
+        seeder = (seeders or {}).get(v.name)
+        previous = folder.load_journal(v.name) if resuming else None
+        if previous is not None and len(previous[1]) == cfg.schedule.trials:
+            camp = Campaign(law=v.name, records=tuple(previous[1]), meta={"resumed": True})
+        else:
+            camp = run_variant(cfg, v, seeder=seeder, progress=prog, resume=previous, checkpoint=checkpoint)
+        results[v.name] = camp
+        write_campaign(log_path, campaign_to_log(camp, cfg.plant, name=v.name))
         plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
                    ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
+        files += [log_path.name, f"{v.name}_last_trial.png"]
     plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
              title="MSE per trial")
     metrics = {k: c.metrics() for k, c in results.items()}
@@ -78,5 +249,6 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if nn_info is not None:
         doc["nn"] = nn_info
     doc["reference_changes_after_trial"] = _changes(cfg)
-    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2), what="--out")
+    folder.complete(files)
     return doc

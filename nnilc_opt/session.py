@@ -26,8 +26,8 @@ Predicted command (every law)
 
 Guards (every law)
     * a learned signal that is non-finite, of the wrong shape, or outside its physical
-      bound (serial: :math:`|r + u|` within the sensor range; parallel: :math:`|u|` within
-      the command span) is never issued: the last safe signal is kept and the trial marked;
+      bound (:func:`learned_signal_bounds`: serial, :math:`r + u` within the sensor range;
+      parallel, :math:`|u|` within the command span) is never issued: the last safe signal is kept and the trial marked;
     * divergence: the MSE, or the requested command beyond the limits, growing on
       ``divergence_trials`` consecutive trials by a factor of at least
       ``divergence_growth`` (the command only while the MSE does not fall) is reported
@@ -199,11 +199,14 @@ class SessionGuard:
 
 
 def learned_signal_bounds(model: Rig, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Physical bounds of a learned signal: serial, ``r + u`` within the sensor range (mm);
-    parallel, ``|u|`` within the command span (V)."""
+    """Physical bounds of a learned signal: serial, ``r + u`` within the sensor's range
+    (``±stroke_mm/2`` mm; a sensor without quantization has no range of its own, and then
+    ``|u| <= stroke_mm``); parallel, ``|u|`` within the command span (V)."""
     if model.architecture == "serial":
-        half = model.sensor.stroke_mm / 2.0
-        return -half - r, half - r
+        if model.sensor.bits:
+            half = model.sensor.stroke_mm / 2.0
+            return -half - r, half - r
+        return np.full(r.size, -model.sensor.stroke_mm), np.full(r.size, model.sensor.stroke_mm)
     span = model.v_max - model.v_min
     return np.full(r.size, -span), np.full(r.size, span)
 

@@ -1,0 +1,465 @@
+r"""The real-rig path: logged trials into the persistent session, the next learned signal out.
+
+Between two trials on a rig, this module is what stands between the learning law and the
+amplifier. It
+
+1. reads the trial just run from a campaign log (HDF5, or ``.mat``/CSV with a MAP file);
+2. **refuses** a log that does not belong to the configuration (sampling time,
+   architecture, command limits, controller), a trial whose reference or learned signal is
+   not the one the session issued, a trial whose logged requested command is not what the
+   configured controller computes from the logged reference, learned signal and measured
+   output (``consistency_tol_V``: this catches a corrupted learned-signal channel, a wrong
+   unit or a wrong controller independently of the plant and its friction), and a trial
+   whose applied command sits at a limit while no requested command was logged (the
+   request, hence the next command, would be underestimated);
+3. runs the session update (:class:`~nnilc_opt.session.ILCSession`), and
+4. **refuses to write** a learned signal that is non-finite (always) or outside its
+   physical bound, or whose predicted command
+   :math:`\hat v = v_j + T_{vr}\Delta r + T_{vu}\Delta u` leaves the command limits
+   (``--allow-violation`` writes it anyway: the amplifier then saturates);
+5. writes the next learned signal as CSV plus a JSON sidecar, atomically, each carrying
+   the row count and SHA-256 checksums and naming the other, and saves the session state
+   (atomic, checksummed). Nothing is written when anything is refused.
+
+Every refusal is a :class:`~nnilc_opt.errors.SafetyError` or
+:class:`~nnilc_opt.errors.LogFormatError` naming the file, the trial, the field and the number.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_write_bytes, atomic_write_text, refuse_same_file, sha256_bytes
+from ..errors import ConfigError, LogFormatError, SafetyError
+from ..signals import Trial
+
+__all__ = ["LogCheck", "trial_from_log", "check_log_header", "write_next_signal", "read_next_signal",
+           "session_init", "session_next", "emulate_trial", "replay_once", "load_any_log"]
+
+SIGNAL_FORMAT = "nnilc_opt next learned signal v2"
+_POS_SCALE = {"mm": 1.0, "m": 1e3, "um": 1e-3}
+
+
+@dataclass(frozen=True)
+class LogCheck:
+    """Tolerances of the log checks.
+
+    Parameters
+    ----------
+    consistency_tol_V : float or None
+        Largest admissible difference between the logged requested command and the
+        configured controller's command recomputed from the logged signals (V).
+        ``None`` (default): 0.2 % of the command span (6 mV on the ±1.5 V voice coil,
+        40 mV on the ±10 V EMPS drive, whose real dSPACE log differs from the configured
+        cascade controller by at most 12.3 mV, measured on DATA_EMPS.mat). A simulated log
+        agrees to ~1e-12 V; a unit error or a corrupted learned-signal channel is off by
+        orders of magnitude more.
+    signal_rel_tol : float
+        Relative tolerance of "the logged reference/learned signal is the issued one".
+    """
+
+    consistency_tol_V: float | None = None
+    signal_rel_tol: float = 1e-6
+
+    def tolerance(self, model) -> float:
+        """The command tolerance for ``model`` (V)."""
+        return 2e-3 * (model.v_max - model.v_min) if self.consistency_tol_V is None else float(self.consistency_tol_V)
+
+    def __post_init__(self):
+        for f in ("consistency_tol_V", "signal_rel_tol"):
+            v = getattr(self, f)
+            if v is None and f == "consistency_tol_V":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ConfigError(f"{f}: expected a finite number > 0, got {v!r}")
+
+
+def load_any_log(path, map_path=None, trials=None, include_partial: bool = False):
+    """A campaign log from HDF5, or ``.mat``/CSV with a MAP file (see :mod:`nnilc_opt.rig.load`)."""
+    from .load import load_log
+
+    return load_log(path, map_path, trials=trials, include_partial=include_partial)
+
+
+def _fail(file, trial, fld, msg, exc=LogFormatError):
+    return exc(f"file {str(file)!r}, trial {trial}, field {fld!r}: {msg}")
+
+
+def check_log_header(log, model, file) -> None:
+    """Refuse a log whose sampling time, architecture, command limits or controller differ from ``model``."""
+    if abs(log.ts - model.ts) > 1e-9 * model.ts:
+        raise _fail(file, "n/a", "ts", f"the log's sampling time is {log.ts} s, the configuration's {model.ts} s")
+    if log.architecture != model.architecture:
+        raise _fail(file, "n/a", "architecture", f"the log is {log.architecture!r}, the configuration {model.architecture!r}")
+    lo, hi = (float(x) for x in log.command_limits)
+    if abs(lo - model.v_min) > 1e-9 or abs(hi - model.v_max) > 1e-9:
+        raise _fail(file, "n/a", "command_limits", f"the log's limits are [{lo:g}, {hi:g}] V, the configuration's "
+                    f"[{model.v_min:g}, {model.v_max:g}] V")
+    # the controller's name is free text in a MAP file; its gains are checked here when the log
+    # states them, and its behaviour sample by sample in trial_from_log (command recomputed)
+    c = model.controller
+    lc = dict(log.controller or {})
+    for k in ("Dr", "Dy"):
+        if k in lc and lc[k] is not None:
+            a, b = float(lc[k]), float(getattr(c, k))
+            if abs(a - b) > 1e-9 * max(1.0, abs(b)):
+                raise _fail(file, "n/a", f"controller.{k}", f"the log's controller has {k} = {a:g}, the configuration's {b:g}")
+
+
+def _pos(log, name, x, file, trial):
+    unit = log.units.get(name, "mm")
+    if unit not in _POS_SCALE:
+        raise _fail(file, trial, name, f"unit {unit!r} is not a position unit (mm, m, um)")
+    return x * _POS_SCALE[unit]
+
+
+def trial_from_log(log, index: int | None, model, file, check: LogCheck = LogCheck()) -> tuple[Trial, int, list[str]]:
+    """The logged trial ``index`` (default: the last complete one) as a :class:`Trial`, checked.
+
+    Returns ``(trial, index, notes)``.
+    """
+    check_log_header(log, model, file)
+    trials = [t for t in log.trials if t.complete]
+    if not trials:
+        raise _fail(file, "n/a", "trials", "the log holds no complete trial")
+    if index is None:
+        tl = trials[-1]
+    else:
+        tl = next((t for t in log.trials if t.index == index), None)
+        if tl is None:
+            raise _fail(file, index, "trials", f"no trial with index {index} in the log (it holds "
+                        f"{[t.index for t in log.trials]})")
+        if not tl.complete:
+            raise _fail(file, index, "complete", "the trial is partial; a session step needs a complete trial")
+    j = tl.index
+    ch = tl.channels
+    notes: list[str] = []
+    for need in ("reference", "measured_output", "command"):
+        if need not in ch:
+            raise _fail(file, j, need, "channel missing")
+    r = _pos(log, "reference", np.asarray(ch["reference"], float), file, j)
+    y = _pos(log, "measured_output", np.asarray(ch["measured_output"], float), file, j)
+    v_app = np.asarray(ch["command"], float)
+    N = r.size
+    if "learned_signal" in ch:
+        u = np.asarray(ch["learned_signal"], float)
+        if model.architecture == "serial":
+            u = _pos(log, "learned_signal", u, file, j)
+    else:
+        u = np.zeros(N)
+        notes.append("the log has no learned_signal channel: taken as zero")
+    for nm, x in (("reference", r), ("measured_output", y), ("command", v_app), ("learned_signal", u)):
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size:
+            raise _fail(file, j, nm, f"non-finite value at sample {int(bad[0])} ({x[bad[0]]})")
+    lo, hi = model.v_min, model.v_max
+    span = hi - lo
+    if "requested_command" in ch:
+        v = np.asarray(ch["requested_command"], float)
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise _fail(file, j, "requested_command", f"non-finite value at sample {int(bad[0])}")
+    else:
+        at = np.flatnonzero((v_app >= hi - 1e-9 * span) | (v_app <= lo + 1e-9 * span))
+        if at.size:
+            raise _fail(file, j, "requested_command", f"the applied command sits at a limit on {at.size} samples "
+                        f"(first {int(at[0])}: {v_app[at[0]]:.6g} V) and no requested command was logged: the request, "
+                        "hence the next command, cannot be known; log the requested command", SafetyError)
+        v = v_app
+    out_applied = float(max(np.max(v_app - hi), np.max(lo - v_app), 0.0))
+    if out_applied > 1e-6:
+        raise _fail(file, j, "command", f"the applied command leaves [{lo:g}, {hi:g}] V by {out_applied:.4g} V: "
+                    "not a log of this rig's configuration", SafetyError)
+    c = model.controller
+    if model.architecture == "serial":
+        v_ctl = c.requested_command(r + u, y, lo, hi)
+    else:
+        v_ctl = c.requested_command(r, y, lo, hi, v_add=u)
+    # a trial cut from a continuous recording starts from an unknown controller state x0: its
+    # free response C_c A_c^k x0 is fitted (n_c unknowns, least squares) before the comparison
+    Ac = np.atleast_2d(np.asarray(c.Ac, float))
+    Cc = np.asarray(c.Cc, float).reshape(-1)
+    Phi = np.empty((N, Ac.shape[0]))
+    row = Cc.copy()
+    for kk in range(N):
+        Phi[kk] = row
+        row = row @ Ac
+    d = v - v_ctl
+    x0 = np.linalg.lstsq(Phi, d, rcond=None)[0] if np.any(Phi) else np.zeros(Ac.shape[0])
+    dev = np.abs(d - Phi @ x0)
+    tol = check.tolerance(model)
+    if np.any(np.abs(Phi @ x0) > 0.1 * tol):
+        notes.append(f"the controller's initial state was not zero (fitted {np.round(x0, 6).tolist()})")
+    k = int(np.argmax(dev))
+    if dev[k] > tol:
+        raise _fail(file, j, "requested_command", f"the logged command differs from the configured controller's command "
+                    f"(from the logged reference, learned signal and measured output) by {dev[k]:.4g} V at sample {k} "
+                    f"(tolerance {tol:g} V): wrong unit, corrupted channel or another controller", SafetyError)
+    trial = Trial(r=r, y=y, y_true=y, u=u, v=v, v_applied=v_app, saturated=(v > hi) | (v < lo),
+                  meta={"source": log.source, "file": str(file), "index": j})
+    return trial, j, notes
+
+
+# --------------------------------------------------------------------------- next-signal files
+def _sidecar(path: Path) -> Path:
+    return Path(str(path) + ".json")
+
+
+def write_next_signal(path, u, v_pred, ts: float, unit: str, meta: dict) -> dict:
+    """Write the next learned signal (CSV) and its sidecar (JSON), atomically, cross-checked.
+
+    The CSV header holds the row count and the SHA-256 of the data rows and names the
+    sidecar; the sidecar holds the SHA-256 of the whole CSV. A stale sidecar is removed
+    before the CSV is replaced, so no pair that reads as valid is ever inconsistent.
+    """
+    path = Path(path)
+    u, v_pred = np.asarray(u, float), np.asarray(v_pred, float)
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v_pred))):
+        raise SafetyError(f"{path}: refusing to write non-finite values")
+    k = np.arange(u.size)
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack([k, k * ts, u, v_pred]), delimiter=",", fmt=["%d", "%.6f", "%.17g", "%.17g"])
+    data = buf.getvalue().encode("ascii")
+    side = _sidecar(path)
+    header = (f"# {SIGNAL_FORMAT}\n# rows={u.size}; data_sha256={sha256_bytes(data)}; sidecar={side.name}; "
+              f"trial={meta.get('trial')}; architecture={meta.get('architecture')}; ts={ts!r}\n"
+              f"# k,t_s,learned_signal_{unit},predicted_command_V\n").encode("ascii")
+    blob = header + data
+    if side.exists():
+        side.unlink()
+    atomic_write_bytes(path, blob)
+    doc = dict(meta)
+    doc.update({"format": SIGNAL_FORMAT, "csv": path.name, "csv_sha256": sha256_bytes(blob), "rows": int(u.size)})
+    atomic_write_text(side, json.dumps(doc, indent=2, default=float))
+    return doc
+
+
+def read_next_signal(path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Read and verify a file written by :func:`write_next_signal`: ``(u, v_pred, sidecar)``."""
+    path = Path(path)
+    try:
+        blob = path.read_bytes()
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    side = _sidecar(path)
+    try:
+        doc = json.loads(side.read_text())
+    except (OSError, ValueError) as exc:
+        raise LogFormatError(f"{side}: missing or unreadable sidecar ({exc})") from None
+    if doc.get("csv_sha256") != sha256_bytes(blob):
+        raise LogFormatError(f"{path}: does not match its sidecar {side.name} (csv_sha256): stale or modified")
+    lines = blob.split(b"\n", 3)
+    if len(lines) < 4 or lines[0].decode("ascii", "replace") != f"# {SIGNAL_FORMAT}":
+        raise LogFormatError(f"{path}: not a {SIGNAL_FORMAT!r} file")
+    fields = dict(p.split("=", 1) for p in lines[1].decode("ascii").lstrip("# ").split("; ") if "=" in p)
+    data = lines[3]
+    if fields.get("data_sha256") != sha256_bytes(data):
+        raise LogFormatError(f"{path}: data checksum mismatch (data_sha256)")
+    arr = np.loadtxt(io.BytesIO(data), delimiter=",", ndmin=2)
+    if arr.shape[0] != int(fields.get("rows", -1)) or arr.shape[0] != doc.get("rows"):
+        raise LogFormatError(f"{path}: {arr.shape[0]} rows, the header says {fields.get('rows')}")
+    return arr[:, 2].copy(), arr[:, 3].copy(), doc
+
+
+# --------------------------------------------------------------------------- session commands
+def _variant(cfg, name):
+    v = cfg.variants[0] if name is None else next((x for x in cfg.variants if x.name == name), None)
+    if v is None:
+        raise ConfigError(f"--variant: {name!r} is not in the configuration ({[x.name for x in cfg.variants]})")
+    return v
+
+
+def _build_session(cfg, variant, N: int, out_dir: Path | None, model_file=None):
+    from ..atomic import sha256_file
+    from ..session import ILCSession
+
+    seeder = None
+    if variant.seeding:
+        from .. import nn
+        from ..nn_workflow import build_seeders, obtain_effort_model, parse_nn
+
+        spec = parse_nn(cfg)
+        if spec is None:
+            raise ConfigError(f"{cfg.path}: variant {variant.name!r} seeds but there is no [nn] table")
+        if model_file is not None and Path(model_file).exists():
+            effort = nn.TrainedEffortModel.load(model_file)
+        else:
+            effort, _ = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+            if model_file is not None:
+                effort.save(model_file)
+        seeder = build_seeders(cfg, effort).get(variant.name)
+        if seeder is not None and model_file is not None:
+            seeder.identity = sha256_file(model_file)
+    return ILCSession(variant.law, cfg.model, N, filter=variant.filter, seeder=seeder,
+                      on_reference_change=variant.on_reference_change)
+
+
+def _reference(cfg, j: int, fallback=None):
+    if cfg.schedule is not None:
+        refs = cfg.schedule.expand()
+        ref = refs[min(j, len(refs) - 1)]
+        return ref.samples(cfg.model.ts), ref.label
+    if fallback is None:
+        raise ConfigError(f"{cfg.path}: the configuration has no [task] table; the reference comes from the log")
+    return fallback
+
+
+def _meta_path(session_path: Path) -> Path:
+    return Path(str(session_path) + ".meta.json")
+
+
+def _check_issued(sess, trial, file, check: LogCheck):
+    j = sess.j
+    for name, logged, issued in (("reference", trial.r, sess.r), ("learned_signal", trial.u, sess.u)):
+        if logged.size != issued.size:
+            raise _fail(file, j, name, f"{logged.size} samples, the session issued {issued.size}")
+        dev = np.abs(logged - issued)
+        tol = check.signal_rel_tol * max(1.0, float(np.max(np.abs(issued))))
+        if dev.max() > tol:
+            k = int(np.argmax(dev))
+            raise _fail(file, j, name, f"differs from the one this session issued for trial {j} by {dev[k]:.4g} at "
+                        f"sample {k} (tolerance {tol:.3g}): the rig did not run the issued table")
+
+
+def _finish(sess, cfg, out, session_path, allow_violation, extra: dict) -> dict:
+    """Check the issued signal of the session, write it and save the session."""
+    from ..session import learned_signal_bounds
+
+    u, v_pred, j = sess.u, sess.v_pred, sess.j
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v_pred))):
+        raise SafetyError(f"learned_signal: trial {j}: non-finite values; nothing written")
+    lo_u, hi_u = learned_signal_bounds(cfg.model, sess.r)
+    ex = float(max(np.max(u - hi_u), np.max(lo_u - u), 0.0))
+    if ex > 0:
+        raise SafetyError(f"learned_signal: trial {j}: leaves its physical bound by {ex:.4g} {cfg.model.u_unit}; nothing written")
+    lo, hi = cfg.model.v_min, cfg.model.v_max
+    viol = float(max(np.max(v_pred - hi), np.max(lo - v_pred), 0.0))
+    if viol > 1e-6 and not allow_violation:
+        k = int(np.argmax(np.maximum(v_pred - hi, lo - v_pred)))
+        raise SafetyError(f"predicted_command: trial {j}: leaves [{lo:g}, {hi:g}] V by {viol:.4g} V at sample {k} "
+                          f"({v_pred[k]:.4g} V); nothing written. Use a constrained law, or --allow-violation to write "
+                          "it anyway (the amplifier will saturate)")
+    meta = {"trial": j, "law": sess.law.name if hasattr(sess.law, "name") else type(sess.law).__name__,
+            "architecture": cfg.model.architecture, "ts": cfg.model.ts, "limits_V": [lo, hi],
+            "max_abs_predicted_command_V": float(np.max(np.abs(v_pred))), "predicted_violation_V": viol,
+            "session": str(session_path) if session_path else None}
+    meta.update(extra)
+    doc = write_next_signal(out, u, v_pred, cfg.model.ts, cfg.model.u_unit, meta)
+    if session_path is not None:
+        sess.save(session_path)
+    return doc
+
+
+def session_init(config_path, session_path, out, variant=None, force: bool = False) -> dict:
+    """``nnilc-opt session init``: a new session; writes the first trial's learned signal."""
+    from ..config import load_config
+
+    session_path, out = Path(session_path), Path(out)
+    refuse_same_file(out, {"CONFIG": config_path, "--session": session_path})
+    refuse_same_file(session_path, {"CONFIG": config_path}, what="--session")
+    if session_path.exists() and not force:
+        raise ConfigError(f"--session: {session_path} exists; a session is initialised once (use --force to start over)")
+    cfg = load_config(config_path)
+    v = _variant(cfg, variant)
+    if cfg.schedule is None:
+        raise ConfigError(f"{cfg.path}: missing [task] table (needed to know the reference and the trial length)")
+    r, label = _reference(cfg, 0)
+    sess = _build_session(cfg, v, r.size, session_path.parent, model_file=Path(str(session_path) + ".nnilc")
+                          if v.seeding else None)
+    sess.begin(r, label)
+    atomic_write_text(_meta_path(session_path), json.dumps({"config": str(Path(config_path).resolve()),
+                                                           "variant": v.name, "N": int(r.size)}, indent=2))
+    return _finish(sess, cfg, out, session_path, False, {"reference": label, "status": "initial"})
+
+
+def _open_session(session_path, config_path=None, variant=None):
+    from ..config import load_config
+    from ..session import SessionFileError
+
+    session_path = Path(session_path)
+    mp = _meta_path(session_path)
+    try:
+        meta = json.loads(mp.read_text())
+    except (OSError, ValueError):
+        raise SessionFileError(f"--session: {session_path}: missing or unreadable {mp.name} (run 'nnilc-opt session init')") from None
+    cfg = load_config(config_path or meta["config"])
+    v = _variant(cfg, variant or meta["variant"])
+    sess = _build_session(cfg, v, int(meta["N"]), session_path.parent,
+                          model_file=Path(str(session_path) + ".nnilc") if v.seeding else None)
+    sess.load(session_path)
+    return sess, cfg
+
+
+def session_next(log_path, session_path, out, *, config_path=None, variant=None, map_path=None,
+                 allow_violation: bool = False, check: LogCheck = LogCheck()) -> dict:
+    """``nnilc-opt session next``: observe the logged trial the session issued; write the next signal."""
+    out = Path(out)
+    refuse_same_file(out, {"LOG": log_path, "--session": session_path, "--config": config_path, "--map": map_path})
+    sess, cfg = _open_session(session_path, config_path, variant)
+    if not sess.issued:
+        raise ConfigError(f"--session: {session_path}: no trial is awaiting its log")
+    log = load_any_log(log_path, map_path)
+    trial, j, notes = trial_from_log(log, sess.j, cfg.model, log_path, check)
+    _check_issued(sess, trial, log_path, check)
+    rec = sess.end(trial)
+    r, label = _reference(cfg, sess.j, fallback=(trial.r, rec.reference_label))
+    sess.begin(r, label)
+    info = {k: v for k, v in rec.info.items() if isinstance(v, (int, float, str, type(None)))}
+    return _finish(sess, cfg, out, Path(session_path), allow_violation,
+                   {"from_trial": j, "status": rec.status, "reference": label, "notes": notes,
+                    "seeded": bool(sess.seeded), "info": info, "log": str(log_path)})
+
+
+def replay_once(log_path, config_path, out, *, variant=None, map_path=None, allow_violation: bool = False,
+                check: LogCheck = LogCheck()) -> dict:
+    """``nnilc-opt replay`` without a session: one update from the last logged trial (no history)."""
+    from ..config import load_config
+    from ..session import ILCSession
+
+    out = Path(out)
+    refuse_same_file(out, {"LOG": log_path, "--config": config_path, "--map": map_path})
+    cfg = load_config(config_path)
+    v = _variant(cfg, variant)
+    log = load_any_log(log_path, map_path)
+    trial, j, notes = trial_from_log(log, None, cfg.model, log_path, check)
+    sess = ILCSession(v.law, cfg.model, trial.N, filter=v.filter, u0=trial.u)
+    sess.begin(trial.r, "logged")
+    rec = sess.end(trial)
+    sess.begin(trial.r, "logged")
+    notes = notes + ["stateless replay: no prediction-error history; use 'nnilc-opt session' across trials"]
+    info = {k: x for k, x in rec.info.items() if isinstance(x, (int, float, str, type(None)))
+            and k != "command_prediction_error_V"}  # no earlier prediction exists in a stateless replay
+    return _finish(sess, cfg, out, None, allow_violation, {"from_trial": j, "status": rec.status, "notes": notes,
+                                                           "info": info, "log": str(log_path)})
+
+
+def emulate_trial(session_path, signal_path, log_path, *, config_path=None) -> dict:
+    """``nnilc-opt session emulate-trial``: run the issued trial on the simulator as if it were the rig,
+    and append it to ``log_path`` (for dry runs of the whole real-rig path)."""
+    from ..loop import SimulatedPlant
+    from .logformat import read_campaign, write_campaign
+    from .next_trial import campaign_to_log
+
+    sess, cfg = _open_session(session_path, config_path)
+    u, _, doc = read_next_signal(signal_path)
+    if doc.get("trial") != sess.j:
+        raise ConfigError(f"{signal_path}: is the table of trial {doc.get('trial')}, the session awaits trial {sess.j}")
+    trial = SimulatedPlant(cfg.plant).run(sess.r, u, cfg.seed + sess.j)
+    from ..signals import Campaign, TrialRecord
+
+    rec = TrialRecord(j=sess.j, trial=trial, y_filtered=trial.y, u_next=u, reference_label=sess.label,
+                      status="emulated", update_time_s=0.0)
+    new = campaign_to_log(Campaign(law="rig", records=(rec,)), cfg.plant, name="emulated rig")
+    lp = Path(log_path)
+    if lp.exists():
+        old = read_campaign(lp)
+        import dataclasses
+
+        new = dataclasses.replace(old, trials=tuple(old.trials) + tuple(new.trials))
+    write_campaign(lp, new)
+    return {"trial": sess.j, "mse_mm2": trial.mse_mm2, "log": str(lp)}
