@@ -199,17 +199,24 @@ def _params(rig: Rig, substeps: int) -> np.ndarray:
     elif isinstance(fr, StaticFriction):
         p += [fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset]
     else:
-        import scipy.linalg as sla
-
-        Maug = np.zeros((3, 3))
-        Maug[:2, :2] = [[0.0, 1.0], [-a.Ks / a.M, -a.C / a.M]]
-        Maug[:2, 2] = [0.0, 1.0 / a.M]
-        E = sla.expm(Maug * rig.ts)
-        p += [E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2]]
+        p += list(_zoh_mechanics(rig))
     p += list(np.atleast_2d(np.asarray(ctrl.Ac, float)).reshape(-1))
     p += list(np.asarray(ctrl.Br, float).reshape(-1)) + list(np.asarray(ctrl.By, float).reshape(-1))
     p += list(np.asarray(ctrl.Cc, float).reshape(-1)) + [ctrl.Dr, ctrl.Dy]
     return np.asarray(p, dtype=float)
+
+
+def _zoh_mechanics(rig: Rig) -> tuple:
+    """``(E00, E01, E10, E11, G0, G1)``: exact ZOH of the frictionless mechanics over ``ts``,
+    :math:`[x, v]^+ = E [x, v] + G F_a` (matrix exponential of the augmented system)."""
+    import scipy.linalg as sla
+
+    a = rig.actuator
+    Maug = np.zeros((3, 3))
+    Maug[:2, :2] = [[0.0, 1.0], [-a.Ks / a.M, -a.C / a.M]]
+    Maug[:2, 2] = [0.0, 1.0 / a.M]
+    E = sla.expm(Maug * rig.ts)
+    return (E[0, 0], E[0, 1], E[1, 0], E[1, 1], E[0, 2], E[1, 2])
 
 
 def _mech_rhs(P: dict, s, Fa):
@@ -548,9 +555,10 @@ def _compile_kernel(step: ca.Function, ns: int) -> _CompiledKernel | None:
                     if data is None:
                         if (so.exists() or _sidecar(so).exists()) and str(so) not in _WARNED:
                             _WARNED.add(str(so))
-                            warnings.warn(f"simulator kernel cache: {so} does not match the SHA-256 recorded in "
-                                          f"{_sidecar(so).name} (corrupt or foreign file); rebuilding it",
-                                          KernelCacheWarning, stacklevel=2)
+                            why = ("does not match the SHA-256 recorded in" if _sidecar(so).exists()
+                                   else "has no SHA-256 sidecar") + f" {_sidecar(so).name}"
+                            warnings.warn(f"simulator kernel cache: {so} {why} (corrupt or foreign file); "
+                                          f"rebuilding it", KernelCacheWarning, stacklevel=2)
                         Path(tmp, "kernel.c").write_bytes(src)
                         # relative names and cwd=tmp: the library does not embed the random temp path
                         subprocess.run([cc, *_CFLAGS, "kernel.c", "-o", "kernel.so"], check=True,
@@ -686,8 +694,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     Supports every friction kind of :data:`SUPPORTED_FRICTION` and the options of
     :class:`SimOptions` that change the numbers (``substeps``, ``quantize``), with the
     same integrators as the kernel (ROS2 for LuGre, the implicit step for static friction,
-    and for no friction ROS2 on the linear mechanics, which equals the exact ZOH to
-    integration accuracy).
+    the exact ZOH without friction).
 
     Parameters
     ----------
@@ -720,6 +727,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     if static:
         newton = _static_newton_steps(rig, substeps)
         sp = (a.M, a.C, a.Ks, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset)
+    zoh = _zoh_mechanics(rig) if kind == "none" else None
     Ac = np.atleast_2d(np.asarray(ctrl.Ac, float))
     Br = np.asarray(ctrl.Br, float).reshape(-1)
     By = np.asarray(ctrl.By, float).reshape(-1)
@@ -775,6 +783,10 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
                 xcn[i] = xc[i]
         xc = xcn
         Fa = a.gain * v_app
+        if kind == "none":
+            E00, E01, E10, E11, G0, G1 = zoh
+            xm = np.array([E00 * xm[0] + E01 * xm[1] + G0 * Fa, E10 * xm[0] + E11 * xm[1] + G1 * Fa])
+            continue
         if static:
             xs, vs_ = xm[0], xm[1]
             for _ in range(substeps):

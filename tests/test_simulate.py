@@ -1,15 +1,20 @@
 """Nonlinear trial simulator: accuracy, friction physics, limits, bad input."""
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
 
 from nnilc_opt.errors import ParameterError, SignalError, SamplingTimeError
 from nnilc_opt.friction import LuGreFriction, NoFriction, friction_preset
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor, rig_preset
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import SimOptions, python_reference_trial, simulate_batch, simulate_trial
+from nnilc_opt.simulate import (SimOptions, _static_newton_steps, _static_velocity, python_reference_trial,
+                                simulate_batch, simulate_trial)
 
 TS = 1e-3
 QUIET = Sensor(noise_std_mm=0.0, bits=0)
@@ -167,3 +172,132 @@ def test_bad_inputs():
         SimOptions(substeps=0)
     with pytest.raises(ParameterError, match="friction: expected one of"):
         rig_preset(friction="sticky")
+
+
+# --- static friction: implicit step -------------------------------------------------------------
+
+SINE = Reference.parse("sine:0.5:20", 6.0)  # the default of `nnilc-opt simulate`
+
+
+def _radau_static_closed_loop(rig, r):
+    """Independent stiff integration of the static (tanh-regularized) model: Radau per ZOH interval."""
+    fr, a = rig.friction, rig.actuator
+
+    def rhs(t, s, Fa):
+        x, v = s
+        return [v, (Fa - a.Ks * x - a.C * v - float(fr.steady_state_force(v))) / a.M]
+
+    s = np.zeros(2)
+    xi = 0.0
+    pos = np.empty(r.size)
+    for k in range(r.size):
+        pos[k] = 1000 * s[0]
+        e = r[k] - pos[k]
+        v = xi + 0.12 * e
+        xi_n = xi + 0.5e-3 * e
+        va = min(max(v, rig.v_min), rig.v_max)
+        if (v > rig.v_max and xi_n > xi) or (v < rig.v_min and xi_n < xi):
+            xi_n = xi
+        xi = xi_n
+        sol = solve_ivp(rhs, (0, TS), s, method="Radau", rtol=1e-10, atol=[1e-14, 1e-12], args=(a.gain * va,))
+        s = sol.y[:, -1]
+    return pos
+
+
+def test_static_friction_converges_at_default_substeps():
+    """The reviewer's case: 33.97 mm RMS at 8 substeps before the implicit step, 2.79 mm converged."""
+    rig = rig_preset(friction="static")
+    r = SINE.samples(TS)
+    rms = {n: simulate_trial(rig, r, seed=0, options=SimOptions(substeps=n)).rmse_mm for n in (1, 8, 128)}
+    assert abs(rms[8] / rms[128] - 1) < 0.01
+    assert abs(rms[1] / rms[128] - 1) < 0.01  # no run-away even at one step per sample
+    tr = simulate_trial(rig, r, seed=0)
+    assert tr.max_abs_command_V < 1.0 and not tr.saturated.any()
+    assert np.ptp(tr.y_true) == pytest.approx(np.ptp(r), rel=0.02)
+
+
+@pytest.mark.slow
+def test_static_friction_128_substeps_is_converged():
+    """The reference of the test above against 512 substeps (slow: compiling 512 unrolled steps takes ~35 s)."""
+    rig = rig_preset(friction="static")
+    r = SINE.samples(TS)
+    rms = {n: simulate_trial(rig, r, seed=0, options=SimOptions(substeps=n)).rmse_mm for n in (128, 512)}
+    assert abs(rms[128] / rms[512] - 1) < 1e-3
+
+
+def test_static_friction_agrees_with_lugre_within_documented_tolerance():
+    """docs/rig-model.md: same Fc, Fs, vs, viscous term; RMS errors within 5% (measured 2.8%)."""
+    r = SINE.samples(TS)
+    st = simulate_trial(rig_preset(friction="static"), r, seed=0).rmse_mm
+    lu = simulate_trial(rig_preset(friction="default"), r, seed=0).rmse_mm
+    assert abs(st / lu - 1) < 0.05
+
+
+def test_static_friction_agrees_with_radau_first_order():
+    rig = rig_preset(friction="static").with_(sensor=QUIET)
+    r = Reference(duration_s=0.5).samples(TS)
+    ref = _radau_static_closed_loop(rig, r)
+    err = {n: np.linalg.norm(simulate_trial(rig, r, seed=None, options=SimOptions(substeps=n)).y_true - ref)
+           / np.linalg.norm(ref) for n in (8, 32)}
+    assert err[8] < 2e-3
+    assert err[32] < err[8] / 3  # first order: four times the steps, about a quarter of the error
+
+
+@pytest.mark.parametrize("friction", ["static", "default", "none"])
+@pytest.mark.parametrize("quantize", [True, False])
+def test_python_loop_equals_compiled_kernel_every_friction_and_option(friction, quantize):
+    rig = rig_preset(friction=friction)
+    r = Reference(duration_s=0.3).samples(TS)
+    noise = np.random.default_rng(5).standard_normal(r.size)
+    opt = SimOptions(substeps=4, quantize=quantize)
+    tr = simulate_trial(rig, r, noise=noise, options=opt)
+    vm = simulate_trial(rig, r, noise=noise, options=dataclasses.replace(opt, compiled=False))
+    py = python_reference_trial(rig, r, noise=noise, substeps=4, quantize=quantize)
+    assert np.allclose(tr.y_true, py, rtol=0, atol=1e-9)
+    assert np.allclose(tr.y_true, vm.y_true, rtol=0, atol=1e-12)
+
+
+def test_static_step_on_the_emps_rig_matches_python():
+    from nnilc_opt.plant import rig_preset as preset
+
+    rig = preset("emps")
+    r = 1000 * 0.05 * np.sin(2 * np.pi * 0.5 * np.arange(1500) * TS)  # mm
+    tr = simulate_trial(rig, r, seed=None)
+    py = python_reference_trial(rig, r)
+    assert np.all(np.isfinite(tr.y_true)) and np.ptp(tr.y_true) > 10.0
+    assert np.allclose(tr.y_true, py, rtol=0, atol=1e-9)
+
+
+def test_implicit_static_velocity_solves_its_equation():
+    """Newton from the lower bound with the step count of _static_newton_steps, against brentq."""
+    rng = np.random.default_rng(11)
+    for kappa in (0.0, 1e-3, 0.3, 7.0, 75.0, 600.0, 1e4, 1e6):
+        steps = 6 + int(math.ceil(2 * math.log10(max(kappa, 1.0))))
+        for beta in np.r_[0.0, kappa, -kappa, kappa * (1 + 1e-9), rng.normal(0, 3 * kappa + 3, 40)]:
+            s = _static_velocity(float(beta), kappa, steps)
+            f = lambda x: x + kappa * math.tanh(x) - beta  # noqa: E731
+            ref = 0.0 if beta == 0 else brentq(f, min(0.0, beta), max(0.0, beta), xtol=1e-300, rtol=1e-15)
+            assert abs(s - ref) <= 1e-12 * max(abs(ref), 1e-300) or s == ref
+    rig = rig_preset(friction="static")
+    assert _static_newton_steps(rig, 8) == 6 + math.ceil(2 * math.log10(
+        rig.ts / 8 * 60.0 / ((1.0 + rig.ts / 8 * 60.7 + 0.5 * (rig.ts / 8) ** 2 * 200.0) * 1e-4)))
+
+
+def test_simulator_options_refused_by_name():
+    rig = rig_preset(friction="static")
+    r = np.zeros(50)
+    with pytest.raises(ParameterError, match="substeps"):
+        SimOptions(substeps=True)
+    with pytest.raises(ParameterError, match="quantize: expected True or False"):
+        SimOptions(quantize="yes")
+    with pytest.raises(ParameterError, match="compiled: expected True or False"):
+        SimOptions(compiled=1)
+    with pytest.raises(ParameterError, match="substeps"):
+        python_reference_trial(rig, r, substeps=0)
+    with pytest.raises(ParameterError, match="quantize"):
+        python_reference_trial(rig, r, quantize=None)
+    odd = rig.with_(friction=dataclasses.replace(LuGreFriction(), kind="dahl"))
+    for run in (lambda: simulate_trial(odd, r, seed=0), lambda: python_reference_trial(odd, r),
+                lambda: simulate_trial(odd, r, seed=0, options=SimOptions(compiled=False))):
+        with pytest.raises(ParameterError, match=r"rig.friction: expected .*'lugre', 'none', 'static'.*'dahl'"):
+            run()
