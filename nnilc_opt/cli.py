@@ -119,7 +119,7 @@ def _cmd_run(args) -> int:
     from .run import run_config
 
     cfg = load_config(args.config)
-    doc = run_config(cfg, args.out, quiet=args.quiet)
+    doc = run_config(cfg, args.out, quiet=args.quiet, resume=args.resume)
     summary = {k: v["mse_mm2"][-1] for k, v in doc["variants"].items()} if "variants" in doc else {doc["law"]: doc["mse_mm2"][-1]}
     print(json.dumps({"final_mse_mm2": summary, "out": str(args.out)}))
     return 0
@@ -156,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("config")
     r.add_argument("--out", required=True, type=output_dir)
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--resume", action="store_true", help="continue the killed (incomplete) run in --out")
     r.set_defaults(func=_cmd_run)
 
     b = sub.add_parser("bench", help="benchmarks, each with its ratio against a baseline measured in the same run")
