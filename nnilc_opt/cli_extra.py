@@ -41,9 +41,57 @@ def check_config(cfg, variant: str | None = None, N: int | None = None, robust: 
         N = int(st.get("N", cfg.N if cfg.schedule is not None else 6000))
     unc = UncertaintySet.from_mapping(st.get("uncertainty")) if robust else None
     f_ref = 0.5
+    r = None
     if cfg.schedule is not None:
-        f_ref = float(getattr(cfg.schedule.segments[0][0], "frequency_hz", 0.5))
-    return check(cfg.model, v.law, N, uncertainty=unc, plant=cfg.plant, reference_hz=f_ref)
+        ref0 = cfg.schedule.segments[0][0]
+        f_ref = float(getattr(ref0, "frequency_hz", 0.5))
+        r = ref0.samples(cfg.model.ts)
+        if r.size != N:
+            r = None  # --N differs from the task's trial length: the noise analysis runs without the reference
+    return check(cfg.model, v.law, N, uncertainty=unc, plant=cfg.plant, reference_hz=f_ref, reference=r)
+
+
+def _check_text(report) -> str:
+    """The human-readable summary of ``nnilc-opt check``: go/no-go first, then nominal, robust and noise lines."""
+    lf = report.lifted
+    head = "GO" if report.go else "NO-GO"
+    lines = [f"{head}: {report.law}, N = {report.N}, {report.architecture}; verdict ({report.verdict_scope}): "
+             f"{report.verdict}"]
+    lines.append(f"  nominal: {report.nominal_verdict}: {report.nominal_reason}; sup|Q(1 - LG)| = "
+                 f"{report.frequency_sup:.4g} at {report.worst_frequency_hz:.4g} Hz")
+    rb = report.robust
+    if rb is not None:
+        wp = rb.worst_parameters
+        lines.append(f"  robust ({rb.n_members} members): {rb.verdict}: {rb.verdict_reason}")
+        if wp:
+            lines.append(f"    worst member: M = {wp['M']:.4g} ({wp['dM']:+.0%}), C = {wp['C']:.4g} ({wp['dC']:+.0%}), "
+                         f"Ks = {wp['Ks']:.4g} ({wp['dKs']:+.0%}), gain = {wp['gain']:.4g} ({wp['dgain']:+.0%}), "
+                         f"delay {wp['delay']}: ||T|| = {rb.worst_lifted_norm:.4g}; worst sup|Q(1 - LG)| = "
+                         f"{rb.worst_frequency_sup:.4g} at {rb.worst_frequency_hz:.4g} Hz")
+        if rb.unstable_members:
+            lines.append(f"    {rb.unstable_members} members have an unstable feedback loop")
+        if rb.beta_name:
+            bm = "none" if rb.beta_max is None else f"{rb.beta_max:.4g}"
+            lines.append(f"    largest safe {rb.beta_name} over the set: {bm} (configured {rb.beta:.4g})")
+        if rb.q_cutoff_family:
+            qm = "none >= 1 Hz" if rb.q_cutoff_max_hz is None else f"<= {rb.q_cutoff_max_hz:.4g} Hz"
+            cfg_q = "no Q" if rb.q_cutoff_hz is None else f"{rb.q_cutoff_hz:.4g} Hz"
+            lines.append(f"    safe Q cut-off ({rb.q_cutoff_family}) at the configured {rb.beta_name or 'gain'}: {qm} "
+                         f"(configured {cfg_q})")
+    nz = report.noise
+    if nz is not None:
+        lo, hi = nz.v_limits
+        lines.append(f"  noise ({nz.variance_mm2 ** 0.5 * 1e3:.3g} um rms incl. quantization, "
+                     f"{'in the loop' if nz.in_loop else 'measurement only'}): {nz.verdict}: converged error floor "
+                     f"{nz.error_floor_mse_mm2:.3g} mm² (feedback alone {nz.feedback_floor_mse_mm2:.3g}), command noise "
+                     f"std {nz.command_std_V:.3g} V, 99.9th percentile |v| {nz.command_p999_V:.3g} V in [{lo:g}, {hi:g}] V")
+        if nz.reference_given:
+            lines.append(f"    with the task's reference: MSE {nz.mse_e0_mm2:.3g} mm² (feedback) -> "
+                         f"{nz.mse_total_mm2:.3g} mm² converged ({nz.mse_converged_mm2:.3g} noise-free + floor); "
+                         f"largest noise-free |v| {nz.v_det_max_V:.3g} V")
+    for r in report.go_reasons:
+        lines.append(f"  no-go: {r}")
+    return "\n".join(lines)
 
 
 def _cmd_check(args) -> int:
@@ -59,8 +107,7 @@ def _cmd_check(args) -> int:
     if args.json:
         print(json.dumps(doc, indent=2, default=float))
     else:
-        print(f"{report.verdict}: spectral radius {doc['spectral_radius']}, lifted norm {doc['lifted_norm']}, "
-              f"frequency sup {doc['frequency_sup']} at {doc['worst_frequency_hz']} Hz")
+        print(_check_text(report))
     return 0
 
 

@@ -1199,6 +1199,18 @@ class RobustResult:
     beta_max_lifted : float or None
         Largest gain with :math:`\|\bar T\| < 1` for the lifted-evaluated members
         (bisection; only with ``beta_search="lifted"``).
+    verdict, verdict_reason : str
+        The robust verdict from certified quantities (see :func:`certified_verdict`):
+        ``"monotonic"`` needs the frequency condition on every member and
+        :math:`\|\bar T\| + r < 1` on every lifted-evaluated member; ``"divergent"`` an
+        unstable feedback loop or a certified ρ > 1 of the worst member; otherwise the
+        worst member's certified verdict, or ``"undetermined"``.
+    q_cutoff_max_hz : float or None
+        Largest cut-off of the law's Q family (the same Butterworth order and phase, or
+        the 4th-order zero-phase Butterworth when the law has no Q) for which the
+        frequency condition holds over every member at the configured gain (every
+        cut-off below it down to 1 Hz too); ``None`` if there is none or the Q is not a
+        Butterworth. ``q_cutoff_hz`` is the configured one.
     unstable_members : int
         Members whose feedback loop itself is unstable (they fail every condition).
     members : tuple of dict
@@ -1233,16 +1245,74 @@ class RobustResult:
     T_worst: np.ndarray
     T_envelope: np.ndarray
     timings: dict = field(default_factory=dict)
+    verdict: str = ""
+    verdict_reason: str = ""
+    q_cutoff_max_hz: float | None = None
+    q_cutoff_family: str = ""
+    q_cutoff_hz: float | None = None
 
     def to_json_dict(self, include_members: bool = True) -> dict:
-        keys = ["n_members", "robust_frequency", "worst_frequency_sup", "worst_frequency_hz",
+        keys = ["verdict", "verdict_reason", "n_members", "robust_frequency", "worst_frequency_sup", "worst_frequency_hz",
                 "worst_frequency_parameters", "worst_lifted_norm", "worst_parameters", "worst_spectral_radius",
                 "robust_monotonic", "robust_asymptotic", "margin", "beta_name", "beta", "beta_max", "beta_range",
-                "beta_max_lifted_norm", "beta_max_lifted", "unstable_members", "method", "seed", "timings"]
+                "beta_max_lifted_norm", "beta_max_lifted", "q_cutoff_hz", "q_cutoff_max_hz", "q_cutoff_family",
+                "unstable_members", "method", "seed", "timings"]
         d = {k: getattr(self, k) for k in keys}
         if include_members:
             d["members"] = list(self.members)
         return _jsonify(d)
+
+
+def certified_verdict(lr: LiftedResult) -> tuple[str, str]:
+    r"""The convergence verdict of a :class:`LiftedResult` from certified quantities only, and why.
+
+    * ``"monotonic"``: :math:`\|\bar T\| + r_1 < 1` (Lanczos Ritz value plus its residual:
+      the value has converged to below 1) and the tail bounded;
+    * not monotonic: the Ritz value itself is :math:`\ge 1` (a Ritz value is a lower
+      bound of :math:`\|\bar T\|`); then
+
+      - ``"asymptotic (transient growth possible)"`` if ρ is exact (``diagonal``,
+        ``symmetric``, ``closed-form``, a well-conditioned ``dense`` eigenvalue) and < 1,
+        or a power bound :math:`(\|\bar T^k\| + r_k)^{1/k} < 1` (Gelfand: :math:`\rho \le
+        \|T^k\|^{1/k}` for every k);
+      - ``"divergent"`` if ρ is exact and > 1 (or the tail grows);
+      - ``"undetermined"`` otherwise: ρ of a non-normal, non-triangular operator is only
+        estimated (ARPACK / Arnoldi Ritz values of such operators sit anywhere in the
+        pseudospectrum, Trefethen and Embree, *Spectra and Pseudospectra*, 2005), and no
+        power bound computed is below 1;
+    * ``"undetermined"`` when :math:`\|\bar T\| < 1 \le \|\bar T\| + r_1` (not converged
+      to a side of 1).
+    """
+    norm, res = float(lr.lifted_norm), float(lr.lifted_norm_residual)
+    tail_ok = lr.tail_spectral_radius is None or lr.tail_spectral_radius <= 1.0 + 1e-12
+    exact = lr.spectral_radius_exact and lr.spectral_radius_method in ("diagonal", "symmetric", "closed-form", "dense")
+    if norm + res < 1.0 and tail_ok:
+        return "monotonic", f"||T|| = {norm:.6g} (Lanczos residual {res:.2g}) < 1"
+    if not tail_ok:
+        return "divergent", f"the last {lr.relative_degree} samples of the learned signal grow with rate " \
+                            f"{lr.tail_spectral_radius:.4g}"
+    if norm < 1.0:
+        return "undetermined", (f"||T|| = {norm:.6g} < 1 but its Lanczos residual {res:.2g} reaches 1: "
+                                "not converged to one side of 1")
+    head = f"not monotonic: ||T|| >= {norm:.6g} (Ritz lower bound)"
+    if exact:
+        rho = float(lr.spectral_radius)
+        if rho < 1.0:
+            return "asymptotic (transient growth possible)", f"{head}; rho = {rho:.6g} < 1 ({lr.spectral_radius_method}, exact)"
+        return "divergent", f"{head}; rho = {rho:.6g} >= 1 ({lr.spectral_radius_method}, exact)"
+    best = None
+    for key, val in lr.crosscheck.items():
+        if key.startswith("norm_T^") and not key.endswith("_residual"):
+            k = int(key[len("norm_T^"):])
+            b = (float(val) + float(lr.crosscheck.get(f"{key}_residual", 0.0))) ** (1.0 / k)
+            if best is None or b < best[1]:
+                best = (k, b)
+    if best is not None and best[1] < 1.0:
+        return "asymptotic (transient growth possible)", (f"{head}; rho <= ||T^{best[0]}||^(1/{best[0]}) = {best[1]:.6g} "
+                                                          "< 1 (certified bound)")
+    bound = f"; the best power bound min_k ||T^k||^(1/k) = {best[1]:.6g} (k = {best[0]}) is >= 1" if best else ""
+    return "undetermined", (f"{head}; rho estimated {lr.spectral_radius:.6g} by {lr.spectral_radius_method} on a "
+                            f"non-normal operator is not certified{bound}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -1270,6 +1340,7 @@ class StabilityReport:
     robust: RobustResult | None
     timings: dict
     notes: tuple
+    noise: "NoiseResult | None" = None
 
     # --- the headline numbers -------------------------------------------------
     @property
@@ -1309,24 +1380,58 @@ class StabilityReport:
         return self.q.dc_gain
 
     @property
-    def verdict(self) -> str:
-        """``"monotonic"``, ``"asymptotic (transient growth possible)"`` or ``"divergent"``.
+    def nominal_verdict(self) -> str:
+        """The verdict on the plant analysed (``plant=`` or the model), from certified quantities only.
 
-        Suffixed ``" (spectral radius estimated)"`` when ρ of a non-normal, non-triangular
-        trial map is an estimate (then ``||T||`` is what a realistic number of trials shows).
+        ``"monotonic"``, ``"asymptotic (transient growth possible)"``, ``"divergent"`` or
+        ``"undetermined"`` (see :func:`certified_verdict`; the reason is ``nominal_reason``).
         """
-        if self.monotonic and self.asymptotic:
-            return "monotonic"
-        tag = "" if self.lifted.spectral_radius_exact else " (spectral radius estimated)"
-        if self.asymptotic:
-            return "asymptotic (transient growth possible)" + tag
-        return "divergent" + tag
+        return certified_verdict(self.lifted)[0]
+
+    @property
+    def nominal_reason(self) -> str:
+        return certified_verdict(self.lifted)[1]
+
+    @property
+    def verdict(self) -> str:
+        """The top-level convergence verdict: the robust one when an uncertainty set was given, else the nominal one."""
+        if self.robust is not None:
+            return self.robust.verdict
+        return self.nominal_verdict
+
+    @property
+    def verdict_scope(self) -> str:
+        return f"robust over {self.robust.n_members} members" if self.robust is not None else "nominal"
+
+    @property
+    def go_reasons(self) -> tuple:
+        """Why the loop is not safe to run (empty: go)."""
+        out = []
+        if self.verdict != "monotonic":
+            why = self.robust.verdict_reason if self.robust is not None else self.nominal_reason
+            out.append(f"{self.verdict_scope}: {self.verdict}: {why}")
+        if self.robust is not None and self.nominal_verdict != "monotonic":
+            out.append(f"nominal: {self.nominal_verdict}: {self.nominal_reason}")
+        if self.noise is not None and not self.noise.ok:
+            out.append(f"noise: {self.noise.verdict}")
+        return tuple(out)
+
+    @property
+    def go(self) -> bool:
+        """True when the (robust, if given) verdict is ``"monotonic"`` and the noise analysis, if any, is ``"ok"``."""
+        return not self.go_reasons
 
     def to_json_dict(self, include_members: bool = False) -> dict:
         """The JSON object of ``nnilc-opt check --json`` (non-finite numbers as ``"inf"``/``"nan"``)."""
         lf, fr = self.lifted, self.frequency
         d = {
-            "law": self.law, "N": self.N, "ts": self.ts, "architecture": self.architecture, "verdict": self.verdict,
+            "law": self.law, "N": self.N, "ts": self.ts, "architecture": self.architecture,
+            "go": self.go, "go_reasons": list(self.go_reasons),
+            "verdict": self.verdict, "verdict_scope": self.verdict_scope,
+            "nominal_verdict": self.nominal_verdict, "nominal_reason": self.nominal_reason,
+            "robust_verdict": self.robust.verdict if self.robust is not None else None,
+            "robust_reason": self.robust.verdict_reason if self.robust is not None else None,
+            "noise_verdict": self.noise.verdict if self.noise is not None else None,
             "asymptotic": lf.asymptotic, "spectral_radius": lf.spectral_radius,
             "spectral_radius_method": lf.spectral_radius_method, "spectral_radius_exact": lf.spectral_radius_exact,
             "spectral_radius_upper": lf.spectral_radius_upper,
@@ -1343,6 +1448,7 @@ class StabilityReport:
             "norm_optimal": self.norm_optimal.to_json_dict() if self.norm_optimal is not None else None,
             "lifted": lf.to_json_dict(),
             "robust": self.robust.to_json_dict(include_members) if self.robust is not None else None,
+            "noise": self.noise.to_json_dict() if self.noise is not None else None,
             "timings": self.timings,
             "notes": list(self.notes),
         }
@@ -1380,7 +1486,7 @@ def _spectral_radius_general(T: LinearOperator, *, need: bool, seed: int, arpack
 
 
 def lifted_analysis(G: ToeplitzOperator, upd: LinearUpdate, *, spectrum_k: int = 10, dense_max_n: int = 600,
-                    gelfand_powers: Sequence[int] = (2, 4), seed: int = 0, arpack_maxiter: int = 60,
+                    gelfand_powers: Sequence[int] = (2, 4, 8, 16, 32), seed: int = 0, arpack_maxiter: int = 60,
                     lanczos_m: int = 160, compute_error_map: bool = True, symmetric_hint: bool | None = None,
                     rho_effort: Literal["full", "cheap"] = "full") -> LiftedResult:
     r"""Asymptotic and monotonic convergence of :math:`T = A - BG` in the lifted domain.
@@ -1399,7 +1505,9 @@ def lifted_analysis(G: ToeplitzOperator, upd: LinearUpdate, *, spectrum_k: int =
         the matrix-free estimates.
     gelfand_powers : sequence of int
         Powers ``k`` for the upper bound :math:`\rho \le \|T^k\|^{1/k}` (only evaluated
-        when :math:`\|T\| \ge 1` and ρ is not exact).
+        when :math:`\|T\| \ge 1` and ρ is not exact; in increasing order, stopping at the
+        first power whose bound, Ritz value plus residual, is below 1: that certifies
+        asymptotic convergence).
     rho_effort : {"full", "cheap"}
         ``"cheap"`` skips ARPACK and the power bounds for a non-triangular operator
         (Arnoldi estimate only; used for the members of an uncertainty set).
@@ -1509,9 +1617,18 @@ def lifted_analysis(G: ToeplitzOperator, upd: LinearUpdate, *, spectrum_k: int =
                     return y
 
                 Tp = LinearOperator((n, n), matvec=mvp, rmatvec=rmvp, dtype=np.float64)
-                sp, _, _ = lanczos_svd(Tp, k=1, m_max=min(60, lanczos_m), seed=seed)
+                sp, rp, _ = lanczos_svd(Tp, k=1, m_max=min(60, lanczos_m), seed=seed)
                 crosscheck[f"norm_T^{p}"] = float(sp[0])
+                crosscheck[f"norm_T^{p}_residual"] = float(rp[0])
+                prev_upper = upper
                 upper = min(upper, float(sp[0]) ** (1.0 / p))
+                if (float(sp[0]) + float(rp[0])) ** (1.0 / p) < 1.0:
+                    break
+                if upper > 1.0 and upper > prev_upper - 0.01 * (prev_upper - 1.0):
+                    # the bound stalls above 1 (a symbol above 1, or growth over many trials): higher powers
+                    # cost k matvecs per step and will not certify convergence
+                    crosscheck["power_bounds_stalled_at"] = int(p)
+                    break
         rho = min(rho, upper) if method == "arnoldi" else rho
     timings["spectral_radius_s"] = time.perf_counter() - t2
     # ---- dense cross-check at small N
@@ -1845,9 +1962,55 @@ def _member_toeplitz(sys: DiscreteSS, N: int, out_delay: int) -> ToeplitzOperato
     return ToeplitzOperator(h, sys.dt)
 
 
+def _butterworth_family(q: QFilter | None, ts: float) -> tuple[int, bool, float | None] | None:
+    """``(order, zero_phase, cutoff_hz)`` of a Butterworth Q (verified against its coefficients), ``(4, True, None)``
+    for no Q, ``None`` for another filter."""
+    import re
+
+    if q is None:
+        return 4, True, None
+    m = re.fullmatch(r"Butterworth order (\d+), ([0-9.eE+-]+) Hz", q.name or "")
+    if not m:
+        return None
+    order, fc = int(m.group(1)), float(m.group(2))
+    try:
+        ref = QFilter.butterworth(order, fc, ts, zero_phase=q.zero_phase)
+    except Exception:  # noqa: BLE001 - a name that does not rebuild is simply not this family
+        return None
+    if len(ref.b) != len(q.b) or not (np.allclose(ref.b, q.b, rtol=1e-9, atol=0) and np.allclose(ref.a, q.a, rtol=1e-9)):
+        return None
+    return order, bool(q.zero_phase), fc
+
+
+def _q_cutoff_max(order: int, zero_phase: bool, ts: float, f: np.ndarray, omlg: np.ndarray) -> float | None:
+    r"""Largest cut-off with :math:`\max_{m,\omega} |Q_{f_c}(1 - LG_m)| < 1`, every cut-off from 1 Hz up to it
+    passing too (a log grid of 60 points, then bisection)."""
+    def ok(fc):
+        a = QFilter.butterworth(order, fc, ts, zero_phase=zero_phase).effective_frequency_response(f)
+        return bool(np.max(np.abs(a[None, :] * omlg)) < 1.0)
+
+    grid = np.geomspace(1.0, 0.45 / ts, 60)
+    last = None
+    for i, fc in enumerate(grid):
+        if not ok(fc):
+            break
+        last = i
+    if last is None:
+        return None
+    if last == grid.size - 1:
+        return float(grid[-1])
+    lo, hi = float(grid[last]), float(grid[last + 1])
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        if hi - lo < 1e-3 * lo:
+            break
+    return lo
+
+
 def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc: UncertaintySet, *, n_freq: int,
             lifted_top_k: int, beta_search: str, spectrum_k: int, seed: int, lanczos_m: int,
-            make_update: Callable[[float], LinearUpdate] | None) -> RobustResult:
+            make_update: Callable[[float], LinearUpdate] | None, q_family: tuple | None = None) -> RobustResult:
     t0 = time.perf_counter()
     ts = model_sys.dt
     members = unc.members(base_rig)
@@ -1859,6 +2022,7 @@ def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc
     curves = []
     sups = []
     deltas = []
+    omlgs = []
     unstable = 0
     for mem in members:
         sysm = mem.system()
@@ -1883,6 +2047,7 @@ def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc
         curves.append(tf)
         sups.append(float(np.abs(tf[i])))
         deltas.append(lf * g / gain0 if gain0 else None)
+        omlgs.append(1.0 - lf * g)
     sups_a = np.asarray(sups)
     iw = int(np.argmax(sups_a))
     t_freq = time.perf_counter() - t0
@@ -1904,13 +2069,18 @@ def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc
         order.append(0)
     worst_norm, worst_rho, worst_i = -1.0, 0.0, None
     all_asym = True
+    worst_ub = -1.0
+    member_G = {}
     for i in order:
         mem = members[i]
         Gm = _member_toeplitz(mem.system(), N, mem.output_delay())
+        member_G[i] = Gm
         lr = lifted_analysis(Gm, upd, spectrum_k=1, dense_max_n=0, seed=seed, lanczos_m=min(lanczos_m, 80),
                              compute_error_map=False, rho_effort="cheap")
-        table[i].update(lifted_norm=lr.lifted_norm, spectral_radius=lr.spectral_radius,
-                        spectral_radius_method=lr.spectral_radius_method)
+        table[i].update(lifted_norm=lr.lifted_norm, lifted_norm_residual=lr.lifted_norm_residual,
+                        spectral_radius=lr.spectral_radius, spectral_radius_method=lr.spectral_radius_method,
+                        spectral_radius_exact=lr.spectral_radius_exact)
+        worst_ub = max(worst_ub, lr.lifted_norm + lr.lifted_norm_residual)
         all_asym &= lr.asymptotic
         if lr.lifted_norm > worst_norm:
             worst_norm, worst_i = lr.lifted_norm, i
@@ -1953,9 +2123,44 @@ def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc
                         if hi_b - lo_b < 1e-4 * hi_b:
                             break
                     bmax_lifted = lo_b
+    # ---- the robust verdict, from certified quantities only
+    robust_freq = bool(np.all(sups_a < 1.0))
+    n_fail = int(np.sum(~(sups_a < 1.0)))
+
+    def _desc(row):
+        return (f"dM {row['dM']:+.0%}, dC {row['dC']:+.0%}, dKs {row['dKs']:+.0%}, dgain {row['dgain']:+.0%}, "
+                f"delay {row['delay']}")
+
+    if unstable:
+        verdict, why = "divergent", f"{unstable} of {len(members)} members have an unstable feedback loop (pole modulus >= 1)"
+    elif worst_ub < 1.0 and robust_freq:
+        verdict, why = "monotonic", (f"sup|Q(1 - LG)| < 1 on all {len(members)} members (worst {sups_a[iw]:.4g}) and "
+                                     f"||T|| + residual <= {worst_ub:.4g} < 1 on the {len(order)} evaluated in the lifted "
+                                     "domain")
+    elif worst_i is not None and worst_norm >= 1.0:
+        lr_w = lifted_analysis(member_G[worst_i], upd, spectrum_k=1, dense_max_n=0, seed=seed,
+                               lanczos_m=min(lanczos_m, 80), compute_error_map=False, rho_effort="full")
+        v_w, why_w = certified_verdict(lr_w)
+        table[worst_i].update(certified_verdict=v_w, certified_reason=why_w)
+        verdict = v_w if v_w != "monotonic" else "undetermined"
+        why = f"worst member ({_desc(table[worst_i])}): {why_w}"
+    elif not robust_freq:
+        verdict, why = "undetermined", (f"the frequency condition fails on {n_fail} of {len(members)} members (worst "
+                                        f"sup|Q(1 - LG)| = {sups_a[iw]:.4g} at {table[iw]['worst_frequency_hz']:.4g} Hz, "
+                                        f"{_desc(table[iw])}) while ||T|| < 1 on the {len(order)} evaluated at N = {N}")
+    else:
+        verdict, why = "undetermined", f"worst ||T|| = {worst_norm:.6g} < 1 but its Lanczos residual reaches 1"
+    # ---- largest safe Q cut-off of the law's Q family at the configured gain
+    qmax, qfam, qcfg = None, "", None
+    if q_family is not None and unstable == 0 and omlgs:
+        order_q, zp_q, qcfg = q_family
+        qfam = f"Butterworth order {order_q}, {'zero-phase' if zp_q else 'causal'}"
+        qmax = _q_cutoff_max(order_q, zp_q, ts, f, np.asarray(omlgs))
+    timings_rob = time.perf_counter() - t0
     freq_worst = table[iw]
     return RobustResult(
-        n_members=len(members), robust_frequency=bool(np.all(sups_a < 1.0)), worst_frequency_sup=float(sups_a[iw]),
+        verdict=verdict, verdict_reason=why, q_cutoff_max_hz=qmax, q_cutoff_family=qfam, q_cutoff_hz=qcfg,
+        n_members=len(members), robust_frequency=robust_freq, worst_frequency_sup=float(sups_a[iw]),
         worst_frequency_hz=float(freq_worst.get("worst_frequency_hz", 0.0)),
         worst_frequency_parameters={k: freq_worst[k] for k in ("M", "C", "Ks", "gain", "delay", "dM", "dC", "dKs", "dgain")},
         worst_lifted_norm=float(worst_norm),
@@ -1967,7 +2172,7 @@ def _robust(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc
         beta_max_lifted_norm=bmax_norm, beta_max_lifted=bmax_lifted, unstable_members=unstable, method=unc.method,
         seed=unc.seed, members=tuple(table), freqs_hz=f, T_nominal=curves[0],
         T_worst=curves[iw], T_envelope=np.max(np.abs(np.asarray(curves)), axis=0),
-        timings={"frequency_s": t_freq, "lifted_s": t_lift, "total_s": time.perf_counter() - t0})
+        timings={"frequency_s": t_freq, "lifted_s": t_lift, "total_s": timings_rob})
 
 
 def _maybe_head(T: LinearOperator, G: ToeplitzOperator, upd: LinearUpdate) -> LinearOperator:
@@ -2285,7 +2490,7 @@ def noise_analysis(true_rig: Rig, upd: LinearUpdate, N: int, noise: NoiseModel, 
 # =============================================================================
 def _assemble(*, name, N, ts, arch, upd, model_sys, G_true, G_freq, base_rig, uncertainty, reference_hz, n_freq,
               spectrum_k, dense_max_n, lifted_top_k, beta_search, seed, lanczos_m, make_update, harte_inverse,
-              noilc_nominal, constrained, extra_notes=()) -> StabilityReport:
+              noilc_nominal, constrained, extra_notes=(), q_family=None, noise=None, reference=None) -> StabilityReport:
     t0 = time.perf_counter()
     timings: dict = {}
     notes = list(extra_notes) + list(upd.notes)
@@ -2326,8 +2531,13 @@ def _assemble(*, name, N, ts, arch, upd, model_sys, G_true, G_freq, base_rig, un
         t3 = time.perf_counter()
         rob = _robust(model_sys, base_rig, upd, N, uncertainty, n_freq=n_freq, lifted_top_k=lifted_top_k,
                       beta_search=beta_search, spectrum_k=spectrum_k, seed=seed, lanczos_m=lanczos_m,
-                      make_update=make_update)
+                      make_update=make_update, q_family=q_family)
         timings["robust_s"] = time.perf_counter() - t3
+    nz = None
+    if noise is not None and base_rig is not None:
+        t4 = time.perf_counter()
+        nz = noise_analysis(base_rig, upd, N, noise, reference=reference)
+        timings["noise_s"] = time.perf_counter() - t4
     # cross-notes: lifted vs frequency
     if fr.paper_eq14 and not fr.frequency_condition:
         notes.append(f"paper Eq. 14 holds (sup|1-LG| = {fr.eq14_lhs:.4g} < sup|1/Q| = {fr.eq14_rhs:.4g}) but the pointwise "
@@ -2344,7 +2554,7 @@ def _assemble(*, name, N, ts, arch, upd, model_sys, G_true, G_freq, base_rig, un
     timings["total_s"] = time.perf_counter() - t0
     return StabilityReport(law=name, N=N, ts=ts, architecture=arch, lifted=lifted, frequency=fr, q=qs,
                            beta_name=upd.gain_name, beta=upd.gain, beta_range=beta_rng, harte=harte, norm_optimal=nr,
-                           robust=rob, timings=timings, notes=tuple(notes))
+                           robust=rob, timings=timings, notes=tuple(notes), noise=nz)
 
 
 def check_operators(G: DiscreteSS, L: LearningFilter | LinearUpdate, Q: Any = None, N: int = 1000, *,
@@ -2406,7 +2616,8 @@ def check_operators(G: DiscreteSS, L: LearningFilter | LinearUpdate, Q: Any = No
 def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None, plant: Rig | None = None,
           q: Any = None, reference_hz: float = 0.5, n_freq: int = 2048, spectrum_k: int = 10, dense_max_n: int = 600,
           lifted_top_k: int = 2, beta_search: Literal["frequency", "lifted"] = "frequency", seed: int = 0,
-          lanczos_m: int = 160) -> StabilityReport:
+          lanczos_m: int = 160, noise: "NoiseModel | Literal['rig'] | None" = "rig",
+          reference: np.ndarray | None = None) -> StabilityReport:
     r"""Every convergence condition of a configured ILC loop.
 
     The law is prepared on ``model`` with ``law.prepare(model, N)`` and the check uses the
@@ -2440,6 +2651,13 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
         ``"lifted"`` adds a bisection of the largest gain with :math:`\|\bar T\| < 1` over those members.
     seed : int
         Seed of the Krylov starting vectors (results are deterministic).
+    noise : NoiseModel, "rig" or None
+        Sensor noise for :func:`noise_analysis` on the true plant: ``"rig"`` (default) takes
+        the true plant's sensor (noise std and ADC step, noise inside the feedback loop);
+        skipped when that noise is zero or with ``None``.
+    reference : array_like, optional
+        The trial's reference (``N`` samples): the noise analysis then adds the noise-free
+        converged error and command, and compares the noise floor with the error removed.
 
     Returns
     -------
@@ -2523,13 +2741,27 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
     constrained = isinstance(law, ConstrainedNormOptimalILC)
     extra = []
     if model.friction.__class__.__name__ != "NoFriction":
-        extra.append("the analysis is linear: friction, saturation and noise of the rig are not part of G")
+        extra.append("the analysis is linear: friction and saturation of the rig are not part of G (noise: see noise)")
+    if isinstance(noise, str):
+        if noise != "rig":
+            raise StabilityConfigError(f"noise: expected a NoiseModel, 'rig' or None, got {noise!r}")
+        nm = NoiseModel.from_sensor(true_rig.sensor, in_loop=True)
+        noise = nm if nm.variance_mm2 > 0 else None
+    elif noise is not None and not isinstance(noise, NoiseModel):
+        raise StabilityConfigError(f"noise: expected a NoiseModel, 'rig' or None, got {type(noise).__name__}")
+    if reference is not None:
+        reference = np.asarray(reference, dtype=float).reshape(-1)
+        if reference.size != N or not np.all(np.isfinite(reference)):
+            raise StabilityConfigError(f"reference: expected {N} finite samples, got {reference.size}")
+    q_family = None
+    if not isinstance(law, LearningFilter) and hasattr(law, "q"):
+        q_family = _butterworth_family(upd.q, model.ts)
     return _assemble(name=name, N=N, ts=model.ts, arch=model.architecture, upd=upd, model_sys=model_sys, G_true=G_true,
                      G_freq=lambda f: freqresp(true_sys, f), base_rig=true_rig, uncertainty=uncertainty,
                      reference_hz=reference_hz, n_freq=n_freq, spectrum_k=spectrum_k, dense_max_n=dense_max_n,
                      lifted_top_k=lifted_top_k, beta_search=beta_search, seed=seed, lanczos_m=lanczos_m,
                      make_update=make, harte_inverse=is_pi, noilc_nominal=noilc_nominal, constrained=constrained,
-                     extra_notes=extra)
+                     extra_notes=extra, q_family=q_family, noise=noise, reference=reference)
 
 
 # =============================================================================
