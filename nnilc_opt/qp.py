@@ -97,6 +97,11 @@ BACKENDS: tuple[str, ...] = get_args(Backend)
 DEFAULT_BACKEND: Backend = "banded"
 
 _SCAN_BLOCK = 32  # block length of the chunked linear recursion in simulate_states
+#: PDAS gives up after this many iterations without reducing its number of active-set
+#: changes below the best so far (it cycles on chains of coupled rows, e.g. slew limits)
+_PDAS_STALL = 3
+_CROSSOVER_LABEL = "crossover PDAS from casadi-piqp"
+_SKIP_NOTE = "warm PDAS failed on the warm start's own solve: crossover directly"
 
 
 # ----------------------------------------------------------------------------------
@@ -427,11 +432,14 @@ class KKTResiduals:
     Attributes
     ----------
     primal : float
-        ``max(g - hi, lo - g, 0) / (1 + ||g||_inf)`` with ``g`` simulated from ``w``.
+        ``max(g - hi, lo - g, 0) / (1 + max(||g||_inf, t))`` with ``g`` simulated from ``w``
+        and ``t = max_k (|C_c| |x_k| + |D_c| |w_k|)`` the size of the terms that sum to
+        ``g`` (the rounding floor of the simulation is ``eps t``; ``t ~ ||g||`` unless the
+        terms cancel).
     dual_sign : float
         Largest ``|mu|`` (relative) pointing at an infinite bound.
     complementarity : float
-        ``max_i min(|mu_i| / mu_scale, gap_i / (1 + ||g||_inf))``, the gap measured to the
+        ``max_i min(|mu_i| / mu_scale, gap_i / (1 + max(||g||_inf, t)))``, the gap measured to the
         bound that the sign of ``mu_i`` selects (a wrong sign sees the far bound).
     stationarity : float
         ``||r w + q + D_z^T W (z - zref) + B^T p_{+} + D_c^T mu||_inf`` over the largest
@@ -629,7 +637,13 @@ def kkt_residuals(structure: QPStructure, data: QPData, w: np.ndarray, mu: np.nd
     grad0 = data.q + ez0 @ structure.Dz + p_next[:, :, 1] @ structure.B
     tscale = max(max(float(np.max(np.abs(t))) for t in terms), float(np.max(np.abs(grad0))), 1e-300)
     stationarity = float(np.max(stat)) / tscale
-    gscale = 1.0 + (float(np.max(np.abs(g))) if g.size else 0.0)
+    # scale of the constraint rows: their values, or the terms they sum, whichever is larger.
+    # Simulating g from w rounds at eps * max_k (|C_c| |x_k| + |D_c w_k|), which exceeds
+    # eps * |g| when the active rows force an unstable zero dynamics (terms ~1e8 for g ~ 0.3
+    # in the property-test example seed=9, n=2, c=1, N=20, residual floor ~2e-8 absolute)
+    gterm = (float(np.max(np.abs(x[:N]) @ np.abs(structure.Cc).T + np.abs(w)[:, None] * np.abs(structure.Dc)[None, :]))
+             if g.size else 0.0)
+    gscale = 1.0 + (max(float(np.max(np.abs(g))), gterm) if g.size else 0.0)
     primal = _violation(g, data) / gscale
     if c == 0:
         return KKTResiduals(primal, 0.0, 0.0, stationarity)
@@ -1013,10 +1027,34 @@ class _BandedKKT:
         # constraint rows of sample 0 get their bound minus C_c x_0 (added in solve)
         return {"abT": mat["abT"], "bs": bs, "d": d, "mu0_shift": -(st.Cc @ st.x0)}
 
-    def solve(self, prep: dict[str, Any], S: np.ndarray, data: QPData) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """Solve the KKT system for the active set ``S`` (``(N, c)`` in {-1, 0, +1}).
+    def solve(self, prep: dict[str, Any], S: np.ndarray, data: QPData, *, reg: float = 0.0,
+              mu_init: np.ndarray | None = None, refine: int = 0) -> "_ActiveSolve":
+        r"""Solve the KKT system for the active set ``S`` (``(N, c)`` in {-1, 0, +1}).
 
-        Returns ``w (N,)``, ``x (N, n)`` (``x_0 .. x_{N-1}``), ``mu (N, c)`` and LAPACK's info.
+        With ``reg = 0`` this is one band LU of the exact KKT matrix (singular when the
+        active rows are linearly dependent).  With ``reg = delta > 0`` the dual block of
+        the active rows gets ``-delta`` on its diagonal (in scaled units), which makes the
+        matrix non-singular for any active set, and the answer is refined by the proximal
+        method of multipliers (Rockafellar, Math. Oper. Res. 1(2), 1976) on the same LU:
+
+        .. math::
+
+            \begin{bmatrix} H & G_A^\top \\ G_A & -\delta I \end{bmatrix}
+            \begin{bmatrix} u^{j+1} \\ \mu^{j+1} \end{bmatrix}
+            = \begin{bmatrix} -g \\ b_A - \delta \mu^{j} \end{bmatrix},
+            \qquad G_A u^{j+1} - b_A = \delta (\mu^{j+1} - \mu^{j}),
+
+        which converges to a solution of the exact system whenever the active rows are
+        consistent (the multipliers of dependent rows are then one of the many valid
+        splits); for inconsistent rows the primal residual stalls at the least-squares
+        mismatch and is reported.
+
+        Returns
+        -------
+        _ActiveSolve
+            ``w (N,)``, ``x (N, n)`` (``x_0 .. x_{N-1}``), ``mu (N, c)``, LAPACK's info,
+            the largest residual of the active rows ``|G_A u - b_A|`` (scaled units, 0 when
+            ``reg = 0``) and the number of refinement solves.
         """
         st = self.st
         N, m, c = st.N, self.m, st.c
@@ -1024,6 +1062,7 @@ class _BandedKKT:
         abT = prep["abT"].copy()
         bs = prep["bs"].copy()
         kk = self.kl + self.ku
+        ga = np.zeros(0, dtype=np.int64)
         if c:
             inactive = S == 0
             bnd = np.where(S > 0, data.hi, np.where(S < 0, data.lo, 0.0))
@@ -1040,14 +1079,63 @@ class _BandedKKT:
                 ok = (cols >= 0) & (cols < self.dim)
                 abT[cols[ok], np.broadcast_to(kk - offs, cols.shape)[ok]] = 0.0
                 abT[g, kk] = 1.0
-        lu, piv, info = lapack.dgbtrf(abT.T, self.kl, self.ku, overwrite_ab=1)
+            kac, iac = np.nonzero(~inactive)
+            ga = kac * m + self.imu[iac]
+        delta = 0.0
+        lu, piv, info = lapack.dgbtrf(abT.T, self.kl, self.ku, overwrite_ab=0)
+        if info != 0 and reg and ga.size:
+            # dependent active rows: the exact matrix is singular; regularize its dual block
+            delta = float(reg)
+            abT[ga, kk] = -delta
+            lu, piv, info = lapack.dgbtrf(abT.T, self.kl, self.ku, overwrite_ab=1)
         if info != 0:
-            return None, None, None, int(info)
-        y, info = lapack.dgbtrs(lu, self.kl, self.ku, bs.reshape(-1, 1), piv)
+            return _ActiveSolve(None, None, None, int(info), math.inf, 0)
+        b = bs.reshape(-1)
+        y_old = np.zeros(ga.size)
+        if delta and mu_init is not None:
+            y_old = (np.asarray(mu_init, float)[kac, iac] / d[self.imu][iac])
+            b = b.copy()
+            b[ga] = bs.reshape(-1)[ga] - delta * y_old
+        y, info = lapack.dgbtrs(lu, self.kl, self.ku, b.reshape(-1, 1), piv)
         if info != 0:
-            return None, None, None, int(info)
+            return _ActiveSolve(None, None, None, int(info), math.inf, 0)
+        y = y.ravel()
+        resid, solves = 0.0, 1
+        if delta:
+            resid = float(np.max(delta * np.abs(y[ga] - y_old)))
+            floor = 1e-15 * (1.0 + float(np.max(np.abs(bs.reshape(-1)[ga]))))
+            stalls = 0
+            for _ in range(refine):
+                if resid <= floor:
+                    break
+                y_old = y[ga].copy()
+                b = bs.reshape(-1).copy()
+                b[ga] -= delta * y_old
+                y_new, info = lapack.dgbtrs(lu, self.kl, self.ku, b.reshape(-1, 1), piv)
+                if info != 0:
+                    return _ActiveSolve(None, None, None, int(info), math.inf, solves)
+                solves += 1
+                y_new = y_new.ravel()
+                r_new = float(np.max(delta * np.abs(y_new[ga] - y_old)))
+                y = y_new
+                stalls = stalls + 1 if r_new > 0.5 * resid else 0
+                resid = r_new
+                if stalls >= 2:
+                    break
         u = y.reshape(N, m) * d[None, :]
-        return u[:, self.iw].copy(), u[:, self.ix].copy(), u[:, self.imu].copy(), 0
+        return _ActiveSolve(u[:, self.iw].copy(), u[:, self.ix].copy(), u[:, self.imu].copy(), 0, resid, solves)
+
+
+@dataclass(frozen=True, eq=False)
+class _ActiveSolve:
+    """Answer of :meth:`_BandedKKT.solve` for one active set (arrays ``None`` on a LAPACK failure)."""
+
+    w: np.ndarray | None
+    x: np.ndarray | None
+    mu: np.ndarray | None
+    info: int
+    residual: float
+    solves: int
 
 
 def _pdas_update(S: np.ndarray, mu: np.ndarray, g: np.ndarray, data: QPData, eq: np.ndarray,
@@ -1127,36 +1215,41 @@ class BandedPDASSolver:
        their bounds are reported infeasible before any solve.
     """
 
-    DEFAULTS: dict[str, Any] = {"max_iter": 25, "cold_iter": 6, "kkt_tol": 1e-7, "fallback": True}
+    DEFAULTS: dict[str, Any] = {"max_iter": 25, "cold_iter": 6, "kkt_tol": 1e-7, "fallback": True,
+                                "dual_reg": 1e-10, "refine": 30}
     backend = "banded"
 
     def __init__(self, structure: QPStructure, *, max_iter: int = 25, cold_iter: int = 6, kkt_tol: float = 1e-7,
-                 fallback: bool = True) -> None:
+                 fallback: bool = True, dual_reg: float = 1e-10, refine: int = 30) -> None:
         t0 = time.perf_counter()
         for name, val in (("max_iter", max_iter), ("cold_iter", cold_iter)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {val!r}")
         if isinstance(kkt_tol, bool) or not isinstance(kkt_tol, (int, float)) or not kkt_tol > 0:
             raise ConfigError(f"kkt_tol must be a positive float, got {kkt_tol!r}")
+        if isinstance(dual_reg, bool) or not isinstance(dual_reg, (int, float)) or not 0 <= dual_reg < 1e-2:
+            raise ConfigError(f"dual_reg must be a float in [0, 1e-2) (0 = exact LU), got {dual_reg!r}")
+        if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
+            raise ConfigError(f"refine must be a non-negative integer, got {refine!r}")
         self.structure = structure
         self.max_iter = int(max_iter)
         self.cold_iter = int(cold_iter)
         self.kkt_tol = float(kkt_tol)
         self.fallback = bool(fallback)
+        self.dual_reg = float(dual_reg)
+        self.refine = int(refine)
+        self._solves = 0
         self.kkt = _BandedKKT(structure)
         self._fixed = _fixed_rows(structure)
         _ = structure._scan_forward, structure._scan_adjoint
-        self._piqp: dict[str, CasadiSolver] = {}
+        self._piqp: CasadiSolver | None = None
         self._osqp: OSQPSolver | None = None
         self.setup_time_s = time.perf_counter() - t0
 
-    def _piqp_solver(self, which: Literal["loose", "tight"]) -> CasadiSolver:
-        if which not in self._piqp:
-            opts = dict(CasadiSolver.DEFAULTS["piqp"])
-            if which == "loose":
-                opts.update(eps_abs=1e-6, eps_rel=1e-7)
-            self._piqp[which] = CasadiSolver(self.structure, "piqp", **opts)
-        return self._piqp[which]
+    def _piqp_solver(self) -> CasadiSolver:
+        if self._piqp is None:
+            self._piqp = CasadiSolver(self.structure, "piqp", **CasadiSolver.DEFAULTS["piqp"])
+        return self._piqp
 
     def initial_active_set(self, data: QPData, warm_start: QPResult | None) -> np.ndarray | None:
         """Active set ``S (N, c)`` in {-1, 0, +1} from a previous result, or ``None`` without one.
@@ -1210,9 +1303,9 @@ class BandedPDASSolver:
         total = 0
         notes = []
 
-        def attempt(S: np.ndarray, cap: int, label: str) -> QPResult | None:
+        def attempt(S: np.ndarray, cap: int, label: str, stall: int | None = _PDAS_STALL) -> QPResult | None:
             nonlocal total
-            w, mu, it, reason = self._pdas(prep, data, S, cap)
+            w, mu, it, reason = self._pdas(prep, data, S, cap, stall)
             total += it
             if w is not None:
                 x = simulate_states(st, w)
@@ -1226,35 +1319,48 @@ class BandedPDASSolver:
             notes.append(f"{label}: {reason}")
             return None
 
-        out = attempt(S0, cap, "warm PDAS" if cap == self.max_iter else "cold PDAS")
+        # a warm start whose own warm PDAS failed (PDAS wanders on that problem family, e.g.
+        # slew-limited commands, where consecutive trials' active sets differ in ~500 of 1000
+        # rows) goes to the crossover directly: another warm attempt would fail again after
+        # 4-9 iterations and make warm slower than cold
+        skip = (self.fallback and warm_start is not None and warm_start.backend == self.backend
+                and ("warm PDAS: " in warm_start.message or _SKIP_NOTE in warm_start.message))
+        if skip:
+            notes.append(_SKIP_NOTE)
+            out = None
+        else:
+            out = attempt(S0, cap, "warm PDAS" if cap == self.max_iter else "cold PDAS")
         if out is not None:
             return out
         if not self.fallback:
             return _make_result(st, data, None, "max_iter" if "max_iter" in notes[-1] else "failed",
                                 iterations=total, setup_time_s=self.setup_time_s,
                                 solve_time_s=time.perf_counter() - t0, backend=self.backend, message="; ".join(notes))
-        loose = self._piqp_solver("loose").solve(data)
-        if loose.status == "infeasible":
-            return self._wrap(loose, total, t0, notes)
-        if np.all(np.isfinite(loose.w)) and loose.multipliers is not None:
-            S = self._admissible(_active_set_from_primal_dual(st, data, loose.w, loose.multipliers), data)
-            out = attempt(S, self.max_iter, "crossover PDAS from casadi-piqp")
+        ref = self._piqp_solver().solve(data)
+        if ref.status == "infeasible":
+            return self._wrap(ref, total, t0, notes)
+        if np.all(np.isfinite(ref.w)) and ref.multipliers is not None:
+            # (also from an iterate piqp stopped at max_iter: the PDAS answer is certified anyway)
+            # crossover: the active set of the interior-point answer, then exact PDAS steps.  At
+            # eps_abs = 1e-9 the identification also holds on long chains of coupled rows (slew
+            # limits), which a looser answer (1e-6/1e-7) misidentifies; piqp costs about the same
+            S = self._admissible(_active_set_from_primal_dual(st, data, ref.w, ref.multipliers), data)
+            out = attempt(S, self.max_iter, _CROSSOVER_LABEL, stall=None)
             if out is not None:
                 return out
-        tight = self._piqp_solver("tight").solve(data)
-        if tight.status != "optimal":
+        if ref.status != "optimal":
             # piqp (through casadi) does not always certify infeasibility; OSQP does
             if self._osqp is None:
                 self._osqp = OSQPSolver(st, **{**OSQPSolver.DEFAULTS, "eps_abs": 1e-6, "eps_rel": 1e-6,
                                                "max_iter": 20000})
             check = self._osqp.solve(data)
             if check.status == "infeasible":
-                notes.append(f"casadi-piqp: {tight.message}")
+                notes.append(f"casadi-piqp: {ref.message}")
                 return self._wrap(check, total, t0, notes)
-        return self._wrap(tight, total, t0, notes)
+        return self._wrap(ref, total, t0, notes)
 
     def _wrap(self, fb: QPResult, it: int, t0: float, notes: list[str]) -> QPResult:
-        setup = self.setup_time_s + sum(s.setup_time_s for s in self._piqp.values())
+        setup = self.setup_time_s + (self._piqp.setup_time_s if self._piqp is not None else 0.0)
         return QPResult(
             w=fb.w, x=fb.x, status=fb.status, objective=fb.objective, max_violation=fb.max_violation,
             iterations=it + fb.iterations, setup_time_s=setup, solve_time_s=time.perf_counter() - t0,
@@ -1262,7 +1368,7 @@ class BandedPDASSolver:
             message="; ".join(notes + [f"fallback {fb.message}"]),
         )
 
-    def _pdas(self, prep: dict[str, Any], data: QPData, S: np.ndarray, cap: int):
+    def _pdas(self, prep: dict[str, Any], data: QPData, S: np.ndarray, cap: int, stall: int | None = _PDAS_STALL):
         st = self.structure
         kkt = self.kkt
         eq = (data.lo == data.hi) & ~self._fixed
@@ -1270,10 +1376,13 @@ class BandedPDASSolver:
                          + np.where(np.isfinite(data.lo), np.abs(data.lo), 0.0))
         seen = {S.tobytes()}
         w = mu = None
+        fewest, stalled = S.size + 1, 0
         for it in range(1, cap + 1):
-            w, x, mu, info = kkt.solve(prep, S, data)
-            if info != 0:
-                return None, None, it, f"band LU singular (LAPACK info {info}) at iteration {it}"
+            sol = kkt.solve(prep, S, data, reg=self.dual_reg, mu_init=mu, refine=self.refine)
+            if sol.info != 0:
+                return None, None, it, f"band LU singular (LAPACK info {sol.info}) at iteration {it}"
+            w, x, mu = sol.w, sol.x, sol.mu
+            self._solves += sol.solves
             if st.c == 0:
                 return w, mu, it, ""
             g = x @ st.Cc.T + w[:, None] * st.Dc[None, :]
@@ -1285,6 +1394,14 @@ class BandedPDASSolver:
             if key in seen:
                 return None, None, it, f"active set cycled at iteration {it}"
             seen.add(key)
+            changes = int(np.count_nonzero(S_new != S))
+            if changes < fewest:
+                fewest, stalled = changes, 0
+            else:
+                stalled += 1
+                if stall is not None and stalled >= stall:
+                    return None, None, it, (f"no progress at iteration {it} (the active set still changes in {changes} "
+                                            f"rows, at best {fewest})")
             S = S_new
         return None, None, cap, f"max_iter = {cap} reached"
 
@@ -1295,10 +1412,10 @@ class BandedPDASSolver:
         """
         _check_compatible(self.structure, data)
         S = np.asarray(S, dtype=np.int8).reshape(self.structure.N, self.structure.c)
-        w, _, mu, info = self.kkt.solve(self.kkt.prepare(data), S, data)
-        if info != 0:
-            raise SolverError(f"band LU of the KKT system is singular (LAPACK info {info})")
-        return w, mu
+        sol = self.kkt.solve(self.kkt.prepare(data), S, data, reg=self.dual_reg, refine=self.refine)
+        if sol.info != 0:
+            raise SolverError(f"band LU of the KKT system is singular (LAPACK info {sol.info})")
+        return sol.w, sol.mu
 
 
 # ----------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as hst
 
 from nnilc_opt.errors import ConfigError, SignalError
@@ -315,6 +315,10 @@ def test_result_status_is_checked():
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=hst.integers(0, 10_000), n=hst.integers(2, 4), c=hst.integers(1, 2), N=hst.integers(20, 60))
+# found by Hypothesis: the active rows force an unstable zero dynamics (|lambda| = 2.7), w reaches
+# 1e7 and the terms of g 1e8 for |g| ~ 0.3; the KKT residual was 5.5e-9 relative to |g| (the
+# rounding floor of simulating g from w), 2e-16 relative to the terms
+@example(seed=9, n=2, c=1, N=20)
 def test_property_banded_equals_piqp(seed, n, c, N):
     """banded == piqp to 1e-6 on w; where piqp's own KKT certificate is poor (degenerate
     constraints: its residual reaches ~1e-5), the reference is polished OSQP instead."""
