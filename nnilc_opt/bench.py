@@ -142,10 +142,31 @@ def _constrained_cases(quick: bool) -> list[dict]:
     return out
 
 
+def _import_cases(quick: bool) -> list[dict]:
+    """Cold import time of the modules the stability check and the laws need, in a fresh interpreter
+    (``python -c "import nnilc_opt.laws"``), against ``python -c "import numpy"`` in the same run.
+
+    ``ratio`` < 1: slower than importing numpy; ``slowdown_vs_numpy`` is its inverse.
+    """
+    import subprocess
+    import sys
+
+    def timed(mod: str) -> Callable[[], object]:
+        return lambda: subprocess.run([sys.executable, "-c", f"import {mod}"], check=True)
+
+    rep = 3 if quick else 7
+    t_np = median_time(timed("numpy"), repeat=rep)
+    out = []
+    for mod in ("nnilc_opt.laws", "nnilc_opt.stability"):
+        t = median_time(timed(mod), repeat=rep)
+        out.append(case(f"import-{mod}", 1, t, "import numpy (fresh interpreter)", t_np, slowdown_vs_numpy=t / t_np))
+    return out
+
+
 def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
     """Run every benchmark group and return the list of cases."""
     groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases),
-              ("constrained", _constrained_cases)]
+              ("constrained", _constrained_cases), ("import", _import_cases)]
     extra = [("qp", "nnilc_opt.qp_bench", "benchmark_cases"),
              ("stability", "nnilc_opt.stability", "bench_cases"),
              ("nn", "nnilc_opt.nn", "bench_cases")]

@@ -93,3 +93,8 @@ def data_file(*parts: str) -> tuple[Path | None, str]:
         src = f"{DATA_DIR_ENV}={base}" if os.environ.get(DATA_DIR_ENV) else f"default data folder {base}"
         return None, f"{rel} not found under the {src}; set {DATA_DIR_ENV} to the folder that holds it"
     return p, ""
+
+
+if __name__ == "__main__":  # ``python -m nnilc_opt.resources``: where the examples and the data are
+    print(f"examples: {_examples_dir()}")
+    print(f"data:     {data_dir()} ({DATA_DIR_ENV}={os.environ.get(DATA_DIR_ENV, '')!r})")

@@ -209,6 +209,16 @@ def no_torch_env(tmp_path) -> dict:
     return _clean_env(PYTHONPATH=str(d))
 
 
+HEAVY = ("torch", "cvxpy", "casadi", "osqp", "control", "matplotlib", "piqp", "clarabel", "h5py")
+
+
+@pytest.mark.parametrize("module", ["nnilc_opt.laws", "nnilc_opt.stability", "nnilc_opt.rig", "nnilc_opt.cli"])
+def test_importing_the_core_loads_no_solver_plotting_or_nn_package(module, tmp_path):
+    """The laws, the stability check, the rig tools and the CLI import the heavy packages only when used."""
+    code = f"import sys, {module}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    assert _run([sys.executable, "-c", code], cwd=tmp_path, env=_clean_env()).stdout.strip() == ""
+
+
 def test_core_imports_and_checks_without_torch(no_torch_env, tmp_path):
     code = ("import sys, importlib\n"
             "import nnilc_opt.laws, nnilc_opt.stability, nnilc_opt.rig, nnilc_opt.cli, nnilc_opt.reproduce\n"
