@@ -220,3 +220,57 @@ def backend_table(Ns: tuple[int, ...] = (1000, 3000, 6000), backends: tuple[str,
                 "peak_mem_MB": peak / 2**20,
             })
     return rows
+
+
+def slew_limited_structure(rig, N: int) -> QPStructure:
+    r"""The constrained-NOILC QP structure with a slew limit, as ``ConstrainedNormOptimalILC.prepare``
+    built it at commit 904fbb9: the rig's closed loop ``w -> (y, v)`` with the state augmented by
+    :math:`s_k = \Delta v_{k-1}`, rows ``[v_k, v_k - s_k]`` (command change and its slew),
+    anchored at :math:`\hat v_{-1} = 0` (``x_0 = 0``)."""
+    from .lifted import LiftedLoop
+
+    ss = LiftedLoop.from_rig(rig, N).ss
+    A, Bu = ss.A, ss.B[:, 1]
+    Cy, Cv = ss.C[0], ss.C[1]
+    Dy, Dv = ss.D[0, 1], ss.D[1, 1]
+    n = A.shape[0]
+    A = np.block([[A, np.zeros((n, 1))], [Cv[None, :], np.zeros((1, 1))]])
+    Bu, Cy, Cv = np.r_[Bu, Dv], np.r_[Cy, 0.0], np.r_[Cv, 0.0]
+    Cc = np.vstack([Cv, Cv - np.r_[np.zeros(n), 1.0]])
+    return QPStructure(A=A, B=Bu, Cz=Cy[None, :], Dz=np.array([Dy]), Cc=Cc, Dc=np.array([Dv, Dv]), N=N)
+
+
+def slew_limited_data(e: np.ndarray, v: np.ndarray, *, v_limit: float, slew_V_per_sample: float = 0.01,
+                      margin_V: float = 0.05, we: float = 1.0, wdu: float = 1e-4) -> QPData:
+    r"""Data of the slew-limited constrained-NOILC QP on a measured trial ``(e, v)``:
+    :math:`\min \|e - G w\|^2_{w_e} + \|w\|^2_{w_{\Delta u}}` s.t.
+    :math:`|v + T_{vu} w| \le v_{lim} - m` and :math:`|\Delta(v + T_{vu} w)_k| \le s` (with
+    :math:`v_{-1} = 0`), the bounds of ``ConstrainedNormOptimalILC._bounds`` at 904fbb9."""
+    v = np.asarray(v, dtype=float)
+    N = v.size
+    dv = np.diff(v, prepend=0.0)
+    lo = np.column_stack([np.full(N, -v_limit + margin_V) - v, -slew_V_per_sample - dv])
+    hi = np.column_stack([np.full(N, v_limit - margin_V) - v, slew_V_per_sample - dv])
+    return QPData(zref=np.asarray(e, float), Wz=2.0 * we, r=2.0 * wdu, q=0.0, lo=lo, hi=hi)
+
+
+def slew_limited_problems(N: int, v_limit: float, trials: int = 3, *, seed: int = 0,
+                          amplitude_mm: float = 20.0, frequency_hz: float = 0.5) -> tuple[QPStructure, list[QPData]]:
+    """Slew-limited QPs (``0.01 V/sample``) on the trials of a campaign on the nonlinear simulator.
+
+    The trials come from unconstrained Riccati NOILC (``we = 1``, ``wdu = 1e-4``) on
+    ``rig_preset("voice-coil", friction="default")`` with ``SimulatedPlant`` (LuGre friction,
+    sensor noise; ``seed`` seeds the campaign), a ``amplitude_mm`` sine reference; each
+    measured trial ``(e, v)`` gives one QP (:func:`slew_limited_data`).  About 70-80 % of the
+    slew rows are active at the optimum (N = 1000, ±1.5 V).
+    """
+    from .laws import NormOptimalILC
+    from .loop import Schedule, SimulatedPlant, run_campaign
+    from .plant import rig_preset
+    from .signals import Reference
+
+    rig = rig_preset("voice-coil", friction="default")
+    ref = Reference(frequency_hz=frequency_hz, amplitude_mm=amplitude_mm, duration_s=N * rig.ts)
+    c = run_campaign(NormOptimalILC(we=1.0, wdu=1e-4), rig, SimulatedPlant(rig), Schedule.single(ref, trials), seed=seed)
+    st = slew_limited_structure(rig, N)
+    return st, [slew_limited_data(r.trial.e, r.trial.v, v_limit=v_limit) for r in c.records]

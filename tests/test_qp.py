@@ -348,3 +348,106 @@ def test_no_constraint_rows():
     assert ref.status == res.status == "optimal" and ref.iterations == 1
     assert _rel(res.w, ref.w) <= 1e-8
     assert ref.max_violation == 0.0
+
+
+# ---------------------------------------------------------------- degenerate active sets
+
+
+def test_dependent_active_rows_are_solved_by_the_banded_backend():
+    """Two identical constraint rows with the same bounds: whenever one is active both are, so the
+    active rows are linearly dependent and the exact KKT matrix is singular (LAPACK info > 0);
+    the dual-regularized solve handles them with no fallback and a tight certificate."""
+    base = realistic_structure(N_REAL)
+    st = QPStructure(base.A, base.B, base.Cz, base.Dz, np.vstack([base.Cc, base.Cc]), np.r_[base.Dc, base.Dc], N_REAL)
+    d1 = realistic_data(N_REAL, amplitude=17.0, r=1e-3)
+    data = QPData(d1.zref, d1.Wz, d1.r, d1.q, np.c_[d1.lo, d1.lo], np.c_[d1.hi, d1.hi])
+    solver = make_solver(st, "banded")
+    S = np.zeros((N_REAL, 2), dtype=np.int8)
+    S[100:110] = 1
+    prep = solver.kkt.prepare(data)
+    assert solver.kkt.solve(prep, S, data, reg=0.0).info > 0  # the exact matrix is singular
+    sol = solver.kkt.solve(prep, S, data, reg=solver.dual_reg, refine=solver.refine)
+    assert sol.info == 0 and sol.residual <= 1e-13
+    res = solver.solve(data)
+    assert res.status == "optimal" and res.backend == "banded", res.message
+    assert "fallback" not in res.message
+    assert res.kkt_residual <= 1e-12
+    single = make_solver(base, "banded").solve(d1)
+    assert _rel(res.w, single.w) <= 1e-9
+
+
+@pytest.fixture(scope="module")
+def slew_15():
+    """Slew-limited (0.01 V/sample) constrained-NOILC QPs on three trials of a campaign on the
+    nonlinear simulator (voice coil, LuGre friction, 20 mm 0.5 Hz sine, N = 1000, +-1.5 V)."""
+    from nnilc_opt.qp_bench import slew_limited_problems
+
+    return slew_limited_problems(1000, 1.5, 3)
+
+
+def test_slew_limited_qps_solved_by_default_backend(slew_15):
+    st, problems = slew_15
+    solver = make_solver(st)
+    prev = None
+    cold_it, warm_it = [], []
+    for data in problems:
+        res = solver.solve(data)
+        assert res.status == "optimal", res.message
+        assert res.backend == DEFAULT_BACKEND and "fallback" not in res.message, res.message
+        assert res.kkt_residual <= 1e-12
+        assert res.max_violation <= 1e-9
+        assert np.mean(res.multipliers[:, 1] != 0) > 0.5  # the slew rows bind on most samples
+        if prev is not None:
+            warm = solver.solve(data, warm_start=prev)
+            assert warm.status == "optimal" and warm.backend == DEFAULT_BACKEND, warm.message
+            assert _rel(warm.w, res.w) <= 1e-9
+            cold_it.append(res.iterations)
+            warm_it.append(warm.iterations)
+            prev = warm
+        else:
+            prev = res
+    # warm is not more work than cold over the campaign (PDAS iterations, not wall time)
+    assert sum(warm_it) <= sum(cold_it), (warm_it, cold_it)
+
+
+def test_slew_limited_qp_agrees_with_clarabel(slew_15):
+    st, problems = slew_15
+    data = problems[-1]
+    res = make_solver(st).solve(data)
+    ref = make_solver(st, "cvxpy").solve(data)
+    assert ref.status == "optimal", ref.message
+    # Clarabel's own certificate is ~1e-7 here (the banded one ~1e-14; Clarabel's point violates
+    # the rows by ~1e-8, so its cost may be lower by ~1e-12): the objectives agree to 1e-8 and
+    # w agrees to Clarabel's accuracy
+    assert abs(res.objective - ref.objective) <= 1e-8 * abs(ref.objective)
+    assert _rel(res.w, ref.w) <= 2e-3
+    assert ref.kkt_residual > res.kkt_residual
+
+
+@pytest.fixture(scope="module")
+def slew_08():
+    from nnilc_opt.qp_bench import slew_limited_problems
+
+    return slew_limited_problems(1500, 0.8, 2)
+
+
+def test_slew_limited_tight_limit_optimal_and_agrees(slew_08):
+    """+-0.8 V, N = 1500: the slew chains run into the command limit (limit and slew rows active
+    together). Every QP is solved optimally and agrees with PIQP."""
+    st, problems = slew_08
+    solver = make_solver(st)
+    for data in problems:
+        res = solver.solve(data)
+        ref = make_solver(st, "casadi-piqp").solve(data)
+        assert res.status == ref.status == "optimal", res.message
+        assert res.kkt_residual <= 1e-9
+        assert abs(res.objective - ref.objective) <= 1e-8 * abs(ref.objective)
+
+
+@pytest.mark.xfail(strict=True, reason="measured: on the second trial's QP (+-0.8 V, N = 1500, 20 limit rows active "
+                   "inside slew chains) PDAS from the piqp active set cycles on the split of the multipliers of the "
+                   "dependent rows; the answer is piqp's (KKT 1.2e-10), not the banded one")
+def test_slew_limited_tight_limit_no_fallback(slew_08):
+    st, problems = slew_08
+    solver = make_solver(st)
+    assert all(solver.solve(d).backend == DEFAULT_BACKEND for d in problems)
