@@ -159,19 +159,59 @@ def _friction_kind(rig: Rig) -> str:
     return kind
 
 
-def _static_newton_steps(rig: Rig, substeps: int) -> int:
-    """Newton steps that solve the implicit static-friction equation to 1e-14 (relative).
+#: Relative accuracy of the implicit static-friction velocity (far below the step's truncation error).
+_NEWTON_RTOL = 1e-12
 
-    The stiffness of the equation is :math:`\\kappa = h F_s / (a v_\\epsilon)` (largest
-    Stribeck magnitude); measured on a grid of right-hand sides (``tests/test_simulate.py``),
-    monotone Newton from the lower bound needs at most ``5 + 2 log10(kappa)`` steps for
-    kappa in [1e-3, 1e8]; we take one more.
+
+def _static_newton_steps(rig: Rig, substeps: int) -> int:
+    """Newton steps that solve the implicit static-friction equation to :data:`_NEWTON_RTOL`.
+
+    The equation :math:`s + \\kappa \\tanh s = \\beta` has the stiffness
+    :math:`\\kappa = h g / (a v_\\epsilon)`, with :math:`g` between ``Fc`` and ``Fs``; the
+    Newton iteration of :func:`_static_velocity` needs more steps as :math:`\\kappa` grows
+    (about :math:`4 + 2 \\log_{10}\\kappa`). The count is measured
+    for the rig's range of :math:`\\kappa` (see :func:`_newton_steps_for`).
     """
     a, fr = rig.actuator, rig.friction
     h = rig.ts / substeps
     am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
-    kappa = h * max(fr.Fs, fr.Fc) / (am * fr.v_eps)
-    return 6 + int(math.ceil(2.0 * math.log10(max(kappa, 1.0))))
+    return _newton_steps_for(h * fr.Fc / (am * fr.v_eps), h * max(fr.Fs, fr.Fc) / (am * fr.v_eps))
+
+
+def _newton_tolerance(s, kappa: float):
+    """Attainable accuracy of the scaled velocity ``s``: :data:`_NEWTON_RTOL` relative, but no
+    finer than the rounding of :math:`\\kappa \\tanh s` (16 ulp of :math:`1 + \\kappa`)."""
+    return _NEWTON_RTOL * np.abs(s) + 16.0 * np.finfo(float).eps * (1.0 + kappa)
+
+
+@lru_cache(maxsize=256)
+def _newton_steps_for(kappa_min: float, kappa_max: float) -> int:
+    """Smallest fixed Newton count that reaches :data:`_NEWTON_RTOL` on five values of
+    :math:`\\kappa` in ``[kappa_min, kappa_max]`` and, for each, 6000 right-hand sides
+    :math:`\\beta` (log-spaced over 1e-8..1e12 and dense around the knee
+    :math:`\\beta \\approx \\kappa`, where convergence is slowest), plus one step of margin.
+    Convergence is monotone (:func:`_static_velocity`), so the 64-step iterate is the reference;
+    the tolerance is :func:`_newton_tolerance`.
+    """
+    kappas = np.unique(np.geomspace(max(kappa_min, 1e-12), max(kappa_max, 1e-12), 5))
+    need = 0
+    for k in kappas:
+        beta = np.concatenate([np.geomspace(1e-8, 1e12, 3000), k + np.linspace(-30.0, 30.0, 3000)])
+        beta = beta[beta >= 0.0]
+        s = np.maximum(beta / (1.0 + k), beta - k)
+        its = [s]
+        for _ in range(64):
+            t = np.tanh(s)
+            s = s - (s + k * t - beta) / (1.0 + k * (1.0 - t * t))
+            its.append(s)
+        tol = _newton_tolerance(its[-1], k)
+        ok = [bool(np.all(np.abs(x - its[-1]) <= tol)) for x in its]
+        # first count from which every later iterate is within tolerance
+        n = len(ok) - 1
+        while n > 0 and ok[n - 1]:
+            n -= 1
+        need = max(need, n)
+    return need + 1
 
 
 def _structure(rig: Rig, options: SimOptions) -> _Structure:

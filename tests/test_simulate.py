@@ -13,8 +13,8 @@ from nnilc_opt.friction import LuGreFriction, NoFriction, friction_preset
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor, rig_preset
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import (SimOptions, _static_newton_steps, _static_velocity, python_reference_trial,
-                                simulate_batch, simulate_trial)
+from nnilc_opt.simulate import (SimOptions, _newton_steps_for, _static_newton_steps, _static_velocity,
+                                python_reference_trial, simulate_batch, simulate_trial)
 
 TS = 1e-3
 QUIET = Sensor(noise_std_mm=0.0, bits=0)
@@ -268,19 +268,42 @@ def test_static_step_on_the_emps_rig_matches_python():
     assert np.allclose(tr.y_true, py, rtol=0, atol=1e-9)
 
 
-def test_implicit_static_velocity_solves_its_equation():
-    """Newton from the lower bound with the step count of _static_newton_steps, against brentq."""
+def _brentq_root(beta, kappa):
+    if beta == 0:
+        return 0.0
+    f = lambda x: x + kappa * math.tanh(x) - beta  # noqa: E731
+    return brentq(f, min(0.0, beta), max(0.0, beta), xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
+@pytest.mark.parametrize("kappa", [0.0, 1e-3, 0.3, 7.0, 75.0, 600.0, 1e4, 1e6])
+def test_implicit_static_velocity_solves_its_equation(kappa):
+    """Newton from the lower bound with the measured step count, against brentq (independent)."""
     rng = np.random.default_rng(11)
-    for kappa in (0.0, 1e-3, 0.3, 7.0, 75.0, 600.0, 1e4, 1e6):
-        steps = 6 + int(math.ceil(2 * math.log10(max(kappa, 1.0))))
-        for beta in np.r_[0.0, kappa, -kappa, kappa * (1 + 1e-9), rng.normal(0, 3 * kappa + 3, 40)]:
-            s = _static_velocity(float(beta), kappa, steps)
-            f = lambda x: x + kappa * math.tanh(x) - beta  # noqa: E731
-            ref = 0.0 if beta == 0 else brentq(f, min(0.0, beta), max(0.0, beta), xtol=1e-300, rtol=1e-15)
-            assert abs(s - ref) <= 1e-12 * max(abs(ref), 1e-300) or s == ref
+    steps = _newton_steps_for(kappa, kappa)
+    betas = np.r_[0.0, kappa, -kappa, kappa * (1 + 1e-9), kappa + rng.normal(0, 5, 30), rng.normal(0, 3 * kappa + 3, 30)]
+    for beta in betas:
+        s = _static_velocity(float(beta), kappa, steps)
+        ref = _brentq_root(float(beta), kappa)
+        assert abs(s - ref) <= 1e-12 * abs(ref) + 32 * np.finfo(float).eps * (1 + kappa)
+    # one step fewer than chosen misses the tolerance somewhere near the knee (the count is not padded blindly)
+    if kappa >= 1.0:
+        worst = max(abs(_static_velocity(float(b), kappa, steps - 2) - _brentq_root(float(b), kappa))
+                    - 1e-12 * abs(_brentq_root(float(b), kappa)) for b in kappa + np.linspace(-30, 30, 601))
+        assert worst > 16 * np.finfo(float).eps * (1 + kappa)
+
+
+def test_newton_count_covers_the_rig_range():
     rig = rig_preset(friction="static")
-    assert _static_newton_steps(rig, 8) == 6 + math.ceil(2 * math.log10(
-        rig.ts / 8 * 60.0 / ((1.0 + rig.ts / 8 * 60.7 + 0.5 * (rig.ts / 8) ** 2 * 200.0) * 1e-4)))
+    a, fr = rig.actuator, rig.friction
+    h = rig.ts / 8
+    am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
+    steps = _static_newton_steps(rig, 8)
+    assert 4 <= steps <= 12
+    for g in np.linspace(fr.Fc, fr.Fs, 5):
+        kappa = h * g / (am * fr.v_eps)
+        for beta in kappa + np.linspace(-30, 30, 121):
+            ref = _brentq_root(float(beta), kappa)
+            assert abs(_static_velocity(float(beta), kappa, steps) - ref) <= 1e-12 * abs(ref) + 32 * np.finfo(float).eps * (1 + kappa)
 
 
 def test_simulator_options_refused_by_name():
