@@ -163,10 +163,38 @@ def _import_cases(quick: bool) -> list[dict]:
     return out
 
 
+def _slew_cases(quick: bool) -> list[dict]:
+    """Constrained NOILC slew-limited update (0.01 V/sample, +-1.5 V), N = 6000, default backend,
+    warm-started along a campaign on the nonlinear simulator, against the PIQP backend on the
+    same QPs (measured in the same run)."""
+    from .qp import DEFAULT_BACKEND, make_solver
+    from .qp_bench import slew_limited_problems
+
+    N = 6000
+    st, problems = slew_limited_problems(N, 1.5, 3 if quick else 4)
+    solver = make_solver(st, DEFAULT_BACKEND)
+    piqp = make_solver(st, "casadi-piqp")
+    prev = solver.solve(problems[0])
+    times, iters, kkts, backends, t_ref = [], [], [], [], []
+    for data in problems[1:]:
+        t0 = time.perf_counter()
+        res = solver.solve(data, warm_start=prev)
+        times.append(time.perf_counter() - t0)
+        iters.append(res.iterations)
+        kkts.append(res.kkt_residual)
+        backends.append(res.backend)
+        prev = res
+        t_ref.append(median_time(lambda: piqp.solve(data), repeat=1, warmup=0))
+    return [case("constrained-noilc-slew-limited-update-warm", N, statistics.median(times),
+                 "casadi-piqp (same QPs)", statistics.median(t_ref), iterations=iters, kkt_residuals=kkts,
+                 backends=backends)]
+
+
 def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
     """Run every benchmark group and return the list of cases."""
     groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases),
-              ("constrained", _constrained_cases), ("import", _import_cases)]
+              ("constrained", _constrained_cases), ("import", _import_cases),
+              ("constrained-slew", _slew_cases)]
     extra = [("qp", "nnilc_opt.qp_bench", "benchmark_cases"),
              ("stability", "nnilc_opt.stability", "bench_cases"),
              ("nn", "nnilc_opt.nn", "bench_cases")]
