@@ -188,7 +188,12 @@ def _join(where: str, key: str) -> str:
 def _rewrap(exc: NnilcError, where: str) -> NnilcError:
     """The same error type with ``where`` in front of the message (one line)."""
     msg = str(exc)
-    return type(exc)(msg if msg.startswith(where) else f"{where}: {msg}")
+    if msg.startswith(where):
+        return type(exc)(msg)
+    last = where.rsplit(".", 1)[-1].split("[", 1)[0]
+    if msg.startswith(f"{last}: "):  # e.g. "reference: ..." raised for "task.reference"
+        msg = msg[len(last) + 2:]
+    return type(exc)(f"{where}: {msg}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -230,8 +235,6 @@ def build_q(spec: Any, ts: float, where: str = "law.q") -> QFilter | None:
         a = _as_floats(spec["a"], f"{where}.a", 1, FILTER_ORDER_MAX + 1)
         b = _as_floats(spec["b"], f"{where}.b", 1, len(a))
         return QFilter(b, a, ts, zero_phase=zp, name="custom")
-    except ConfigError:
-        raise
     except NnilcError as exc:
         raise _rewrap(exc, where) from None
 
@@ -354,8 +357,6 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
         if "name" in spec:
             kw["name"] = _as_str(spec["name"], f"{where}.name")
         return rig.with_(**kw) if kw else rig
-    except ConfigError:
-        raise
     except NnilcError as exc:
         raise _rewrap(exc, where) from None
 

@@ -220,15 +220,15 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
         check_loaded_model(m, spec, cfg.model.ts, str(p))
         return m, {"source": str(p)}
     law = build_law(spec.train_law, cfg.model.ts, "nn.train_law")
+    try:  # before the (long) convergence runs: e.g. an unknown feature name is refused at once
+        settings = nn.NNSettings(**spec.settings)
+    except NnilcError as exc:
+        raise ConfigError(f"nn: {exc}") from None
     t0 = time.perf_counter()
     eff = converged_efforts(law, cfg.model, SimulatedPlant(cfg.plant), spec.references, trials=spec.trials,
                             seed=cfg.seed + 7919)
     t1 = time.perf_counter()
     R = [ref.samples(cfg.model.ts) for ref in spec.references]
-    try:
-        settings = nn.NNSettings(**spec.settings)
-    except NnilcError as exc:
-        raise ConfigError(f"nn: {exc}") from None
     m = train_effort_model(cfg.model, R, eff, settings)
     t2 = time.perf_counter()
     info = {"source": "trained", "references": [r.label for r in spec.references], "convergence_s": t1 - t0,
