@@ -32,8 +32,8 @@ magnitude :math:`g` at the old one, the spring by the trapezoid rule:
     x_{n+1} = x_n + \\tfrac{1}{2} h (v_n + v_{n+1}).
 
 The left side is strictly increasing in :math:`v_{n+1}`, so the root is unique for
-every step size; it is found by a fixed number of Newton steps started from a lower
-bound (monotone convergence, see :func:`_static_velocity`). As
+every step size; it is found by a fixed number of safeguarded Halley steps inside a
+bracket of the root (see :func:`_static_velocity`; the count is measured per rig). As
 :math:`v_\\epsilon \\to 0` this is the stick/slip projection ("stick if
 :math:`|b| \\le h g`, else slide with the sign of :math:`b`"). A linearly implicit
 (Rosenbrock) step does not work here: its Jacobian is taken where the smooth sign is
@@ -76,7 +76,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError, SignalError
+from .errors import ParameterError, SignalError, SolverError
 from .friction import LuGreFriction, NoFriction, StaticFriction
 from .plant import Rig
 from .signals import Trial, as_signal
@@ -144,7 +144,7 @@ class _Structure:
     architecture: str
     quantize: bool
     substeps: int
-    newton_steps: int = 0
+    solver_steps: int = 0
 
 
 #: Friction kinds the simulator integrates (every route: compiled, CasADi VM, Python reference).
@@ -160,54 +160,57 @@ def _friction_kind(rig: Rig) -> str:
 
 
 #: Relative accuracy of the implicit static-friction velocity (far below the step's truncation error).
-_NEWTON_RTOL = 1e-12
+_SOLVER_RTOL = 1e-12
 
 
-def _static_newton_steps(rig: Rig, substeps: int) -> int:
-    """Newton steps that solve the implicit static-friction equation to :data:`_NEWTON_RTOL`.
+def _static_solver_steps(rig: Rig, substeps: int) -> int:
+    """Iterations of :func:`_static_velocity` that solve the implicit static-friction equation
+    to :data:`_SOLVER_RTOL` for this rig and sub-step count.
 
     The equation :math:`s + \\kappa \\tanh s = \\beta` has the stiffness
     :math:`\\kappa = h g / (a v_\\epsilon)`, with :math:`g` between ``Fc`` and ``Fs``; the
-    Newton iteration of :func:`_static_velocity` needs more steps as :math:`\\kappa` grows
-    (about :math:`4 + 2 \\log_{10}\\kappa`). The count is measured
-    for the rig's range of :math:`\\kappa` (see :func:`_newton_steps_for`).
+    iteration needs more steps as :math:`\\kappa` grows (measured: 4 at 75, the preset at 8
+    substeps; 6 at 1e4; 10 at 1e8). The count is measured for the rig's range of
+    :math:`\\kappa` (see :func:`_solver_steps_for`).
     """
     a, fr = rig.actuator, rig.friction
     h = rig.ts / substeps
     am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
-    return _newton_steps_for(h * fr.Fc / (am * fr.v_eps), h * max(fr.Fs, fr.Fc) / (am * fr.v_eps))
+    return _solver_steps_for(h * fr.Fc / (am * fr.v_eps), h * max(fr.Fs, fr.Fc) / (am * fr.v_eps))
 
 
-def _newton_tolerance(s, kappa: float):
-    """Attainable accuracy of the scaled velocity ``s``: :data:`_NEWTON_RTOL` relative, but no
+def _solver_tolerance(s, kappa: float):
+    """Attainable accuracy of the scaled velocity ``s``: :data:`_SOLVER_RTOL` relative, but no
     finer than the rounding of :math:`\\kappa \\tanh s` (16 ulp of :math:`1 + \\kappa`)."""
-    return _NEWTON_RTOL * np.abs(s) + 16.0 * np.finfo(float).eps * (1.0 + kappa)
+    return _SOLVER_RTOL * np.abs(s) + 16.0 * np.finfo(float).eps * (1.0 + kappa)
 
 
 @lru_cache(maxsize=256)
-def _newton_steps_for(kappa_min: float, kappa_max: float) -> int:
-    """Smallest fixed Newton count that reaches :data:`_NEWTON_RTOL` on five values of
-    :math:`\\kappa` in ``[kappa_min, kappa_max]`` and, for each, 6000 right-hand sides
-    :math:`\\beta` (log-spaced over 1e-8..1e12 and dense around the knee
-    :math:`\\beta \\approx \\kappa`, where convergence is slowest), plus one step of margin.
-    Convergence is monotone (:func:`_static_velocity`), so the 64-step iterate is the reference;
-    the tolerance is :func:`_newton_tolerance`.
+def _solver_steps_for(kappa_min: float, kappa_max: float) -> int:
+    """Smallest fixed iteration count of :func:`_static_velocity` that reaches
+    :func:`_solver_tolerance` on five values of :math:`\\kappa` in ``[kappa_min, kappa_max]``
+    and, for each, 8000 right-hand sides :math:`\\beta` (log-spaced over 1e-8..1e12, relative
+    to :math:`\\kappa` over 1e-3..1e3, and dense around the knee :math:`\\beta \\approx \\kappa`
+    where convergence is slowest), plus one step of margin. The reference is 64 plain
+    Newton steps from the lower bound (monotone, hence convergent).
     """
     kappas = np.unique(np.geomspace(max(kappa_min, 1e-12), max(kappa_max, 1e-12), 5))
     need = 0
     for k in kappas:
-        beta = np.concatenate([np.geomspace(1e-8, 1e12, 3000), k + np.linspace(-30.0, 30.0, 3000)])
+        beta = np.concatenate([np.geomspace(1e-8, 1e12, 3000), k * np.geomspace(1e-3, 1e3, 2000),
+                               k + np.linspace(-30.0, 30.0, 3000)])
         beta = beta[beta >= 0.0]
-        s = np.maximum(beta / (1.0 + k), beta - k)
-        its = [s]
+        ref = np.maximum(beta / (1.0 + k), beta - k)
         for _ in range(64):
-            t = np.tanh(s)
-            s = s - (s + k * t - beta) / (1.0 + k * (1.0 - t * t))
-            its.append(s)
-        tol = _newton_tolerance(its[-1], k)
-        ok = [bool(np.all(np.abs(x - its[-1]) <= tol)) for x in its]
-        # first count from which every later iterate is within tolerance
-        n = len(ok) - 1
+            t = np.tanh(ref)
+            ref = ref - (ref + k * t - beta) / (1.0 + k * (1.0 - t * t))
+        trace: list = []
+        _static_velocity(beta, float(k), 40, ops=np, trace=trace)
+        tol = _solver_tolerance(ref, k)
+        ok = [bool(np.all(np.abs(x - ref) <= tol)) for x in trace]
+        if not ok[-1]:
+            raise SolverError(f"static friction: the implicit velocity iteration did not converge for kappa = {k:g}")
+        n = len(ok) - 1  # trace[i] is the iterate after i steps
         while n > 0 and ok[n - 1]:
             n -= 1
         need = max(need, n)
@@ -217,9 +220,9 @@ def _newton_steps_for(kappa_min: float, kappa_max: float) -> int:
 def _structure(rig: Rig, options: SimOptions) -> _Structure:
     kind = _friction_kind(rig)
     nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
-    newton = _static_newton_steps(rig, int(options.substeps)) if kind == "static" else 0
+    steps = _static_solver_steps(rig, int(options.substeps)) if kind == "static" else 0
     return _Structure(kind, nc, rig.controller.integrator, rig.architecture,
-                      bool(options.quantize and rig.sensor.bits), int(options.substeps), newton)
+                      bool(options.quantize and rig.sensor.bits), int(options.substeps), steps)
 
 
 _PHYS = ("iM", "C", "Ks", "gain", "vmin", "vmax", "noise", "lsb", "ilsb", "stroke", "h")
@@ -269,28 +272,51 @@ def _mech_rhs(P: dict, s, Fa):
     return ca.vertcat(v, (Fa - P["Ks"] * x - P["C"] * v - F) * P["iM"], zd)
 
 
-def _static_velocity(beta, kappa, steps: int, ops=math):
+def _static_velocity(beta, kappa, steps: int, ops=math, trace: list | None = None):
     """Root :math:`s` of :math:`s + \\kappa \\tanh s = \\beta` (:math:`\\kappa \\ge 0`), the scaled
     new velocity :math:`v_{n+1}/v_\\epsilon` of the implicit static-friction step.
 
-    The left side is odd, strictly increasing and concave on :math:`s \\ge 0`, so with
-    :math:`\\beta \\ge 0` Newton's method started below the root increases monotonically
-    to it. Start: :math:`s_0 = \\max(\\beta / (1 + \\kappa),\\ \\beta - \\kappa)`, a lower bound
-    (``tanh s <= s`` and ``tanh s <= 1``); it is the exact answer in the linear part of the
-    sticking cone and in deep sliding. ``ops`` supplies ``tanh``/``fabs``/sign: ``math``
-    for Python floats, :mod:`casadi` for symbols (a fixed number of ``steps``, no branch).
+    The left side :math:`\\phi(s)` is odd and strictly increasing, so the root is unique and
+    has the sign of :math:`\\beta`; for :math:`|\\beta|` it lies in the bracket
+    :math:`[s_-, |\\beta|]` with :math:`s_- = \\max(|\\beta| / (1 + \\kappa),\\ |\\beta| - \\kappa)`
+    (from :math:`0 \\le \\tanh s \\le \\min(s, 1)`); :math:`s_-` is already the answer in the
+    linear part of the sticking cone and in deep sliding. From :math:`s_-`, ``steps`` Halley
+    steps (cubic convergence)
+
+    .. math::
+
+        s \\leftarrow s - \\frac{2 \\phi \\phi'}{2 \\phi'^2 - \\phi \\phi''},
+
+    each replaced by a Newton step :math:`s - \\phi/\\phi'` when its denominator falls below
+    :math:`\\phi'^2`, and clipped to the bracket (Halley, Phil. Trans. 18, 1694; e.g. Press et
+    al., *Numerical Recipes*, 3rd ed., Sec. 9.4). They need about half the steps of Newton's
+    method (4 instead of 7 for the preset's :math:`\\kappa = 75`); the count is measured per
+    rig (:func:`_solver_steps_for`), the result tested against ``brentq``. ``ops``: ``math``
+    for floats, :mod:`numpy` for arrays, :mod:`casadi` for symbols (a fixed number of
+    steps, no data-dependent branch). ``trace`` (a list) collects the iterates.
     """
     if ops is math:
         sg = math.copysign(1.0, beta) if beta != 0.0 else 0.0
-        ab = abs(beta)
-        s = max(ab / (1.0 + kappa), ab - kappa)
+        ab, fmax, fmin = abs(beta), max, min
+        where = lambda c, x, y: x if c else y  # noqa: E731
+    elif ops is np:
+        sg, ab, fmax, fmin, where = np.sign(beta), np.abs(beta), np.maximum, np.minimum, np.where
     else:
-        sg = ca.sign(beta)
-        ab = ca.fabs(beta)
-        s = ca.fmax(ab / (1.0 + kappa), ab - kappa)
+        sg, ab, fmax, fmin, where = ca.sign(beta), ca.fabs(beta), ca.fmax, ca.fmin, ca.if_else
+    lo = fmax(ab / (1.0 + kappa), ab - kappa)
+    s = lo
+    if trace is not None:
+        trace.append(s)
     for _ in range(steps):
         t = ops.tanh(s)
-        s = s - (s + kappa * t - ab) / (1.0 + kappa * (1.0 - t * t))
+        f = s + kappa * t - ab
+        d1 = 1.0 + kappa * (1.0 - t * t)
+        d2 = -2.0 * kappa * t * (1.0 - t * t)
+        den = 2.0 * d1 * d1 - f * d2
+        halley = den > d1 * d1
+        s = fmin(fmax(s - f * where(halley, 2.0 * d1, 1.0) / where(halley, den, d1), lo), ab)
+        if trace is not None:
+            trace.append(s)
     return sg * s
 
 
@@ -378,7 +404,7 @@ def _step_function(st: _Structure) -> ca.Function:
         xs, vs_ = xm[0], xm[1]
         for _ in range(st.substeps):
             xs, vs_ = _static_substep(xs, vs_, Fa, 1.0 / P["iM"], P["C"], P["Ks"], P["Fc"], P["dF"], P["ivs"],
-                                      P["Fv"], P["veps"], P["offset"], P["h"], st.newton_steps, ops=ca)
+                                      P["Fv"], P["veps"], P["offset"], P["h"], st.solver_steps, ops=ca)
         xm_next = ca.vertcat(xs, vs_)
     else:
         h = P["h"]
@@ -418,7 +444,7 @@ int nnilc_run(int N, int B, const double* S0, const double* W, double* O) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   stepb_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   int fail = 0;
-  #pragma omp parallel for reduction(|:fail) schedule(static)
+  #pragma omp parallel for if(B > 1) reduction(|:fail) schedule(static)
   for (int b = 0; b < B; ++b) {
     double s[NS], sn[NS];
     const casadi_real* arg[sz_arg > 2 ? sz_arg : 2];
@@ -465,8 +491,6 @@ class _CompiledKernel:
         B, N, _ = W.shape
         O = np.empty((B, N, 5))
         if self._fn(int(N), int(B), self._ptr(S0), self._ptr(W), self._ptr(O)) != 0:
-            from .errors import SolverError
-
             raise SolverError("simulator kernel: the generated step function reported an evaluation error")
         return O
 
@@ -765,7 +789,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     a, fr, ctrl, sen = rig.actuator, rig.friction, rig.controller, rig.sensor
     static = kind == "static"
     if static:
-        newton = _static_newton_steps(rig, substeps)
+        steps = _static_solver_steps(rig, substeps)
         sp = (a.M, a.C, a.Ks, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset)
     zoh = _zoh_mechanics(rig) if kind == "none" else None
     Ac = np.atleast_2d(np.asarray(ctrl.Ac, float))
@@ -830,7 +854,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
         if static:
             xs, vs_ = xm[0], xm[1]
             for _ in range(substeps):
-                xs, vs_ = _static_substep(xs, vs_, Fa, *sp, h, newton)
+                xs, vs_ = _static_substep(xs, vs_, Fa, *sp, h, steps)
             xm = np.array([xs, vs_])
             continue
         for _ in range(substeps):

@@ -13,7 +13,7 @@ from nnilc_opt.friction import LuGreFriction, NoFriction, friction_preset
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor, rig_preset
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import (SimOptions, _newton_steps_for, _static_newton_steps, _static_velocity,
+from nnilc_opt.simulate import (SimOptions, _solver_steps_for, _static_solver_steps, _static_velocity,
                                 python_reference_trial, simulate_batch, simulate_trial)
 
 TS = 1e-3
@@ -277,9 +277,9 @@ def _brentq_root(beta, kappa):
 
 @pytest.mark.parametrize("kappa", [0.0, 1e-3, 0.3, 7.0, 75.0, 600.0, 1e4, 1e6])
 def test_implicit_static_velocity_solves_its_equation(kappa):
-    """Newton from the lower bound with the measured step count, against brentq (independent)."""
+    """Safeguarded Halley from the lower bound with the measured step count, against brentq (independent)."""
     rng = np.random.default_rng(11)
-    steps = _newton_steps_for(kappa, kappa)
+    steps = _solver_steps_for(kappa, kappa)
     betas = np.r_[0.0, kappa, -kappa, kappa * (1 + 1e-9), kappa + rng.normal(0, 5, 30), rng.normal(0, 3 * kappa + 3, 30)]
     for beta in betas:
         s = _static_velocity(float(beta), kappa, steps)
@@ -292,13 +292,13 @@ def test_implicit_static_velocity_solves_its_equation(kappa):
         assert worst > 16 * np.finfo(float).eps * (1 + kappa)
 
 
-def test_newton_count_covers_the_rig_range():
+def test_solver_count_covers_the_rig_range():
     rig = rig_preset(friction="static")
     a, fr = rig.actuator, rig.friction
     h = rig.ts / 8
     am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
-    steps = _static_newton_steps(rig, 8)
-    assert 4 <= steps <= 12
+    steps = _static_solver_steps(rig, 8)
+    assert 3 <= steps <= 8
     for g in np.linspace(fr.Fc, fr.Fs, 5):
         kappa = h * g / (am * fr.v_eps)
         for beta in kappa + np.linspace(-30, 30, 121):
