@@ -262,7 +262,12 @@ def _mark_built(ws) -> None:
 
 
 def _fingerprint(law, model: Rig, N: int, filt, guard) -> str:
-    return sha256_bytes(repr((law, model, int(N), filt, guard)).encode("utf-8"))
+    """SHA-256 of the settings' reprs (frozen dataclasses); object addresses are masked so the
+    same configuration gives the same fingerprint in every process."""
+    import re
+
+    text = re.sub(r" at 0x[0-9a-fA-F]+", " at 0x?", repr((law, model, int(N), filt, guard)))
+    return sha256_bytes(text.encode("utf-8"))
 
 
 # --------------------------------------------------------------------------- the session

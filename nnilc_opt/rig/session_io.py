@@ -403,7 +403,7 @@ def session_next(log_path, session_path, out, *, config_path=None, variant=None,
     sess, cfg = _open_session(session_path, config_path, variant)
     if not sess.issued:
         raise ConfigError(f"--session: {session_path}: no trial is awaiting its log")
-    log = load_any_log(log_path, map_path)
+    log = load_any_log(log_path, map_path, include_partial=True)  # a partial trial j is refused by name below
     trial, j, notes = trial_from_log(log, sess.j, cfg.model, log_path, check)
     _check_issued(sess, trial, log_path, check)
     rec = sess.end(trial)
