@@ -176,10 +176,15 @@ def trial_from_log(log, index: int | None, model, file, check: LogCheck = LogChe
         raise _fail(file, j, "command", f"the applied command leaves [{lo:g}, {hi:g}] V by {out_applied:.4g} V: "
                     "not a log of this rig's configuration", SafetyError)
     c = model.controller
-    if model.architecture == "serial":
-        v_ctl = c.requested_command(r + u, y, lo, hi)
-    else:
-        v_ctl = c.requested_command(r, y, lo, hi, v_add=u)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if model.architecture == "serial":
+            v_ctl = c.requested_command(r + u, y, lo, hi)
+        else:
+            v_ctl = c.requested_command(r, y, lo, hi, v_add=u)
+    if not np.all(np.isfinite(v_ctl)):
+        k = int(np.flatnonzero(~np.isfinite(v_ctl))[0])
+        raise _fail(file, j, "requested_command", f"the configured controller's command from the logged signals "
+                    f"overflows at sample {k}: the learned signal or measured output is absurd", SafetyError)
     # a trial cut from a continuous recording starts from an unknown controller state x0: its
     # free response C_c A_c^k x0 is fitted (n_c unknowns, least squares) before the comparison
     Ac = np.atleast_2d(np.asarray(c.Ac, float))
@@ -196,7 +201,7 @@ def trial_from_log(log, index: int | None, model, file, check: LogCheck = LogChe
     if np.any(np.abs(Phi @ x0) > 0.1 * tol):
         notes.append(f"the controller's initial state was not zero (fitted {np.round(x0, 6).tolist()})")
     k = int(np.argmax(dev))
-    if dev[k] > tol:
+    if not dev[k] <= tol:  # NaN-proof: a NaN deviation is refused too
         raise _fail(file, j, "requested_command", f"the logged command differs from the configured controller's command "
                     f"(from the logged reference, learned signal and measured output) by {dev[k]:.4g} V at sample {k} "
                     f"(tolerance {tol:g} V): wrong unit, corrupted channel or another controller", SafetyError)
