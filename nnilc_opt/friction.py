@@ -120,12 +120,32 @@ class StaticFriction:
 
     .. math::
 
-        F(v) = g(v) \\tanh(v / v_\\epsilon) + F_v v,
+        F(v) = g(v) \\tanh(v / v_\\epsilon) + F_v v + F_0,
 
     where :math:`\\tanh(v/v_\\epsilon)` is a smooth sign with velocity scale
-    ``v_eps`` (a documented regularization: the simulator integrates it
-    implicitly, so a small ``v_eps`` is stiff but stable). ``Fs = Fc`` removes
-    the Stribeck hump. ``offset`` is a constant force (e.g. the EMPS offset).
+    ``v_eps`` (a documented regularization). ``Fs = Fc`` removes the Stribeck
+    hump. ``offset`` is a constant force (e.g. the EMPS offset).
+
+    The simulator (:mod:`nnilc_opt.simulate`) takes the smooth sign at the new
+    velocity of each sub-step and the Stribeck magnitude at the old one, and
+    solves the resulting monotone scalar equation to 1e-12, at any step size and
+    ``v_eps`` (the solver's iteration count grows like
+    ``log(ts Fs / (substeps M v_eps))``); the preset converges at the default
+    sub-steps. A linearly implicit (Rosenbrock) step did not: it ran away (33.97 mm RMS error instead of 2.80 mm,
+    ``docs/rig-model.md``, "Static friction: the implicit step").
+
+    Parameters
+    ----------
+    Fc, Fs : float
+        Coulomb and static (breakaway) force, N (>= 0, ``Fs >= Fc``).
+    vs : float
+        Stribeck velocity, m/s (> 0).
+    Fv : float
+        Viscous coefficient, N·s/m (>= 0), in addition to the actuator's ``C``.
+    v_eps : float
+        Velocity scale of the smooth sign, m/s (> 0).
+    offset : float
+        Constant force :math:`F_0`, N.
     """
 
     Fc: float = 40.0
