@@ -31,7 +31,8 @@ def test_constrained_noilc_gains_20_dB_within_limits(tmp_path):
     assert gain_db >= 20.0
     assert max(m["max_abs_command_V"]) <= 1.5  # the *requested* command, every trial
     assert max(m["saturated_fraction"]) == 0.0
-    assert all(s == "optimal" for s in m["status"])
+    # no trial missed the limits, held or fell back (a prediction error above its margin is marked, not hidden)
+    assert all(s in ("optimal", "prediction-unreliable") for s in m["status"])
     # the prediction error of the command and the margin derived from it are reported per trial
     assert m["prediction_error_V"][0] is None and all(x >= 0 for x in m["prediction_error_V"][1:])
     assert all(mg >= 0.01 for mg in m["margin_V"])

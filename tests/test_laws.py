@@ -196,7 +196,7 @@ def test_forced_solver_failure_keeps_last_safe_signal(monkeypatch):
         def solve(data, warm_start=None):
             calls["n"] += 1
             res = real_solve(data, warm_start)
-            if calls["n"] == 2:
+            if calls["n"] == 3:  # the first solve of the second update (constrained NOILC solves twice per update)
                 return qp.QPResult(w=np.full_like(res.w, np.nan), x=res.x, status="failed", objective=np.nan,
                                    max_violation=np.inf, iterations=0, setup_time_s=0.0, solve_time_s=0.0,
                                    backend="forced-failure")

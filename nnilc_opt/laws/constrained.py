@@ -1,18 +1,36 @@
-"""Constrained norm-optimal ILC: a structured QP on the total actuator command."""
+"""Constrained norm-optimal ILC: a structured QP on the total actuator command, with a
+prediction-error model that shrinks the step where the linear prediction cannot be trusted."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import ParameterError, SignalError
 from ..plant import Rig
 from .base import Update, Workspace, check_weight, model_loop
 
-__all__ = ["ConstrainedNormOptimalILC"]
+__all__ = ["ConstrainedNormOptimalILC", "GUARANTEE"]
+
+#: Smallest output change a ratio is divided by (mm): ten times the sensor's noise (0.01 mm),
+#: so that noise on a near-zero step does not pass for a large ratio.
+RATIO_MIN_STEP_MM = 0.1
+
+#: The trust radius that stands for "none" (mm): far beyond any stroke.
+NO_RADIUS_MM = 1e6
+
+#: The guarantee, stated once in the same words here, in ``docs/theory.md`` and in the README.
+GUARANTEE = (
+    "The first trial is feedback alone (or the signal a reference starts from) and is not constrained by the law. "
+    "From the first update on, the requested command of every trial the law plans stays within the limits "
+    "whenever the realized prediction error stays within the margin the law reserved for it; "
+    "a trial where either fails is marked limit-missed or prediction-unreliable, the margin is raised, the next "
+    "step starts again from the last trial that stayed within the limits, and after max_marked_trials marked "
+    "trials in a row the law holds the last safe learned signal. The amplifier's saturation remains the hard "
+    "bound: no applied command ever leaves the limits."
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -21,31 +39,72 @@ class ConstrainedNormOptimalILC:
 
     .. math::
 
-        u_{j+1} = \arg\min_u \; \|e_j - G(u - u_j)\|^2_{W_e} + \|u - u_j\|^2_{W_{\Delta u}}
-        + \|u\|^2_{W_u}
+        u_{j+1} = u_b + \arg\min_w \; \|e_b - G w\|^2_{W_e} + \|w\|^2_{W_{\Delta u}}
+        + \|u_b + w\|^2_{W_u}
 
-        \text{s.t.}\quad v_{\min} + m_j \le v_j + T_{vu}(u - u_j) \le v_{\max} - m_j,
-        \quad |\Delta v_k| \le s_{\max}\ \text{(optional)},\quad u_{\min} \le u \le u_{\max}\ \text{(optional)},
+        \text{s.t.}\quad v_{\min} + m(\delta) \le v_b + T_{vu} w \le v_{\max} - m(\delta),
+        \quad |T_{vu} w| \le \delta,
 
-    where :math:`v_j` is the **measured** (requested) command of the last trial,
-    :math:`T_{vu}` the lifted map from learned signal to total command of the
-    nominal model, and :math:`m_j` a margin that covers what the linear prediction
-    misses (friction, noise, mismatch):
-    :math:`m_{j} = \min(m_{\max}, \max(m_{\min}, \kappa\, \max_k |v_j - \hat v_j|))`,
-    with :math:`\hat v_j` the command predicted for trial ``j`` by the previous update.
+        \qquad |\Delta(v_b + T_{vu} w)_k| \le s_{\max} - m_s(\delta)\ \text{(optional)},
+        \quad u_{\min} \le u_b + w \le u_{\max}\ \text{(optional)},
+
+    where :math:`(u_b, e_b, v_b)` is the base trial: the trial just run, or, if its
+    requested command left the limits, the last trial that stayed within them;
+    :math:`v_b` is its **measured requested** command, :math:`T_{vu}` the lifted map
+    from learned signal to total command of the nominal model, so that the next
+    command is predicted as :math:`\hat v = v_b + T_{vu} w`.
+
+    **Prediction-error model** (measured on the voice-coil rig with LuGre friction:
+    the friction responds to the change of motion, so the error of :math:`\hat v`
+    grows with the step; first updates scaled by 0.02 .. 1 gave errors of 0.4 .. 1.0
+    times the predicted change, on top of a 0.006-0.007 V noise floor):
+
+    .. math::
+
+        \max_k |v_{j+1} - \hat v_{j+1}| \le \rho\,\delta + \varepsilon_0,\qquad
+        m(\delta) = \kappa\,(\hat\rho\,\delta + \varepsilon_0),
+
+    with :math:`\delta` the trust radius on the predicted change
+    :math:`\|T_{vu} w\|_\infty`, :math:`\varepsilon_0` = ``margin_min_V`` (noise floor),
+    :math:`\kappa` = ``margin_factor`` and :math:`\hat\rho` the largest of the last
+    ``margin_memory`` observed ratios :math:`\rho_j = (\varepsilon_j - \varepsilon_0)^+ /
+    \|\hat v_j - v_{b,j-1}\|_\infty` (``ratio_prior`` before any was observed). The slew
+    rows have the same model with their own ratio, from the observed slew prediction error
+    :math:`\max_k |\Delta v_k - \Delta\hat v_k|`. Nothing caps the margin below what was
+    observed: where the room is too small for :math:`m(\delta)`, the radius
+    :math:`\delta` shrinks. Per update: one QP with the floor margin
+    :math:`\kappa\varepsilon_0` gives the step the law wants, :math:`\delta_1`; then
+    radii :math:`\delta_1, \delta_1/2, \delta_1/4` (clipped to the consistent interval,
+    whose bounds are closed-form per sample) are tried with their margins and the
+    lowest cost is kept (a line search on the trust radius).
+
+    The first-sample anchor of the slew rows: :math:`\Delta v_0 = v_0 - v_{-1}` with
+    :math:`v_{-1} = 0` V, the rig at rest with zero command before the trial.
+
+    Statuses (``Update.status``, flags in ``Update.info``): ``"optimal"``;
+    ``"limit-missed"`` (the trial's requested command left the limits by more than
+    ``limit_tol_V``); ``"prediction-unreliable"`` (its prediction error, of the command
+    or of the slew, exceeded the margin reserved for it); ``"holding"`` (after
+    ``max_marked_trials`` marked trials in a row: the last safe learned signal is
+    kept until the next reference change); ``"fallback-<qp status>"``,
+    ``"fallback-unverified"``, ``"fallback-no-consistent-step"`` (no radius is
+    consistent with the error model: the base signal is kept).
+
+    Guarantee (:data:`GUARANTEE`): the first trial is feedback alone (or the signal a
+    reference starts from) and is not constrained by the law. From the first update on,
+    the requested command of every trial the law plans stays within the limits whenever
+    the realized prediction error stays within the margin the law reserved for it; a
+    trial where either fails is marked limit-missed or prediction-unreliable, the margin
+    is raised, the next step starts again from the last trial that stayed within the
+    limits, and after max_marked_trials marked trials in a row the law holds the last
+    safe learned signal. The amplifier's saturation remains the hard bound: no applied
+    command ever leaves the limits. On the nominal linear plant (zero prediction error)
+    the weighted error :math:`\|e\|^2_{W_e} + \|u\|^2_{W_u}` does not increase, since
+    :math:`w = 0` is feasible for every QP. Every solver answer is checked against the
+    limits with the lifted operator before it is used.
 
     The QP has the closed-loop states as variables (a banded KKT system, never an
     N×N Hessian) and is solved by :mod:`nnilc_opt.qp`.
-
-    Guarantee: on the nominal linear plant the command satisfies the limits to
-    solver tolerance on every trial and the weighted error
-    :math:`\|e\|^2_{W_e} + \|u\|^2_{W_u}` does not increase (the previous input is
-    feasible for the next QP). On the real plant the limit holds whenever the
-    trial-to-trial change of the unmodelled part of the command stays below the
-    margin; the amplifier's saturation remains the hard bound in every case. Every
-    solver answer is checked against the limits with the lifted operator before it
-    is used; an infeasible, failed or unverified solve keeps the last learned signal
-    and marks the trial.
 
     Parameters
     ----------
@@ -58,15 +117,27 @@ class ConstrainedNormOptimalILC:
     u_min, u_max : float or None
         Optional bounds on the learned signal.
     margin_V : float or None
-        Margin used before any prediction error has been observed (default 0.05 V).
-        ``None`` derives it from the nominal model as :math:`\kappa (F_s + |F_{off}|)/K`
-        (the friction force the model knows of, as a command), at most 95% of the half
-        range. Choose it from the rig: on the voice coil the default suffices (first
-        prediction error 0.49 V, but the first update stays far from the limits); on the
-        EMPS ball screw the first update drives the command to the limit and its Coulomb
-        friction makes the first prediction error 0.86 V, so its config uses 1.0 V.
-    margin_factor, margin_min_V, margin_max_V : float
-        :math:`\kappa`, :math:`m_{\min}`, :math:`m_{\max}`.
+        Lower bound on the margin of an update before any prediction error has been
+        observed (default 0.05 V); ``None`` takes :math:`\kappa (F_s + |F_{off}|)/K`,
+        the friction the nominal model knows of, as a command.
+    margin_factor : float
+        :math:`\kappa` (default 1.5).
+    margin_min_V : float
+        :math:`\varepsilon_0`, the noise floor of the prediction error (default 0.01 V;
+        measured on the simulator: 0.006-0.007 V on the command, 0.008-0.009 V/sample on
+        its slew).
+    margin_max_V : float or None
+        Largest margin the law reserves; the trust radius shrinks so that
+        :math:`m(\delta)` fits (``None``: 95% of the half range).
+    ratio_prior : float
+        :math:`\hat\rho` before any observation (default 0.6, the largest ratio measured
+        on full first steps of the voice coil, serial and parallel).
+    margin_memory : int
+        Number of past ratios :math:`\hat\rho` is the largest of (default 5).
+    limit_tol_V : float
+        Tolerance of the ``limit-missed`` test (default 0.02 V, three noise floors).
+    max_marked_trials : int
+        Marked trials in a row after which the law holds (default 3).
     backend : str
         QP backend (see :mod:`nnilc_opt.qp`); ``"default"`` is the measured fastest exact one.
     verify_tol_V : float
@@ -84,28 +155,38 @@ class ConstrainedNormOptimalILC:
     margin_V: float | None = 0.05
     margin_factor: float = 1.5
     margin_min_V: float = 0.01
-    margin_max_V: float = 0.5
+    margin_max_V: float | None = None
+    ratio_prior: float = 0.15
+    margin_memory: int = 3
+    limit_tol_V: float = 0.02
+    max_marked_trials: int = 3
     backend: str = "default"
     verify_tol_V: float = 1e-6
     name: str = "constrained-noilc"
 
     def __post_init__(self):
-        check_weight("ConstrainedNormOptimalILC", "we", self.we, positive=True)
-        check_weight("ConstrainedNormOptimalILC", "wdu", self.wdu)
-        check_weight("ConstrainedNormOptimalILC", "wu", self.wu)
+        own = "ConstrainedNormOptimalILC"
+        check_weight(own, "we", self.we, positive=True)
+        check_weight(own, "wdu", self.wdu)
+        check_weight(own, "wu", self.wu)
         if self.wdu + self.wu <= 0:
-            raise ParameterError("ConstrainedNormOptimalILC.wdu: expected wdu + wu > 0")
-        for f in ("margin_min_V", "margin_max_V", "verify_tol_V"):
-            check_weight("ConstrainedNormOptimalILC", f, getattr(self, f))
-        if self.margin_V is not None:
-            check_weight("ConstrainedNormOptimalILC", "margin_V", self.margin_V)
-        check_weight("ConstrainedNormOptimalILC", "margin_factor", self.margin_factor, positive=True)
+            raise ParameterError(f"{own}.wdu: expected wdu + wu > 0")
+        for f in ("margin_min_V", "verify_tol_V", "ratio_prior", "limit_tol_V"):
+            check_weight(own, f, getattr(self, f))
+        for f in ("margin_V", "margin_max_V"):
+            if getattr(self, f) is not None:
+                check_weight(own, f, getattr(self, f))
+        check_weight(own, "margin_factor", self.margin_factor, positive=True)
+        for f in ("margin_memory", "max_marked_trials"):
+            x = getattr(self, f)
+            if not isinstance(x, (int, np.integer)) or isinstance(x, bool) or x < 1:
+                raise ParameterError(f"{own}.{f}: expected an integer >= 1, got {x!r}")
         if self.v_min is not None and self.v_max is not None and not self.v_min < self.v_max:
-            raise ParameterError(f"ConstrainedNormOptimalILC.v_max: expected > v_min = {self.v_min}, got {self.v_max}")
+            raise ParameterError(f"{own}.v_max: expected > v_min = {self.v_min}, got {self.v_max}")
         if self.slew_V_per_sample is not None:
-            check_weight("ConstrainedNormOptimalILC", "slew_V_per_sample", self.slew_V_per_sample, positive=True)
+            check_weight(own, "slew_V_per_sample", self.slew_V_per_sample, positive=True)
         if self.u_min is not None and self.u_max is not None and not self.u_min < self.u_max:
-            raise ParameterError(f"ConstrainedNormOptimalILC.u_max: expected > u_min = {self.u_min}, got {self.u_max}")
+            raise ParameterError(f"{own}.u_max: expected > u_min = {self.u_min}, got {self.u_max}")
 
     # ------------------------------------------------------------------ prepare
     def limits(self, model: Rig) -> tuple[float, float]:
@@ -116,6 +197,8 @@ class ConstrainedNormOptimalILC:
         return lo, hi
 
     def prepare(self, model: Rig, N: int) -> Workspace:
+        """Build the QP structure and solver; the per-trial state is plain data (numbers,
+        arrays, lists, ``None``) plus ``last_result``, so a session can save and restore it."""
         from .. import qp
 
         loop = model_loop(model, N)
@@ -131,6 +214,8 @@ class ConstrainedNormOptimalILC:
             rows_C, rows_D = [Cv, Cv - np.r_[np.zeros(n), 1.0]], [Dv, Dv]
         else:
             rows_C, rows_D = [Cv], [Dv]
+        rows_C.append(Cy)  # trust-region row: the predicted change of the output, G w
+        rows_D.append(Dy)
         if self.u_min is not None or self.u_max is not None:
             rows_C.append(np.zeros(A.shape[0]))
             rows_D.append(1.0)
@@ -141,10 +226,26 @@ class ConstrainedNormOptimalILC:
         solver = qp.make_solver(structure, backend)
         vmin, vmax = self.limits(model)
         prior = self.prior_margin(model, vmin, vmax)
-        return Workspace(self, model, loop, structure=structure, solver=solver, vmin=vmin, vmax=vmax,
-                         margin=prior, prior_margin=prior, seed_prior=self.friction_margin(model, vmin, vmax), last_result=None, v_pred=None, pred_errors=[], last_trial=None,
-                         seed_errors=[], pending_seed=False, last_u_applied=None,
-                         setup_time_s=time.perf_counter() - t0)
+        return Workspace(self, model, loop, structure=structure, solver=solver, setup_time_s=time.perf_counter() - t0,
+                         **self.initial_state(vmin, vmax, prior, self.friction_margin(model, vmin, vmax)))
+
+    def initial_state(self, vmin: float, vmax: float, prior: float, seed_prior: float) -> dict:
+        """The per-trial state of a fresh workspace (plain data only)."""
+        return dict(
+            vmin=float(vmin), vmax=float(vmax), prior_margin=float(prior), seed_prior=float(seed_prior),
+            margin=float(prior), slew_margin=0.0,
+            last_result=None,        # QP warm start
+            v_pred=None,             # predicted requested command of the next trial
+            reserved_margin=None,    # margin reserved for it (V)
+            reserved_slew_margin=None,
+            step_mm=None,            # predicted output change ||G w||_inf (mm) of the step into it
+            pred_errors=[], ratios=[], slew_errors=[], slew_ratios=[], seed_errors=[],
+            pending_seed=False, seed_status=None,
+            marked_in_row=0, holding=False,
+            safe_u=None, safe_e=None, safe_v=None,  # last trial within the limits on this reference
+            start_u=None,            # the signal this reference started from
+            last_trial=None, last_u_applied=None,
+        )
 
     def friction_margin(self, model: Rig, vmin: float, vmax: float) -> float:
         r""":math:`\kappa (F_s + |F_{off}|)/K`: the friction the nominal model knows of, as a command."""
@@ -153,101 +254,285 @@ class ConstrainedNormOptimalILC:
         return float(min(self.margin_factor * force / model.actuator.gain, 0.95 * 0.5 * (vmax - vmin)))
 
     def prior_margin(self, model: Rig, vmin: float, vmax: float) -> float:
-        """The margin before any measurement (see ``margin_V``)."""
+        """The lower bound on the margin before any measurement (see ``margin_V``)."""
         if self.margin_V is not None:
             return float(self.margin_V)
         return self.friction_margin(model, vmin, vmax)
 
-    # ------------------------------------------------------------------ update
-    def observe(self, ws: Workspace, v_measured: np.ndarray) -> float | None:
-        """Record the prediction error of the trial just run and adapt the margin."""
+    # ------------------------------------------------------------------ error model
+    def _max_margin(self, ws: Workspace) -> float:
+        half = 0.95 * 0.5 * (ws.vmax - ws.vmin)
+        return half if self.margin_max_V is None else min(half, float(self.margin_max_V))
+
+    def ratio(self, ws: Workspace, slew: bool = False) -> float:
+        r""":math:`\hat\rho`: the largest of the last ``margin_memory`` observed ratios (``ratio_prior`` before any)."""
+        hist = ws.slew_ratios if slew else ws.ratios
+        return float(max(hist[-self.margin_memory:])) if hist else float(self.ratio_prior)
+
+    def margin_for(self, ws: Workspace, delta: float, slew: bool = False) -> float:
+        r""":math:`m(\delta) = \kappa\hat\rho\,\delta + \varepsilon_0`: the predicted error of a step of radius
+        :math:`\delta` (mm of output change) with the safety factor on its step part."""
+        return float(self.margin_factor * self.ratio(ws, slew) * delta + self.margin_min_V)
+
+    def observe(self, ws: Workspace, v_measured: np.ndarray) -> dict:
+        """Record the prediction errors of the trial just run (command and slew) and their ratios."""
+        out = {"prediction_error_V": None, "slew_prediction_error_V": None}
         if ws.v_pred is None:
-            return None
+            return out
         err = float(np.max(np.abs(v_measured - ws.v_pred)))
         ws.pred_errors.append(err)
+        out["prediction_error_V"] = err
+        if self.slew_V_per_sample is not None:
+            serr = float(np.max(np.abs(np.diff(v_measured, prepend=0.0) - np.diff(ws.v_pred, prepend=0.0))))
+            ws.slew_errors.append(serr)
+            out["slew_prediction_error_V"] = serr
         if ws.pending_seed:
+            # first trial on a reference: predicted by the linear model, not as an increment
             ws.seed_errors.append(err)
             ws.pending_seed = False
-        recent = max(ws.pred_errors[-3:])
-        ws.margin = float(min(self.margin_max_V, max(self.margin_min_V, self.margin_factor * recent)))
-        return err
+        elif ws.step_mm is not None and ws.step_mm >= RATIO_MIN_STEP_MM:
+            eps0, step = self.margin_min_V, max(ws.step_mm, RATIO_MIN_STEP_MM)
+            ws.ratios.append(max(err - eps0, 0.0) / step)
+            if self.slew_V_per_sample is not None:
+                ws.slew_ratios.append(max(out["slew_prediction_error_V"] - eps0, 0.0) / step)
+        return out
 
-    def qp_data(self, ws: Workspace, u: np.ndarray, e: np.ndarray, v: np.ndarray):
+    # ------------------------------------------------------------------ QP pieces
+    def qp_data(self, ws: Workspace, u: np.ndarray, e: np.ndarray, v: np.ndarray, *, margin: float | None = None,
+                radius: float = np.inf, slew_margin: float = 0.0):
+        """QP data of one step from the base trial ``(u, e, v)`` (margin defaults to ``ws.margin``)."""
         from .. import qp
 
-        lo, hi = self._bounds(ws, v, u)
+        lo, hi = self._bounds(ws, v, u, ws.margin if margin is None else margin, radius, slew_margin)
         rho = self.wdu + self.wu
         return qp.QPData(zref=e, Wz=2.0 * self.we, r=2.0 * rho, q=2.0 * self.wu * u, lo=lo, hi=hi)
 
-    def _bounds(self, ws: Workspace, v_base: np.ndarray, u_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of the constraint rows on the change ``w``: tightened command limits around
-        ``v_base``, optional slew rate, optional bounds on ``u_base + w``."""
+    def _slew_bound(self, slew_margin: float) -> float:
+        """Tightened slew limit; never below a quarter of the limit (see :meth:`_radius_interval`)."""
+        return max(self.slew_V_per_sample - slew_margin, 0.25 * self.slew_V_per_sample)
+
+    def _bounds(self, ws: Workspace, v_base: np.ndarray, u_base: np.ndarray, m: float, radius: float = np.inf,
+                slew_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the constraint rows on the change ``w``: command limits tightened by ``m``
+        around ``v_base`` and intersected with the trust radius, optional slew rate (first-sample
+        anchor ``v_{-1} = 0``), optional bounds on ``u_base + w``."""
         N = ws.N
-        m = ws.margin
         lo = [np.full(N, ws.vmin + m) - v_base]
         hi = [np.full(N, ws.vmax - m) - v_base]
         if self.slew_V_per_sample is not None:
+            s = self._slew_bound(slew_margin)
             dv = np.diff(v_base, prepend=0.0)
-            lo.append(-self.slew_V_per_sample - dv)
-            hi.append(self.slew_V_per_sample - dv)
+            lo.append(-s - dv)
+            hi.append(s - dv)
+        radius = min(radius, NO_RADIUS_MM)  # finite: some backends treat huge bounds as absent rows
+        lo.append(np.full(N, -radius))
+        hi.append(np.full(N, radius))
         if self.u_min is not None or self.u_max is not None:
             lo.append(np.full(N, -np.inf if self.u_min is None else self.u_min) - u_base)
             hi.append(np.full(N, np.inf if self.u_max is None else self.u_max) - u_base)
-        return np.column_stack(lo), np.column_stack(hi)
+        lo, hi = np.column_stack(lo), np.column_stack(hi)
+        tiny = (lo > hi) & (lo - hi <= 1e-9)  # the edge of the consistent radius interval, to rounding
+        lo[tiny] = hi[tiny]
+        return lo, hi
 
-    def verify(self, ws: Workspace, v: np.ndarray, w: np.ndarray) -> tuple[bool, np.ndarray, float]:
+    def verify(self, ws: Workspace, v: np.ndarray, w: np.ndarray, m: float | None = None,
+               radius: float = np.inf) -> tuple[bool, np.ndarray, float]:
         """Independent check of the predicted command with the lifted operator."""
+        m = ws.margin if m is None else m
         v_pred = v + ws.loop.T_vu @ w
-        viol = float(max(np.max(v_pred - (ws.vmax - ws.margin)), np.max((ws.vmin + ws.margin) - v_pred), 0.0))
+        dy = np.max(np.abs(ws.loop.G @ w)) - radius if np.isfinite(radius) else 0.0
+        viol = float(max(np.max(v_pred - (ws.vmax - m)), np.max((ws.vmin + m) - v_pred), dy, 0.0))
         ok = bool(np.all(np.isfinite(v_pred))) and viol <= self.verify_tol_V
         return ok, v_pred, viol
 
+    def _radius_bounds(self, ws: Workspace, v_base: np.ndarray) -> tuple[float, float]:
+        r"""Largest radius whose margin leaves a window, and the largest for which ``w = 0`` is feasible.
+
+        The window needs :math:`m(\delta) <` the largest margin (``margin_max_V``, at most
+        95% of the half range); ``w = 0`` stays feasible while :math:`m(\delta) \le R`, the
+        smallest room :math:`\min_k \min(v_{\max} - v_k, v_k - v_{\min})` of the base command.
+        Either is :math:`-1` when no radius achieves it.
+        """
+        kap, eps0 = self.margin_factor, self.margin_min_V
+        a = kap * self.ratio(ws)
+        c = self.margin_for(ws, 0.0)
+        room = float(np.min(np.minimum(ws.vmax - v_base, v_base - ws.vmin)))
+
+        def solve(limit):
+            if limit < c:
+                return -1.0
+            return np.inf if a <= 0 else (limit - c) / a
+
+        return float(solve(self._max_margin(ws))), float(solve(room))
+
+    def _solve(self, ws, u_b, e_b, v_b, m, radius, m_s, warm):
+        """One QP; ``None`` when a row's box is empty (no step of this radius can meet it)."""
+        try:
+            data = self.qp_data(ws, u_b, e_b, v_b, margin=m, radius=radius, slew_margin=m_s)
+        except SignalError:
+            return None
+        return ws.solver.solve(data, warm_start=warm)
+
+    # ------------------------------------------------------------------ update
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         if trial is None:
             raise ParameterError("ConstrainedNormOptimalILC.update: expected the measured trial (its command v)")
         v = np.asarray(trial.v, dtype=float)
-        pred_err = self.observe(ws, v)
-        if ws.vmin + ws.margin >= ws.vmax - ws.margin:
-            ws.v_pred = v + 0.0
-            return Update(u.copy(), status="fallback-infeasible",
-                          info={"margin_V": ws.margin, "prediction_error_V": pred_err,
-                                "reason": "the margin leaves no admissible command range"})
-        data = self.qp_data(ws, u, e, v)
-        res = ws.solver.solve(data, warm_start=ws.last_result)
-        info = {"margin_V": ws.margin, "prediction_error_V": pred_err, "qp_status": res.status,
-                "qp_iterations": res.iterations, "qp_solve_time_s": res.solve_time_s, "qp_backend": res.backend,
-                "qp_max_violation": res.max_violation}
+        u = np.asarray(u, dtype=float)
+        e = np.asarray(e, dtype=float)
+        obs = self.observe(ws, v)
+        excess = float(max(np.max(v - ws.vmax), np.max(ws.vmin - v), 0.0))
+        missed = excess > self.limit_tol_V
+        unreliable = False
+        if obs["prediction_error_V"] is not None and ws.reserved_margin is not None:
+            unreliable = obs["prediction_error_V"] > ws.reserved_margin + 1e-12
+        if obs["slew_prediction_error_V"] is not None and ws.reserved_slew_margin is not None:
+            unreliable |= obs["slew_prediction_error_V"] > ws.reserved_slew_margin + 1e-12
+        first = ws.v_pred is None and ws.start_u is None
+        if ws.start_u is None:
+            ws.start_u = u.copy()
+        marked = (missed or unreliable) and not first
+        ws.marked_in_row = ws.marked_in_row + 1 if marked else 0
+        if not missed:
+            ws.safe_u, ws.safe_e, ws.safe_v = u.copy(), e.copy(), v.copy()
         ws.last_trial = (np.asarray(trial.r, float), v, u)
         ws.last_u_applied = np.asarray(trial.u, float)
-        if res.status != "optimal" or not np.all(np.isfinite(res.w)):
-            ws.v_pred = v + 0.0  # keeping u keeps the command (up to noise)
-            return Update(u.copy(), status=f"fallback-{res.status}", info=info)
-        ok, v_pred, viol = self.verify(ws, v, res.w)
-        info["verified_violation_V"] = viol
-        if not ok:
-            ws.v_pred = v + 0.0
-            return Update(u.copy(), status="fallback-unverified", info=info)
+        info = {**obs, "reserved_margin_V": ws.reserved_margin, "limit_excess_V": excess,
+                "limit_missed": bool(missed), "prediction_unreliable": bool(unreliable),
+                "marked_in_row": ws.marked_in_row, "ratio_estimate": self.ratio(ws)}
+        if self.slew_V_per_sample is not None:
+            info["slew_V_per_sample_max"] = float(np.max(np.abs(np.diff(v, prepend=0.0))))
+            info["slew_ratio_estimate"] = self.ratio(ws, slew=True)
+        # the status names the mark of a planned trial first (the first trial is feedback alone: flags only)
+        mark = None if not marked else ("limit-missed" if missed else "prediction-unreliable")
+
+        if ws.holding or ws.marked_in_row >= self.max_marked_trials:
+            ws.holding = True
+            return self._hold(ws, u, v, info)
+
+        # base of the step: this trial, or the last one within the limits
+        if missed and ws.safe_u is not None:
+            u_b, e_b, v_b = ws.safe_u, ws.safe_e, ws.safe_v
+            info["base"] = "last-safe-trial"
+        else:
+            u_b, e_b, v_b = u, e, v
+            info["base"] = "this-trial"
+        step = self._plan(ws, u_b, e_b, v_b, info)
+        if step is None:
+            status = info.pop("_fallback")
+            ws.v_pred, ws.step_mm = v_b + 0.0, 0.0
+            ws.reserved_margin = self.margin_min_V
+            ws.reserved_slew_margin = None
+            info["margin_V"] = ws.reserved_margin
+            return Update(u_b.copy(), status=mark or status, info=info)
+        w, v_pred, m, m_s, res = step
         ws.last_result = res
-        ws.last_trial = (np.asarray(trial.r, float), v, u + res.w)
-        ws.last_u_applied = np.asarray(trial.u, float)
-        ws.v_pred = v_pred
-        info["predicted_max_abs_command_V"] = float(np.max(np.abs(v_pred)))
-        return Update(u + res.w, status="optimal", info=info)
+        ws.v_pred, ws.step_mm = v_pred, float(np.max(np.abs(ws.loop.G @ w)))
+        ws.reserved_margin, ws.margin = m, m
+        ws.reserved_slew_margin = m_s if self.slew_V_per_sample is not None else None
+        ws.slew_margin = m_s
+        ws.last_trial = (np.asarray(trial.r, float), v, u_b + w)
+        info.update({"margin_V": m, "predicted_output_change_mm": ws.step_mm,
+                     "predicted_max_abs_command_V": float(np.max(np.abs(v_pred)))})
+        if self.slew_V_per_sample is not None:
+            info["slew_margin_V"] = m_s
+        return Update(u_b + w, status=mark or "optimal", info=info)
+
+    def _hold(self, ws: Workspace, u: np.ndarray, v: np.ndarray, info: dict) -> Update:
+        """Stop learning: keep the last learned signal whose trial stayed within the limits."""
+        if ws.safe_u is not None:
+            u_h, v_h = ws.safe_u, ws.safe_v
+            info["held_signal"] = "last-safe-trial"
+        else:
+            u_h, v_h = ws.start_u, v
+            info["held_signal"] = "reference-start"
+        ws.v_pred, ws.step_mm = v_h + 0.0, 0.0
+        ws.reserved_margin = None  # a held signal is not a planned step: no new marks from it
+        ws.reserved_slew_margin = None
+        info["margin_V"] = ws.margin
+        return Update(u_h.copy(), status="holding", info=info)
+
+    def _plan(self, ws, u_b, e_b, v_b, info):
+        """Trust-region line search; returns ``(w, v_pred, m, m_s, result)`` or ``None`` (reason in info)."""
+        kap, eps0 = self.margin_factor, self.margin_min_V
+        d_max, d_zero = self._radius_bounds(ws, v_b)
+        info["radius_max_mm"] = d_max if np.isfinite(d_max) else None
+        if d_max < 0:
+            info["_fallback"] = "fallback-infeasible"
+            info["reason"] = "the margin leaves no admissible command range"
+            return None
+        # pass 1: the step the law wants if the prediction were exact (floor margins, no radius)
+        m1 = min(self.margin_for(ws, 0.0), self._max_margin(ws))
+        ms1 = eps0 if self.slew_V_per_sample is not None else 0.0
+        res1 = self._solve(ws, u_b, e_b, v_b, m1, np.inf, ms1, ws.last_result)
+        if res1 is None:
+            info["_fallback"] = "fallback-infeasible"
+            info["reason"] = "a constraint row has an empty box"
+            return None
+        info.update({"qp_status": res1.status, "qp_iterations": res1.iterations, "qp_solve_time_s": res1.solve_time_s,
+                     "qp_backend": res1.backend, "qp_max_violation": res1.max_violation})
+        if res1.status != "optimal" or not np.all(np.isfinite(res1.w)):
+            info["_fallback"] = f"fallback-{res1.status}"
+            return None
+        d1 = float(np.max(np.abs(ws.loop.G @ res1.w)))
+        info["wanted_change_mm"] = d1
+        # radii to try, largest first: the wanted step, its halvings, and the largest radius
+        # for which w = 0 stays feasible (always feasible when the base trial has room)
+        if d_zero >= d1:
+            cands = [min(d1, d_max)]                 # the wanted step fits the room it leaves
+        elif d_zero > 0:
+            cands = [min(d_zero, d_max)]             # the largest step whose margin the last command fits
+        else:                                        # the base command must move inward: shrink until feasible
+            cands = sorted({min(d1 / 2 ** i, d_max) for i in range(5)}, reverse=True)
+        cands = [d for d in cands if d > 0]
+        best, tried, solves = None, [], 1
+        for d in cands:
+            m = self.margin_for(ws, d)
+            m_s = self.margin_for(ws, d, slew=True) if self.slew_V_per_sample is not None else 0.0
+            res = self._solve(ws, u_b, e_b, v_b, m, d, m_s, res1)
+            if res is None:
+                tried.append((d, "infeasible", None))
+                continue
+            solves += 1
+            info["qp_solve_time_s"] += res.solve_time_s
+            info["qp_iterations"] += res.iterations
+            tried.append((d, res.status, float(res.objective) if np.isfinite(res.objective) else None))
+            if res.status != "optimal" or not np.all(np.isfinite(res.w)):
+                continue
+            ok, v_pred, viol = self.verify(ws, v_b, res.w, m, d)
+            if not ok:
+                info["verified_violation_V"] = viol
+                continue
+            best = (res.w, v_pred, m, m_s, res, d)
+            break
+        info["qp_solves"] = solves
+        info["radii_tried"] = tried
+        if best is None:
+            st = [t[1] for t in tried]
+            info["_fallback"] = ("fallback-unverified" if "optimal" in st else
+                                 f"fallback-{st[0]}" if st else "fallback-infeasible")
+            info["qp_status"] = st[0] if st else res1.status
+            return None
+        info["trust_radius_mm"] = best[5]
+        info["qp_status"] = "optimal"
+        info["verified_violation_V"] = 0.0
+        return best[:5]
 
     # ------------------------------------------------------------ reference change
     def on_reference_change(self, ws: Workspace, r_new: np.ndarray, u_candidate: np.ndarray) -> np.ndarray:
         r"""Project the learned signal a new reference starts from onto the command limits.
 
         The command of the first trial on ``r_new`` is predicted by the linear model,
-        :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, and the margin is raised to
-        :math:`\kappa \max_k |v_j - (T_{vr} r_j + T_{vu} u_j)|`, the nonlinear residual
-        (friction, noise) of the last measured command, and to :math:`\kappa` times the
-        largest prediction error observed on earlier first trials of a reference
-        (until one has been observed: :math:`\kappa (F_s + |F_{off}|)/K`, the friction the
-        nominal model knows of, as a command: the linear prediction misses the breakaway);
-        then :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN
-        seeds and for a kept learned signal alike, so the law respects its limits from
-        the first trial on a new reference.
+        :math:`\hat v = T_{vr} r_{new} + T_{vu} u`, with the margin
+        :math:`m = \max(m_j,\ \kappa \max_k |v_j - (T_{vr} r_j + T_{vu} u_j)|,\
+        \kappa \max \varepsilon_{\text{first}})`: the running margin, the nonlinear residual
+        (friction, noise) of the last measured command, and the largest prediction error
+        observed on earlier first trials of a reference (before any trial:
+        :math:`\max(` ``margin_V`` :math:`, \kappa (F_s + |F_{off}|)/K)`). It is not capped
+        below these observations, only at 95% of the half range; then
+        :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds and
+        for a kept learned signal alike. A new reference restarts the safe-trial history
+        and ends a ``holding`` state.
         """
         from .. import qp
 
@@ -255,29 +540,29 @@ class ConstrainedNormOptimalILC:
         u_c = np.asarray(u_candidate, float)
         L = ws.loop
         if ws.last_trial is None:
-            # nothing measured yet: the unmodelled part of the command is unknown
-            u_prev, resid = np.zeros(N), max(ws.prior_margin, ws.seed_prior)
+            u_prev = np.zeros(N)
+            m = max(ws.prior_margin, ws.seed_prior)
         else:
             r_prev, v_prev, u_prev = ws.last_trial
-            # nonlinear residual of the last measured command w.r.t. the linear prediction
             resid = float(np.max(np.abs(v_prev - (L.T_vr @ r_prev + L.T_vu @ ws.last_u_applied))))
-        base = L.T_vr @ r_new + L.T_vu @ u_prev
-        # margin of the first trial on the new reference: the larger of the running margin, the
-        # residual of the last command, and the prediction errors seen on earlier first trials
-        # (an observed first-trial error is honoured even above margin_max_V, up to the half range)
-        cand = [ws.margin] + ([self.margin_factor * resid] if ws.last_trial is not None else [resid])
-        m = min(self.margin_max_V, max(cand))
+            m = max(ws.margin, self.margin_factor * resid)
         if ws.seed_errors:
             m = max(m, self.margin_factor * max(ws.seed_errors))
         else:
             m = max(m, ws.prior_margin, ws.seed_prior)
         ws.margin = float(min(m, 0.95 * 0.5 * (ws.vmax - ws.vmin)))
         ws.pending_seed = True
+        ws.safe_u = ws.safe_e = ws.safe_v = None
+        ws.marked_in_row, ws.holding, ws.step_mm = 0, False, None
+        ws.reserved_margin = ws.margin
+        ws.reserved_slew_margin = None
+        base = L.T_vr @ r_new + L.T_vu @ u_prev
         if ws.vmin + ws.margin >= ws.vmax - ws.margin:
             ws.seed_status = "fallback-infeasible"
             ws.v_pred = None
+            ws.start_u = np.zeros(N)
             return np.zeros(N)
-        lo, hi = self._bounds(ws, base, u_prev)
+        lo, hi = self._bounds(ws, base, u_prev, ws.margin)
         data = qp.QPData(zref=np.zeros(N), Wz=0.0, r=2.0, q=-2.0 * (u_c - u_prev), lo=lo, hi=hi)
         res = ws.solver.solve(data)
         if res.status != "optimal" or not np.all(np.isfinite(res.w)):
@@ -289,4 +574,5 @@ class ConstrainedNormOptimalILC:
             ws.seed_status = "seed-projected" if ok else "seed-fallback-unverified"
         ws.v_pred = base + ws.loop.T_vu @ w
         ws.last_result = None  # the active set of the old reference is no warm start for the new one
+        ws.start_u = u_prev + w
         return u_prev + w
