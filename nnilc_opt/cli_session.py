@@ -54,7 +54,8 @@ def _cmd_replay(args) -> int:
         return _print(session_next(args.log, args.session, args.out, config_path=args.config, variant=args.variant,
                                    map_path=args.map, allow_violation=args.allow_violation, check=_check(args)))
     return _print(replay_once(args.log, args.config, args.out, variant=args.variant, map_path=args.map,
-                              allow_violation=args.allow_violation, check=_check(args)))
+                              allow_violation=args.allow_violation, check=_check(args), trials=args.trials,
+                              include_partial=args.include_partial))
 
 
 def _log_opts(p) -> None:
@@ -102,5 +103,8 @@ def register(sub) -> None:
     p.add_argument("--config", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--session", default=None, help="continue this session (see 'nnilc-opt session')")
+    p.add_argument("--trials", default=None, metavar="SPEC",
+                   help="trials of the log to consider, e.g. 0-2 or 1,3 (the last selected one is replayed)")
+    p.add_argument("--include-partial", action="store_true", help="allow partial trials in the selection")
     _log_opts(p)
     p.set_defaults(func=_cmd_replay)

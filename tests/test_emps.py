@@ -74,3 +74,22 @@ def test_replay_of_the_emps_log_gives_a_safe_next_trial(tmp_path):
     data = np.loadtxt(out, delimiter=",")
     assert data.shape == (6240, 4)
     assert np.max(np.abs(data[:, 3])) <= 10.0
+
+
+def test_replay_reads_the_mat_log_directly_with_its_map(tmp_path, capsys):
+    """The lab's own .mat file, no conversion: the controller replay explains the real command to
+    well within the default tolerance, and the next table is safe."""
+    import json
+
+    from nnilc_opt.cli import main
+
+    out = tmp_path / "next.csv"
+    argv = ["replay", str(DATA), "--map", str(ROOT / "examples" / "emps_map.toml"), "--config",
+            str(ROOT / "examples" / "emps_ilc.toml"), "--variant", "constrained-noilc", "--out", str(out),
+            "--trials", "0-2"]
+    assert main(argv) == 0, capsys.readouterr().err
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["from_trial"] == 2 and doc["max_abs_predicted_command_V"] <= 10.0
+    # without the map the same file is refused with the flag named
+    assert main([a for a in argv if a not in ("--map", str(ROOT / "examples" / "emps_map.toml"))]) == 2
+    assert "--map" in capsys.readouterr().err

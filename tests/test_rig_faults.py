@@ -361,3 +361,12 @@ main(["session", "next", r"{d / 'rig.h5'}", "--session", r"{d / 's.state'}", "--
         assert doc["trial"] == 1
     except LogFormatError as exc:
         assert "sidecar" in str(exc)
+
+
+def test_replay_trial_selection_and_mat_logs_with_a_map(base, tmp_path, capsys):
+    d = _copy(base, tmp_path)
+    assert main(["replay", str(d / "rig.h5"), "--config", str(d / "cfg.toml"), "--out", str(d / "o.csv"),
+                 "--trials", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["from_trial"] == 0
+    _expect_refusal(capsys, ["replay", str(d / "rig.h5"), "--config", str(d / "cfg.toml"), "--out", str(d / "o2.csv"),
+                             "--trials", "7"], "7", written=d / "o2.csv")

@@ -421,7 +421,7 @@ def session_next(log_path, session_path, out, *, config_path=None, variant=None,
 
 
 def replay_once(log_path, config_path, out, *, variant=None, map_path=None, allow_violation: bool = False,
-                check: LogCheck = LogCheck()) -> dict:
+                check: LogCheck = LogCheck(), trials=None, include_partial: bool = False) -> dict:
     """``nnilc-opt replay`` without a session: one update from the last logged trial (no history)."""
     from ..config import load_config
     from ..session import ILCSession
@@ -430,8 +430,11 @@ def replay_once(log_path, config_path, out, *, variant=None, map_path=None, allo
     refuse_same_file(out, {"LOG": log_path, "--config": config_path, "--map": map_path})
     cfg = load_config(config_path)
     v = _variant(cfg, variant)
-    log = load_any_log(log_path, map_path)
-    trial, j, notes = trial_from_log(log, None, cfg.model, log_path, check)
+    log = load_any_log(log_path, map_path, trials=trials, include_partial=include_partial)
+    last = log.trials[-1]
+    if not last.complete:
+        raise _fail(log_path, last.index, "complete", "the last selected trial is partial; a replay needs a complete trial")
+    trial, j, notes = trial_from_log(log, last.index, cfg.model, log_path, check)
     sess = ILCSession(v.law, cfg.model, trial.N, filter=v.filter, u0=trial.u)
     sess.begin(trial.r, "logged")
     rec = sess.end(trial)
