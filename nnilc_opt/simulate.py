@@ -288,8 +288,8 @@ def _static_velocity(beta, kappa, steps: int, ops=math, trace: list | None = Non
         s \\leftarrow s - \\frac{2 \\phi \\phi'}{2 \\phi'^2 - \\phi \\phi''},
 
     each replaced by a Newton step :math:`s - \\phi/\\phi'` when its denominator falls below
-    :math:`\\phi'^2`, and clipped to the bracket (Halley, Phil. Trans. 18, 1694; e.g. Press et
-    al., *Numerical Recipes*, 3rd ed., Sec. 9.4). They need about half the steps of Newton's
+    :math:`\\phi'^2`, and clipped to the bracket (E. Halley, Phil. Trans. 18, 1694; T. R. Scavo
+    and J. B. Thoo, Amer. Math. Monthly 102(5), 1995). They need about half the steps of Newton's
     method (4 instead of 7 for the preset's :math:`\\kappa = 75`); the count is measured per
     rig (:func:`_solver_steps_for`), the result tested against ``brentq``. ``ops``: ``math``
     for floats, :mod:`numpy` for arrays, :mod:`casadi` for symbols (a fixed number of

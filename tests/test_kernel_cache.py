@@ -83,7 +83,7 @@ def test_corrupt_kernel_is_detected_and_rebuilt(cache, damage):
         so.write_bytes(good[: len(good) // 3])
     elif damage == "overwrite":
         b = bytearray(good)
-        b[len(b) // 2: len(b) // 2 + 64] = os.urandom(64)
+        b[len(b) // 2: len(b) // 2 + 64] = np.random.default_rng(0).bytes(64)
         so.write_bytes(bytes(b))
     elif damage == "foreign":
         # another valid library (the LuGre kernel) under this kernel's name
