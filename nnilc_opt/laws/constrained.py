@@ -43,65 +43,76 @@ class ConstrainedNormOptimalILC:
         + \|u_b + w\|^2_{W_u}
 
         \text{s.t.}\quad v_{\min} + m(\delta) \le v_b + T_{vu} w \le v_{\max} - m(\delta),
-        \quad |T_{vu} w| \le \delta,
+        \quad |G w| \le \delta,
 
         \qquad |\Delta(v_b + T_{vu} w)_k| \le s_{\max} - m_s(\delta)\ \text{(optional)},
         \quad u_{\min} \le u_b + w \le u_{\max}\ \text{(optional)},
 
     where :math:`(u_b, e_b, v_b)` is the base trial: the trial just run, or, if its
     requested command left the limits, the last trial that stayed within them;
-    :math:`v_b` is its **measured requested** command, :math:`T_{vu}` the lifted map
+    :math:`v_b` is its **measured requested** command and :math:`T_{vu}` the lifted map
     from learned signal to total command of the nominal model, so that the next
-    command is predicted as :math:`\hat v = v_b + T_{vu} w`.
+    command is predicted as :math:`\hat v = v_b + T_{vu} w` (the last measured requested
+    command plus the lifted increment).
 
-    **Prediction-error model** (measured on the voice-coil rig with LuGre friction:
-    the friction responds to the change of motion, so the error of :math:`\hat v`
-    grows with the step; first updates scaled by 0.02 .. 1 gave errors of 0.4 .. 1.0
-    times the predicted change, on top of a 0.006-0.007 V noise floor):
+    **Prediction-error model.** The friction responds to the change of *motion*, not of
+    the command: on the voice coil (LuGre, serial) a step that changed the command by
+    0.027 V moved the output by 2.9 mm and missed the command by 0.29 V. Measured
+    against the predicted output change :math:`\|G w\|_\infty`, the error of
+    :math:`\hat v` was 0.06-0.13 V/mm for first steps scaled by 0.02 .. 1 and on later
+    trials, on top of a 0.006-0.007 V noise floor. Hence
 
     .. math::
 
-        \max_k |v_{j+1} - \hat v_{j+1}| \le \rho\,\delta + \varepsilon_0,\qquad
-        m(\delta) = \kappa\,(\hat\rho\,\delta + \varepsilon_0),
+        \max_k |v_{j+1} - \hat v_{j+1}| \lesssim \rho\,\delta + \varepsilon_0,\qquad
+        m(\delta) = \kappa\,\hat\rho\,\delta + \varepsilon_0,
 
-    with :math:`\delta` the trust radius on the predicted change
-    :math:`\|T_{vu} w\|_\infty`, :math:`\varepsilon_0` = ``margin_min_V`` (noise floor),
-    :math:`\kappa` = ``margin_factor`` and :math:`\hat\rho` the largest of the last
-    ``margin_memory`` observed ratios :math:`\rho_j = (\varepsilon_j - \varepsilon_0)^+ /
-    \|\hat v_j - v_{b,j-1}\|_\infty` (``ratio_prior`` before any was observed). The slew
-    rows have the same model with their own ratio, from the observed slew prediction error
-    :math:`\max_k |\Delta v_k - \Delta\hat v_k|`. Nothing caps the margin below what was
-    observed: where the room is too small for :math:`m(\delta)`, the radius
-    :math:`\delta` shrinks. Per update: one QP with the floor margin
-    :math:`\kappa\varepsilon_0` gives the step the law wants, :math:`\delta_1`; then
-    radii :math:`\delta_1, \delta_1/2, \delta_1/4` (clipped to the consistent interval,
-    whose bounds are closed-form per sample) are tried with their margins and the
-    lowest cost is kept (a line search on the trust radius).
+    with :math:`\delta` the trust radius on the predicted output change (mm),
+    :math:`\varepsilon_0` = ``margin_min_V`` (noise floor), :math:`\kappa` =
+    ``margin_factor``, and :math:`\hat\rho` the largest of the last ``margin_memory``
+    observed ratios :math:`\rho_j = (\varepsilon_j - \varepsilon_0)^+ / \max(\|G w_{j-1}\|_\infty,
+    0.1\,\text{mm})` (``ratio_prior`` before any; steps below 0.1 mm give no ratio).
+    The slew rows have the same model with their own ratio, from the observed slew
+    prediction error :math:`\max_k |\Delta v_k - \Delta\hat v_k|`. Nothing caps the
+    margin below what was observed: where the room is too small for :math:`m(\delta)`,
+    the radius shrinks. Per update: one QP with the floor margin :math:`\varepsilon_0`
+    and no radius gives the step the law wants, :math:`\delta_1 = \|G w_1\|_\infty`; then
+    one QP with radius :math:`\delta_1` if the base command leaves room for
+    :math:`m(\delta_1)`, else with the largest radius whose margin the base command
+    leaves room for (:math:`m(\delta) = R`, :math:`R` the smallest room), else (the base
+    command must move inward) radii :math:`\delta_1 2^{-i}`, :math:`i = 0..4`, until one
+    is feasible.
 
     The first-sample anchor of the slew rows: :math:`\Delta v_0 = v_0 - v_{-1}` with
-    :math:`v_{-1} = 0` V, the rig at rest with zero command before the trial.
+    :math:`v_{-1} = 0` V, the rig at rest with zero command before the trial. The
+    tightened slew limit never goes below a quarter of the limit (the noise floor of the
+    slew alone is 0.008-0.009 V/sample on the voice coil: a 0.01 V/sample limit cannot be
+    guaranteed; ``slew_margin_V`` says by how much it may be exceeded).
 
     Statuses (``Update.status``, flags in ``Update.info``): ``"optimal"``;
     ``"limit-missed"`` (the trial's requested command left the limits by more than
     ``limit_tol_V``); ``"prediction-unreliable"`` (its prediction error, of the command
     or of the slew, exceeded the margin reserved for it); ``"holding"`` (after
-    ``max_marked_trials`` marked trials in a row: the last safe learned signal is
-    kept until the next reference change); ``"fallback-<qp status>"``,
-    ``"fallback-unverified"``, ``"fallback-no-consistent-step"`` (no radius is
-    consistent with the error model: the base signal is kept).
+    ``max_marked_trials`` marked trials in a row: the last safe learned signal is kept
+    until the next reference change); ``"fallback-<qp status>"``, ``"fallback-unverified"``,
+    ``"fallback-infeasible"`` (the base signal is kept). The first trial is never marked
+    (flags only).
 
-    Guarantee (:data:`GUARANTEE`): the first trial is feedback alone (or the signal a
-    reference starts from) and is not constrained by the law. From the first update on,
-    the requested command of every trial the law plans stays within the limits whenever
-    the realized prediction error stays within the margin the law reserved for it; a
-    trial where either fails is marked limit-missed or prediction-unreliable, the margin
-    is raised, the next step starts again from the last trial that stayed within the
-    limits, and after max_marked_trials marked trials in a row the law holds the last
-    safe learned signal. The amplifier's saturation remains the hard bound: no applied
-    command ever leaves the limits. On the nominal linear plant (zero prediction error)
-    the weighted error :math:`\|e\|^2_{W_e} + \|u\|^2_{W_u}` does not increase, since
-    :math:`w = 0` is feasible for every QP. Every solver answer is checked against the
-    limits with the lifted operator before it is used.
+    Guarantee. The first trial is feedback alone (or the signal a reference starts from)
+    and is not constrained by the law. From the first update on, the requested command of
+    every trial the law plans stays within the limits whenever the realized prediction
+    error stays within the margin the law reserved for it; a trial where either fails is
+    marked limit-missed or prediction-unreliable, the margin is raised, the next step
+    starts again from the last trial that stayed within the limits, and after
+    max_marked_trials marked trials in a row the law holds the last safe learned signal.
+    The amplifier's saturation remains the hard bound: no applied command ever leaves the
+    limits.
+
+    On the nominal linear plant (zero prediction error) the weighted error
+    :math:`\|e\|^2_{W_e} + \|u\|^2_{W_u}` does not increase, since :math:`w = 0` is
+    feasible for every QP whose base command has room :math:`\varepsilon_0`. Every solver
+    answer is checked against the limits and the radius with the lifted operators before
+    it is used.
 
     The QP has the closed-loop states as variables (a banded KKT system, never an
     N×N Hessian) and is solved by :mod:`nnilc_opt.qp`.
@@ -117,9 +128,10 @@ class ConstrainedNormOptimalILC:
     u_min, u_max : float or None
         Optional bounds on the learned signal.
     margin_V : float or None
-        Lower bound on the margin of an update before any prediction error has been
-        observed (default 0.05 V); ``None`` takes :math:`\kappa (F_s + |F_{off}|)/K`,
-        the friction the nominal model knows of, as a command.
+        Margin of the first trial on a reference before any first-trial error has been
+        observed (:meth:`on_reference_change`; default 0.05 V); ``None`` takes
+        :math:`\kappa (F_s + |F_{off}|)/K`, the friction the nominal model knows of, as a
+        command. The updates take their margin from the error model.
     margin_factor : float
         :math:`\kappa` (default 1.5).
     margin_min_V : float
@@ -130,10 +142,11 @@ class ConstrainedNormOptimalILC:
         Largest margin the law reserves; the trust radius shrinks so that
         :math:`m(\delta)` fits (``None``: 95% of the half range).
     ratio_prior : float
-        :math:`\hat\rho` before any observation (default 0.6, the largest ratio measured
-        on full first steps of the voice coil, serial and parallel).
+        :math:`\hat\rho` before any observation, V per mm of predicted output change
+        (default 0.15: above the 0.06-0.13 V/mm measured on the voice coil, serial and
+        parallel).
     margin_memory : int
-        Number of past ratios :math:`\hat\rho` is the largest of (default 5).
+        Number of past ratios :math:`\hat\rho` is the largest of (default 3).
     limit_tol_V : float
         Tolerance of the ``limit-missed`` test (default 0.02 V, three noise floors).
     max_marked_trials : int
@@ -308,7 +321,7 @@ class ConstrainedNormOptimalILC:
         return qp.QPData(zref=e, Wz=2.0 * self.we, r=2.0 * rho, q=2.0 * self.wu * u, lo=lo, hi=hi)
 
     def _slew_bound(self, slew_margin: float) -> float:
-        """Tightened slew limit; never below a quarter of the limit (see :meth:`_radius_interval`)."""
+        """Tightened slew limit; never below a quarter of the limit."""
         return max(self.slew_V_per_sample - slew_margin, 0.25 * self.slew_V_per_sample)
 
     def _bounds(self, ws: Workspace, v_base: np.ndarray, u_base: np.ndarray, m: float, radius: float = np.inf,
