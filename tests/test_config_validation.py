@@ -185,6 +185,8 @@ CASES = [
     ("q-order-huge", OK + 'q = { type = "butterworth", order = 100000 }\n', ["law.q.order", "[1, 12]"]),
     ("q-cutoff-above-nyquist", OK + 'q = { type = "butterworth", cutoff_hz = 600.0 }\n', ["law.q.cutoff_hz", "Nyquist"]),
     ("q-zero-phase-int", OK + 'q = { type = "butterworth", zero_phase = 1 }\n', ["law.q.zero_phase", "true or false"]),
+    ("q-unstable-coefficients", OK + 'q = { type = "coefficients", b = [1.0], a = [1.0, -1.0] }\n',
+     ["law.q: Q must have all poles strictly inside the unit circle"]),
     ("q-type-unknown", OK + 'q = { type = "chebyshev" }\n', ["law.q.type", '"chebyshev"']),
     ("law-type-number", TASK + "[law]\ntype = 3\n", ["law.type", "3 (an integer)"]),
     ("noilc-method", TASK + '[law]\ntype = "noilc"\nmethod = "dense"\n', ["law.method", '"riccati"']),
@@ -335,6 +337,14 @@ def test_loaded_model_disagreeing_with_config_is_refused(tmp_path, capsys, tiny_
     # --quiet: without it the run prints its "[nn] obtaining the effort network" progress line first
     rc, err = _run_text(tmp_path, capsys, _nn_config(tiny_model, extra), quiet=True)
     _check_one_line(rc, err, "run", *needles, str(tiny_model))
+
+
+def test_unknown_feature_refused_before_training(tmp_path, capsys):
+    """``features`` names are checked by NNSettings before the convergence runs of ``train_law`` start."""
+    text = OK + '[seeding]\nmode = "linear+nn"\n[nn]\ntrain_law = { type = "plant-inversion" }\nfeatures = ["pos"]\n'
+    rc, err = _run_text(tmp_path, capsys, text, quiet=True)
+    _check_one_line(rc, err, "run", "nn:", "features", "'pos'")
+    assert not (tmp_path / "out" / "effort_model.nnilc").exists()
 
 
 def test_loaded_model_trained_at_another_ts_is_refused(tmp_path, capsys, tiny_model):
