@@ -39,6 +39,7 @@ STUDIES = [
     "robustness",
     "table1_preset",
     "emps_ilc",
+    "stress",
 ]
 
 

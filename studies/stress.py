@@ -63,6 +63,6 @@ def main(out: Path, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    from studies._cli import run_module
+    from ._cli import run_module
 
     run_module(main)
