@@ -25,9 +25,12 @@ Predicted command (every law)
     reported on every trial after the first (``command_prediction_error_V``).
 
 Guards (every law)
-    * a learned signal that is non-finite, of the wrong shape, or outside its physical
-      bound (:func:`learned_signal_bounds`: serial, :math:`r + u` within the sensor range;
-      parallel, :math:`|u|` within the command span) is never issued: the last safe signal is kept and the trial marked;
+    * a learned signal that is non-finite or of the wrong shape is never issued: the last
+      safe signal is kept and the trial marked; one outside its physical bound
+      (:func:`learned_signal_bounds`: serial, :math:`r + u` within the sensor range;
+      parallel, :math:`|u|` within the command span) is never issued either: the step is
+      shrunk, :math:`u_j + a (u_{law} - u_j)` with the largest :math:`a \le 1` within the
+      bound (status ``step-limited``, ``info["step_scale"]``);
     * divergence: the MSE, or the requested command beyond the limits, growing on
       ``divergence_trials`` consecutive trials by a factor of at least
       ``divergence_growth`` (the command only while the MSE does not fall) is reported
@@ -218,6 +221,17 @@ def predicted_command(loop, r_new, u_new, last: tuple | None) -> np.ndarray:
         return loop.T_vr @ r_new + loop.T_vu @ u_new
     r_j, u_j, v_j = last
     return v_j + loop.T_vr @ (r_new - r_j) + loop.T_vu @ (u_new - u_j)
+
+
+def _step_within(u: np.ndarray, u_new: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Largest ``a`` in [0, 1] with ``lo <= u + a (u_new - u) <= hi`` (0 when ``u`` itself is outside)."""
+    if np.any(u > hi) or np.any(u < lo):
+        return 0.0
+    d = u_new - u
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(d > 0, (hi - u) / d, np.inf)
+        dn = np.where(d < 0, (lo - u) / d, np.inf)
+    return float(np.clip(min(np.min(up), np.min(dn), 1.0), 0.0, 1.0))
 
 
 def _why_unsafe(u: Any, N: int) -> str | None:
@@ -422,16 +436,23 @@ class ILCSession:
             info.update(upd.info)
             status = upd.status
             why = _why_unsafe(upd.u, self.N)
+            u_next = u.copy()
             if why is None:
                 lo, hi = learned_signal_bounds(self.model, self.r)
                 un = np.asarray(upd.u, float)
                 out = float(max(np.max(un - hi), np.max(lo - un), 0.0))
                 if out > 0:
-                    why, info["learned_signal_excess"] = "rejected-learned-signal-bound", out
+                    # shrink the step u + a (u_law - u) to the largest a in (0, 1] within the bound
+                    info["learned_signal_excess"] = out
+                    a = _step_within(u, un, lo, hi)
+                    if a > 0:
+                        u_next, status, info["step_scale"] = u + a * (un - u), "step-limited", a
+                    else:
+                        why = "rejected-learned-signal-bound"
+                else:
+                    u_next = un.copy()
             if why is not None:
-                u_next, status = u.copy(), why
-            else:
-                u_next = np.asarray(upd.u, float).copy()
+                status = why
         v_next = predicted_command(self.loop, self.r, u_next, self.last)
         lo_v, hi_v = self.model.v_min, self.model.v_max
         info["predicted_max_abs_command_V"] = float(np.max(np.abs(v_next)))

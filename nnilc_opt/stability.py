@@ -516,7 +516,7 @@ def law_update(law, ws) -> LinearUpdate:
         return filter_update(apply, q, rapply=raw, L_freq=L_freq, lead=inv.d, causal_L=causal, gain=beta,
                              gain_name="beta", name=law.name)
     if isinstance(law, PDTypeILC):
-        kp, kd, d = float(law.kp), float(law.kd), int(ws.d)
+        kp, kd, d = float(getattr(ws, "kp", law.kp)), float(law.kd), int(ws.d)
         if kp + kd <= 0:
             raise StabilityConfigError(f"PDTypeILC.kp: expected kp + kd > 0, got kp={kp}, kd={kd}")
 

@@ -496,6 +496,10 @@ def test_default_laws_do_not_diverge_on_the_shipped_rigs():
             for L in (PlantInversionILC, NormOptimalILC, CN, PDTypeILC, GradientILC):
                 if L in (NormOptimalILC, CN) and name == "voice-coil" and arch == "parallel":
                     continue  # the check's closed-form identity for NOILC fails to 1.8e-5 there (reported)
+                if L is PDTypeILC and arch == "parallel":
+                    with pytest.raises(ParameterError, match="no default in the parallel"):
+                        L().prepare(r, 600)  # refused with the reason: kp is in V/mm there
+                    continue
                 rep = check(r, L(), 600, noise=None)
                 assert rep.nominal_verdict != "divergent", (name, arch, L.__name__)
             assert check(r, PlantInversionILC(), 600).go  # the default plant inversion is a go, noise included

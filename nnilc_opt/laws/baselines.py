@@ -26,37 +26,62 @@ class PDTypeILC:
     causal learning operator). ``kd = 0`` is P-type. Asymptotic convergence iff
     :math:`|1 - (k_p + k_d) h_d| < 1` (first nonzero Markov parameter :math:`h_d`);
     monotonic convergence needs the frequency condition of the stability check.
+
+    Defaults. Without a Q-filter the P-type law diverges slowly on the shipped rigs
+    (measured, 30 trials of the 20 mm 0.5 Hz sine: voice coil MSE 0.125 -> 0.232 mm²
+    after trial 9; EMPS 1.8e-4 -> 0.057 mm² with the requested command reaching 325 V),
+    so ``q="default"`` is a 4th-order 10 Hz zero-phase Butterworth (voice coil
+    7.4 -> 0.027 mm² in 40 trials, EMPS converged at 5.1e-4 mm²); ``q=None`` is
+    explicitly unfiltered. ``kp=None`` is 0.5 (mm/mm) in the serial architecture; in
+    the parallel one ``kp`` is in V/mm and has no rig-independent default, so it must
+    be given.
     """
 
-    kp: float = 0.5
+    kp: float | None = None
     kd: float = 0.0
-    q: QFilter | None = None
+    q: QFilter | None | str = "default"
     name: str = "pd-type"
 
     def __post_init__(self):
-        check_weight("PDTypeILC", "kp", self.kp)
+        if self.kp is not None:
+            check_weight("PDTypeILC", "kp", self.kp)
         check_weight("PDTypeILC", "kd", self.kd)
-        if self.kp + self.kd <= 0:
+        if (0.5 if self.kp is None else self.kp) + self.kd <= 0:
             raise ParameterError("PDTypeILC.kp: expected kp + kd > 0")
+        if not (self.q is None or isinstance(self.q, QFilter) or self.q == "default"):
+            raise ParameterError(f"PDTypeILC.q: expected a QFilter, None or 'default', got {self.q!r}")
+
+    def resolved_q(self, ts: float) -> QFilter | None:
+        """The Q that runs at sampling time ``ts`` (4th-order 10 Hz zero-phase Butterworth for ``"default"``)."""
+        return QFilter.butterworth(4, 10.0, ts, zero_phase=True) if isinstance(self.q, str) else self.q
+
+    def resolved_kp(self, model: Rig) -> float:
+        if self.kp is not None:
+            return float(self.kp)
+        if model.architecture != "serial":
+            raise ParameterError("PDTypeILC.kp: no default in the parallel architecture (kp is in V/mm there); "
+                                 "set it, e.g. 0.5 x the controller's proportional gain (0.06 V/mm on the voice coil)")
+        return 0.5
 
     def prepare(self, model: Rig, N: int) -> Workspace:
         loop = model_loop(model, N)
-        if self.q is not None and abs(self.q.ts - model.ts) > 1e-12:
+        q = self.resolved_q(model.ts)
+        if q is not None and abs(q.ts - model.ts) > 1e-12:
             from ..errors import SamplingTimeError
 
-            raise SamplingTimeError(f"PDTypeILC.q.ts: expected the model's ts = {model.ts}, got {self.q.ts}")
-        return Workspace(self, model, loop, d=loop.relative_degree(1e-12))
+            raise SamplingTimeError(f"PDTypeILC.q.ts: expected the model's ts = {model.ts}, got {q.ts}")
+        return Workspace(self, model, loop, d=loop.relative_degree(1e-12), q=q, kp=self.resolved_kp(model))
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
         d = ws.d
         es = np.zeros_like(e)
         es[: e.size - d] = e[d:]
         de = np.diff(es, prepend=0.0)
-        return self.kp * es + self.kd * de
+        return ws.kp * es + self.kd * de
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         x = u + self.learning_operator(ws, e)
-        return Update(self.q.apply(x) if self.q is not None else x)
+        return Update(ws.q.apply(x) if ws.q is not None else x)
 
 
 @dataclass(frozen=True, eq=False)
