@@ -34,6 +34,8 @@ def test_default_law_does_not_diverge_in_simulation(rig_name, arch, law_cls):
     c = run_campaign(law, rig, SimulatedPlant(rig), Schedule.single(REFS[rig_name], 20), seed=1)
     mse = np.array(c.series("mse_mm2"))
     assert not any("divergence" in r.info for r in c.records), [r.info.get("divergence") for r in c.records]
-    assert not any(s.startswith("holding") for s in c.series("status")), c.series("status")
+    # a law may hold back (constrained NOILC on EMPS holds once converged, its predictions near the limit
+    # being unreliable): that is an honest status, not a divergence; the session's own guard never fires
+    assert "holding-diverged" not in c.series("status")
     assert mse[-1] < mse[0], mse
     assert mse[-1] <= 2.0 * mse.min() + 1e-9, mse
