@@ -40,6 +40,7 @@ STUDIES = [
     "table1_preset",
     "emps_ilc",
     "stress",
+    "emps_nn",
 ]
 
 

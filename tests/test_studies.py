@@ -9,7 +9,7 @@ import studies
 from nnilc_opt.cli import main
 
 
-@pytest.mark.parametrize("name", [n for n in studies.STUDIES if n not in ("fig10_nn_augmented", "laws_compared", "nn_features")])
+@pytest.mark.parametrize("name", [n for n in studies.STUDIES if n not in ("fig10_nn_augmented", "laws_compared", "nn_features", "emps_nn")])
 def test_study_quick(name, tmp_path):
     mod = importlib.import_module(f"studies.{name}")
     assert mod.__doc__ and "Question" in mod.__doc__ and "Expected answer" in mod.__doc__
