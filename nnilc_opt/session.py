@@ -18,10 +18,11 @@ to a session file (checksummed, written atomically) and restored in another proc
 inputs give bit-identical learned signals either way.
 
 Predicted command (every law)
-    :math:`\hat v_{j+1} = v_j + T_{vr}(r_{j+1} - r_j) + T_{vu}(u_{j+1} - u_j)`: the last
-    **requested** command plus the lifted increment, so its error is the trial-to-trial
-    change of what the linear model misses (friction, noise), not the friction itself.
-    Before any trial it is the linear prediction :math:`T_{vr} r + T_{vu} u`. Its error is
+    :math:`\hat v_{j+1} = v_j + T_{vu}(u_{j+1} - u_j)`: the last **requested** command plus
+    the lifted increment, so its error is the trial-to-trial change of what the linear
+    model misses (friction, noise), not the friction itself. Before the first trial and at a
+    reference change it is the linear prediction :math:`T_{vr} r + T_{vu} u` (the friction
+    residual follows the motion and does not carry over to another reference). Its error is
     reported on every trial after the first (``command_prediction_error_V``).
 
 Guards (every law)
@@ -247,6 +248,10 @@ def _why_unsafe(u: Any, N: int) -> str | None:
 
 _BUILT = "_session_built"
 
+#: Margin of a projected start signal before any start trial was observed, as a fraction of
+#: the command's half range (0.15 V on the ±1.5 V voice coil, 1 V on the ±10 V EMPS drive).
+SEED_MARGIN_PRIOR = 0.1
+
 
 def workspace_state(ws) -> dict:
     """The per-trial state of a law workspace: every serializable attribute except the
@@ -308,11 +313,15 @@ class ILCSession:
     u0 : array_like, optional
         Learned signal of the first trial (default zero).
     guard : SessionGuard
+    project_seeds : bool
+        Project the signal a new reference starts from onto the command and stroke limits
+        (:class:`~nnilc_opt.projection.LimitProjector`) for a law without its own
+        ``on_reference_change`` projection (default True).
     """
 
     def __init__(self, law, model: Rig, N: int, *, filter=None, seeder: Callable | None = None,
                  on_reference_change: Literal["keep", "zero"] = "keep", u0=None,
-                 guard: SessionGuard = SessionGuard()):
+                 guard: SessionGuard = SessionGuard(), project_seeds: bool = True):
         from .loop import FilterSettings
 
         if on_reference_change not in ("keep", "zero"):
@@ -330,7 +339,7 @@ class ILCSession:
 
             loop = LiftedLoop.from_rig(model, self.N)
         self.loop = loop
-        self.fingerprint = _fingerprint(law, model, self.N, self.filter, guard)
+        self.fingerprint = _fingerprint(law, model, self.N, self.filter, (guard, bool(project_seeds)))
         self.j = 0
         self.u = np.zeros(self.N) if u0 is None else as_signal(u0, "u0", self.N).copy()
         self.r: np.ndarray | None = None            # reference of the issued trial
@@ -338,6 +347,12 @@ class ILCSession:
         self.seeded = False                          # was the issued signal seeded
         self.v_pred: np.ndarray | None = None       # predicted command of the issued trial
         self.last: tuple | None = None               # (r, u, v requested) of the last measured trial
+        self.last_y: np.ndarray | None = None        # its measured output
+        self.seed_info: dict = {}                    # projection of the signal a reference starts from
+        self.project_seeds = project_seeds and getattr(law, "on_reference_change", None) is None
+        self.seed_errors: list[float] = []           # command prediction errors of projected start trials
+        self.pending_seed = False
+        self._projector = None
         self.seg_mse: list[float] = []
         self.seg_vmax: list[float] = []
         self.best: tuple | None = None               # (mse, u) of the best trial of the segment
@@ -364,7 +379,8 @@ class ILCSession:
         if self.issued:
             raise ParameterError(f"session: trial {self.j} was issued and not yet observed (call end(trial) first)")
         self.seeded = False
-        if label != self.label:
+        changed = label != self.label
+        if changed:
             if self.label is not None or self.seeder is not None:
                 if self.seeder is not None:
                     cand = self.seeder(r, self.model.ts, {"law": self.law, "workspace": self.ws, "model": self.model,
@@ -379,13 +395,38 @@ class ILCSession:
                 hook = getattr(self.law, "on_reference_change", None)
                 if hook is not None:
                     self.u = np.asarray(hook(self.ws, r, self.u), float)
+                elif self.project_seeds:
+                    self.u = self._project(r, self.u)
                 if self.label is not None:
                     self.seg_mse, self.seg_vmax, self.best = [], [], None
             self.label = label
         self.r = r.copy()
-        self.v_pred = predicted_command(self.loop, self.r, self.u, self.last)
+        # across a reference change the last trial's residual does not carry over: linear prediction
+        same = self.last is not None and not changed
+        self.v_pred = predicted_command(self.loop, self.r, self.u, self.last if same else None)
         self.issued = True
         return self.u.copy()
+
+    def _project(self, r: np.ndarray, u_c: np.ndarray) -> np.ndarray:
+        """The start signal of a new reference within the limits (see :mod:`nnilc_opt.projection`)."""
+        from .projection import LimitProjector
+
+        if self._projector is None:
+            self._projector = LimitProjector(self.model, self.N, self.loop)
+        L = self.loop
+        half = 0.5 * (self.model.v_max - self.model.v_min)
+        # the linear prediction: the last trial's friction residual does not carry over to another
+        # reference (it follows the motion, measured: up to 1.6 V of error on the voice coil when
+        # carried over, against 0.6 V for the linear prediction)
+        base_v, base_y = L.T_vr @ r, L.T_yr @ r
+        # margin: 1.5 x the largest command prediction error seen on earlier start trials, and at
+        # least 10 % of the half range (before any start trial was seen: not guaranteed)
+        m = max(SEED_MARGIN_PRIOR * half, 1.5 * max(self.seed_errors, default=0.0))
+        m = min(m, 0.95 * half)
+        u, st, info = self._projector.project(u_c, base_v, base_y, m)
+        self.pending_seed = True
+        self.seed_info = {"seed_projection": st, **{f"seed_{k}": v for k, v in info.items()}}
+        return u
 
     # ---------------------------------------------------------------- end a trial
     def end(self, trial: Trial) -> TrialRecord:
@@ -401,9 +442,13 @@ class ILCSession:
         self.issued = False
         self.j += 1
         bad = [nm for nm in ("y", "v") if not np.all(np.isfinite(getattr(trial, nm)))]
-        info: dict = {}
+        info: dict = dict(self.seed_info)
+        self.seed_info = {}
         if self.v_pred is not None and not bad:
             info["command_prediction_error_V"] = float(np.max(np.abs(trial.v - self.v_pred)))
+            if self.pending_seed:
+                self.seed_errors.append(info["command_prediction_error_V"])
+        self.pending_seed = False
         if bad:
             rec = TrialRecord(j=j, trial=trial, y_filtered=trial.y, u_next=u.copy(), reference_label=self.label,
                               status=f"rejected-nonfinite-measurement:{','.join(bad)}", update_time_s=0.0,
@@ -418,6 +463,7 @@ class ILCSession:
         if self.best is None or mse_j < self.best[0]:
             self.best = (mse_j, np.asarray(trial.u, float).copy())
         self.last = (self.r.copy(), np.asarray(trial.u, float).copy(), np.asarray(trial.v, float).copy())
+        self.last_y = np.asarray(trial.y, float).copy()
         dt = 0.0
         if self.holding is None:
             div = self._divergence()
@@ -485,7 +531,8 @@ class ILCSession:
         """The whole state as plain data (see :func:`pack_state`)."""
         return {"fingerprint": self.fingerprint, "seeder_identity": self.seeder_identity, "j": self.j,
                 "u": self.u, "r": self.r, "label": self.label, "seeded": self.seeded, "v_pred": self.v_pred,
-                "last": self.last, "seg_mse": list(self.seg_mse), "seg_vmax": list(self.seg_vmax),
+                "last": self.last, "last_y": self.last_y, "seed_info": self.seed_info, "seed_errors": list(self.seed_errors),
+                "pending_seed": self.pending_seed, "seg_mse": list(self.seg_mse), "seg_vmax": list(self.seg_vmax),
                 "best": self.best, "holding": self.holding, "issued": self.issued,
                 "workspace": workspace_state(self.ws)}
 
@@ -497,9 +544,11 @@ class ILCSession:
         if state.get("seeder_identity") != self.seeder_identity:
             raise SessionFileError(f"{where}: the saved session was seeded by {state.get('seeder_identity')!r}, "
                                    f"this configuration by {self.seeder_identity!r} (effort network differs)")
-        for k in ("j", "u", "r", "label", "seeded", "v_pred", "last", "best", "holding", "issued"):
+        for k in ("j", "u", "r", "label", "seeded", "v_pred", "last", "last_y", "seed_info", "pending_seed", "best",
+                  "holding", "issued"):
             setattr(self, k, state[k])
         self.seg_mse, self.seg_vmax = list(state["seg_mse"]), list(state["seg_vmax"])
+        self.seed_errors = list(state["seed_errors"])
         for k, v in state["workspace"].items():
             setattr(self.ws, k, v)
         return self

@@ -233,3 +233,37 @@ def test_resume_refuses_another_configuration(tmp_path, capsys):
     cfg.write_text(CFG.replace("trials = 8", "trials = 2").replace("seed = 5", "seed = 6"))
     assert main(["run", str(cfg), "--out", str(out), "--quiet", "--resume"]) == 2
     assert "another configuration" in capsys.readouterr().err
+
+
+def test_start_signal_of_a_new_reference_is_projected_onto_the_limits_for_every_law():
+    """Plant inversion seeded by twice the linear part (a seed that asks too much): where its linear
+    prediction leaves the limits it is projected; the margin follows the command prediction errors
+    of earlier start trials; every seeded trial after the first requests a command within ±1.5 V;
+    the stroke is respected throughout."""
+    from nnilc_opt.augment import LinearPart
+    from nnilc_opt.projection import LimitProjector
+
+    rig = rig_preset("voice-coil", friction="default")
+    N = 2000
+    lp = LinearPart(rig, N)
+    sched = Schedule(tuple((Reference(kind="smooth-sine", frequency_hz=f, amplitude_mm=a, duration_s=2.0), 3)
+                           for f, a in ((1.0, 30), (1.3, 38), (1.15, 36))))
+    c = run_campaign(PlantInversionILC(beta=0.8), rig, SimulatedPlant(rig), sched,
+                     seeder=lambda r, ts, ctx: 2.0 * lp(r))
+    starts = [c.records[j] for j in (0, 3, 6)]
+    assert any(r.info["seed_projection"] == "projected" and r.info["seed_violation_before"] > 0.1 for r in starts)
+    for k, rec in enumerate(starts):
+        if rec.info["seed_projection"] == "projected":
+            assert rec.info["seed_violation_after"] <= 1e-9
+        if k:
+            errs = [s.info["command_prediction_error_V"] for s in starts[:k]]
+            assert rec.info["seed_margin_V"] == pytest.approx(min(max(0.15, 1.5 * max(errs)), 0.95 * 1.5))
+            assert rec.trial.max_abs_command_V <= 1.5  # the requested command of the seeded trial
+    assert all(np.max(np.abs(r.trial.y_true)) <= rig.sensor.stroke_mm / 2 for r in c.records)
+    # the projector keeps a signal that is already within the limits, bit for bit
+    P = LimitProjector(rig, N)
+    r = sched.segments[0][0].samples(rig.ts)
+    u = 0.1 * lp(r)
+    L = P.loop
+    out, st, _ = P.project(u, L.T_vr @ r, L.T_yr @ r, 0.15)
+    assert st == "within-limits" and np.array_equal(out, u)
