@@ -100,7 +100,7 @@ _SCAN_BLOCK = 32  # block length of the chunked linear recursion in simulate_sta
 #: PDAS gives up after this many iterations without reducing its number of active-set
 #: changes below the best so far (it cycles on chains of coupled rows, e.g. slew limits)
 _PDAS_STALL = 3
-_CROSSOVER_LABEL = "crossover PDAS from casadi-piqp"
+_CROSSOVER_LABEL = "crossover (augmented-Lagrangian active set) from casadi-piqp"
 _SKIP_NOTE = "warm PDAS failed on the warm start's own solve: crossover directly"
 
 
@@ -1027,6 +1027,70 @@ class _BandedKKT:
         # constraint rows of sample 0 get their bound minus C_c x_0 (added in solve)
         return {"abT": mat["abT"], "bs": bs, "d": d, "mu0_shift": -(st.Cc @ st.x0)}
 
+    def _mask_rows(self, abT: np.ndarray, keep: np.ndarray) -> None:
+        """Turn the multiplier unknowns of the rows ``~keep`` (``(N, c)``) into ``mu = 0`` in place.
+
+        Row and column of each such unknown are zeroed and its diagonal set to 1:
+        ``K_S = P K P + (I - P)`` with ``P`` the 0/1 diagonal of kept unknowns, applied to the
+        transposed band storage ``abT[j, kl + ku + i - j] = K[i, j]`` one band diagonal at a
+        time (``O(N m b)``, no fancy indexing).
+        """
+        N, m = self.st.N, self.m
+        dim, kk = self.dim, self.kl + self.ku
+        p = np.ones((N, m))
+        p[:, self.imu] = keep
+        p = p.reshape(-1)
+        abT *= p[:, None]
+        for r in range(self.kl, abT.shape[1]):
+            o = r - kk  # K[j + o, j] sits in column r
+            if o > 0:
+                abT[: dim - o, r] *= p[o:]
+            elif o < 0:
+                abT[-o:, r] *= p[: dim + o]
+        idx = (np.arange(N)[:, None] * m + self.imu[None, :])[~keep]
+        abT[idx, kk] = 1.0
+
+    def factor(self, prep: dict[str, Any], S: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray, int]:
+        r"""Band LU of the dual-regularized KKT matrix of the active set ``S``.
+
+        .. math::
+
+            \begin{bmatrix} H & G_A^\top \\ G_A & -\delta I \end{bmatrix} \quad (\text{scaled units}),
+
+        non-singular for every active set (dependent rows included) when ``delta > 0``.
+        Returns LAPACK's ``(lu, piv, info)``.
+        """
+        abT = prep["abT"].copy()
+        act = S != 0
+        if not np.all(act):
+            self._mask_rows(abT, act)
+        idx = (np.arange(self.st.N)[:, None] * self.m + self.imu[None, :])[act]
+        abT[idx, self.kl + self.ku] = -float(delta)
+        return lapack.dgbtrf(abT.T, self.kl, self.ku, overwrite_ab=1)
+
+    def backsolve(self, prep: dict[str, Any], fac: tuple[np.ndarray, np.ndarray, int], S: np.ndarray, data: QPData,
+                  y: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        r"""Solve with a :meth:`factor` LU for the multiplier estimate ``y`` (``(N, c)``).
+
+        The active rows read :math:`G_i u - (\delta / d_i^2)(\mu_i - y_i) = b_i` (``d_i`` the
+        row scaling), i.e. the Newton step of the augmented Lagrangian with penalty
+        :math:`\sigma_i = d_i^2 / \delta` at multiplier ``y``.  Returns ``(w, x, mu)`` or
+        ``None`` if LAPACK fails.
+        """
+        st = self.st
+        d = prep["d"]
+        dmu = d[self.imu][None, :]
+        bs = prep["bs"].copy()
+        bnd = np.where(S > 0, data.hi, np.where(S < 0, data.lo, 0.0))
+        bnd = np.where(S == 0, 0.0, bnd)
+        bnd[0] = np.where(S[0] == 0, 0.0, bnd[0] + prep["mu0_shift"])
+        bs[:, self.imu] = np.where(S == 0, 0.0, bnd * dmu - float(delta) * y / dmu)
+        sol, info = lapack.dgbtrs(fac[0], self.kl, self.ku, bs.reshape(-1, 1), fac[1])
+        if info != 0 or not np.all(np.isfinite(sol)):
+            return None
+        u = sol.reshape(st.N, self.m) * d[None, :]
+        return u[:, self.iw].copy(), u[:, self.ix].copy(), np.where(S == 0, 0.0, u[:, self.imu])
+
     def solve(self, prep: dict[str, Any], S: np.ndarray, data: QPData, *, reg: float = 0.0,
               mu_init: np.ndarray | None = None, refine: int = 0) -> "_ActiveSolve":
         r"""Solve the KKT system for the active set ``S`` (``(N, c)`` in {-1, 0, +1}).
@@ -1069,16 +1133,8 @@ class _BandedKKT:
             bnd = np.where(inactive, 0.0, bnd)
             bnd[0] = np.where(inactive[0], 0.0, bnd[0] + prep["mu0_shift"])
             bs[:, self.imu] = bnd * d[self.imu][None, :]
-            kin, iin = np.nonzero(inactive)
-            if kin.size:
-                g = kin * m + self.imu[iin]
-                # zero the column (all band rows) and the row (a diagonal strip), unit diagonal
-                abT[g, :] = 0.0
-                offs = np.arange(-self.kl, self.ku + 1)
-                cols = g[:, None] + offs[None, :]
-                ok = (cols >= 0) & (cols < self.dim)
-                abT[cols[ok], np.broadcast_to(kk - offs, cols.shape)[ok]] = 0.0
-                abT[g, kk] = 1.0
+            if np.any(inactive):
+                self._mask_rows(abT, ~inactive)
             kac, iac = np.nonzero(~inactive)
             ga = kac * m + self.imu[iac]
         delta = 0.0
@@ -1154,6 +1210,45 @@ def _pdas_update(S: np.ndarray, mu: np.ndarray, g: np.ndarray, data: QPData, eq:
     S_new = np.where(up, 1, np.where(low, -1, 0)).astype(np.int8)
     S_new[eq] = 1
     return S_new
+
+
+def _exact_line_search(a0: float, a1: float, sigma: np.ndarray, dg: np.ndarray, eh: np.ndarray,
+                       el: np.ndarray) -> float:
+    r"""Minimizer ``t > 0`` of the convex piecewise quadratic :math:`\varphi(u + t d)` of :meth:`BandedPDASSolver._alm`.
+
+    .. math::
+
+        \varphi'(t) = a_0 + a_1 t + \sum_i \sigma_i\, \Delta g_i
+            \big(\max(e^h_i + t \Delta g_i, 0) + \min(e^\ell_i + t \Delta g_i, 0)\big)
+
+    is non-decreasing and piecewise linear, with breakpoints where a row enters or leaves its
+    bound; sort them and walk (``O(M log M)`` for ``M`` rows).  Returns 0 when
+    :math:`\varphi'(0) \ge 0`.
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        sd2 = sigma * dg * dg
+        psi = np.maximum(eh, 0.0) + np.minimum(el, 0.0)
+        v0 = a0 + float(np.sum(np.where(np.isfinite(psi), sigma * dg * psi, 0.0)))
+        if not v0 < 0:
+            return 0.0
+        s0 = a1 + float(np.sum(np.where((eh > 0) | (el < 0), sd2, 0.0)))
+        th, tl = -eh / dg, -el / dg
+        nz = dg != 0
+        mh = nz & np.isfinite(th) & (th > 0)
+        ml = nz & np.isfinite(tl) & (tl > 0)
+    # crossing an upper breakpoint switches the row on when dg > 0 (off when dg < 0); lower: reverse
+    T = np.concatenate([th[mh], tl[ml]])
+    D = np.concatenate([np.where(dg[mh] > 0, sd2[mh], -sd2[mh]), np.where(dg[ml] < 0, sd2[ml], -sd2[ml])])
+    order = np.argsort(T, kind="stable")
+    T, D = T[order], D[order]
+    slopes = s0 + np.concatenate([[0.0], np.cumsum(D)])  # slope on [Tp[j], Tp[j+1])
+    Tp = np.concatenate([[0.0], T])
+    vals = v0 + np.concatenate([[0.0], np.cumsum(slopes[:-1] * np.diff(Tp))])  # phi'(Tp[j])
+    hit = vals >= 0
+    k = (int(np.argmax(hit)) if hit.any() else vals.size) - 1
+    if slopes[k] <= 0:
+        return float(Tp[k])
+    return float(Tp[k] - vals[k] / slopes[k])
 
 
 def _active_set_from_primal_dual(structure: QPStructure, data: QPData, w: np.ndarray, mu: np.ndarray) -> np.ndarray:
@@ -1319,6 +1414,24 @@ class BandedPDASSolver:
             notes.append(f"{label}: {reason}")
             return None
 
+        def finish(S: np.ndarray, y: np.ndarray, label: str) -> QPResult | None:
+            # the augmented-Lagrangian active-set loop from a primal-dual estimate: its
+            # multipliers keep their signs, so dependent active rows get a valid split
+            nonlocal total
+            w, mu, it, reason = self._alm(prep, data, S, y, self.max_iter)
+            total += it
+            if w is not None:
+                x = simulate_states(st, w)
+                res = kkt_residuals(st, data, w, mu, _x=x)
+                if res.max <= self.kkt_tol:
+                    return _make_result(st, data, w, "optimal", iterations=total, setup_time_s=self.setup_time_s,
+                                        solve_time_s=time.perf_counter() - t0, backend=self.backend,
+                                        multipliers=mu, kkt=res.max, message="; ".join(notes + [label]), x=x)
+                reason = (f"KKT check failed after {it} factorizations (primal {res.primal:.1e}, dual "
+                          f"{res.dual_sign:.1e}, compl. {res.complementarity:.1e}, stat. {res.stationarity:.1e})")
+            notes.append(f"{label}: {reason}")
+            return None
+
         # a warm start whose own warm PDAS failed (PDAS wanders on that problem family, e.g.
         # slew-limited commands, where consecutive trials' active sets differ in ~500 of 1000
         # rows) goes to the crossover directly: another warm attempt would fail again after
@@ -1345,7 +1458,7 @@ class BandedPDASSolver:
             # eps_abs = 1e-9 the identification also holds on long chains of coupled rows (slew
             # limits), which a looser answer (1e-6/1e-7) misidentifies; piqp costs about the same
             S = self._admissible(_active_set_from_primal_dual(st, data, ref.w, ref.multipliers), data)
-            out = attempt(S, self.max_iter, _CROSSOVER_LABEL, stall=None)
+            out = finish(S, ref.multipliers, _CROSSOVER_LABEL)
             if out is not None:
                 return out
         if ref.status != "optimal":
@@ -1404,6 +1517,113 @@ class BandedPDASSolver:
                                             f"rows, at best {fewest})")
             S = S_new
         return None, None, cap, f"max_iter = {cap} reached"
+
+    def _alm(self, prep: dict[str, Any], data: QPData, S0: np.ndarray, y0: np.ndarray, cap: int):
+        r"""Proximal augmented-Lagrangian active-set loop around the regularized band LU.
+
+        With :math:`\sigma_i = d_i^2/\delta` (``delta = dual_reg``, ``d_i`` the row scaling) and
+        multiplier estimate ``y``, the inner problem
+
+        .. math::
+
+            \min_{u:\,Eu = e}\; \varphi(u) = f(u) + \sum_i \tfrac{\sigma_i}{2}
+                \operatorname{dist}^2\!\big(G_i u + y_i/\sigma_i,\, [\ell_i, h_i]\big)
+
+        is strongly convex and piecewise quadratic; it is minimized by semismooth Newton
+        steps (one :meth:`_BandedKKT.factor` per active set, the active set being the rows
+        with :math:`G_i u + y_i/\sigma_i \notin [\ell_i, h_i]`) with an exact line search on
+        :math:`\varphi` (Hintermüller, Ito & Kunisch 2002; Hermans, Themelis & Patrinos,
+        "QPALM", Math. Prog. Comp. 14, 2022), and the outer update
+        :math:`y \leftarrow \sigma (G u + y/\sigma - \Pi_{[\ell,h]}(G u + y/\sigma))` is the
+        proximal point method on the dual (Rockafellar, Math. Oper. Res. 1(2), 1976).  With
+        an unchanged active set the outer update only needs a new right-hand side on the
+        same LU.  The multipliers it returns have the sign of their bound *by construction*
+        (:math:`\mu_i = \sigma_i \,\psi_i \ge 0` on an upper bound), so dependent active rows
+        (a slew row and the limit rows of its chain) get a sign-consistent split, which a
+        fixed-active-set solve does not guarantee.  Stops when the active set is stable and
+        the active rows are met to :math:`10^{-15}(1 + |b|)`.
+
+        Returns ``(w, mu, factorizations, reason)`` (``w = mu = None`` with a reason on failure).
+        """
+        st, kkt = self.structure, self.kkt
+        delta = self.dual_reg
+        sigma = np.broadcast_to((prep["d"][kkt.imu] ** 2 / delta)[None, :], (st.N, st.c))
+        fixed = self._fixed
+        lo, hi = data.lo, data.hi
+        with np.errstate(invalid="ignore"):
+            span = hi - lo
+        eqm = (lo == hi) & ~fixed
+        Cc, Dc, Cz, Dz = st.Cc, st.Dc, st.Cz, st.Dz
+        y = np.where(S0 == 0, 0.0, y0)
+
+        def gaps(S, mu, g, y):
+            # g - h and g - l; on the rows of S exactly from the linear system: g - b = (mu - y) / sigma
+            with np.errstate(invalid="ignore"):
+                r = (mu - y) / sigma
+                gh = np.where(S > 0, r, np.where(S < 0, r - span, g - hi))
+                gl = np.where(S > 0, r + span, np.where(S < 0, r, g - lo))
+            return np.where(fixed, -np.inf, gh), np.where(fixed, np.inf, gl)
+
+        def active(eh, el):
+            S = np.zeros(eh.shape, np.int8)
+            S[eh > 0] = 1
+            S[el < 0] = -1
+            S[eqm] = np.where(el[eqm] < 0, -1, 1)
+            return S
+
+        S = S0.copy()
+        fac = kkt.factor(prep, S, delta)
+        sol = kkt.backsolve(prep, fac, S, data, y, delta) if fac[2] == 0 else None
+        if sol is None:
+            return None, None, 1, f"band LU failed (LAPACK info {fac[2]})"
+        w, x, mu = sol
+        nfac, nsolve = 1, 1
+        g = x @ Cc.T + w[:, None] * Dc[None, :]
+        gh, gl = gaps(S, mu, g, y)
+        scale = 1.0 + float(np.max(np.abs(np.where(np.isfinite(hi), hi, 0.0)), initial=0.0)
+                            + np.max(np.abs(np.where(np.isfinite(lo), lo, 0.0)), initial=0.0))
+        while True:
+            Sn = active(gh + y / sigma, gl + y / sigma)
+            if np.array_equal(Sn, S):
+                # inner minimum reached: stop, or the outer (multiplier) update on the same LU
+                r = float(np.max(np.where(S != 0, np.abs(mu - y) / sigma, 0.0), initial=0.0))
+                if r <= 1e-15 * scale:
+                    return w, mu, nfac, ""
+                if nsolve >= 4 * cap:
+                    return None, None, nfac, f"{nsolve} solves without meeting the active rows (residual {r:.1e})"
+                y = mu
+                Sn = active(gh + y / sigma, gl + y / sigma)
+            if not np.array_equal(Sn, S):
+                if nfac >= cap:
+                    return None, None, nfac, f"max_iter = {cap} reached"
+                S = Sn
+                fac = kkt.factor(prep, S, delta)
+                nfac += 1
+                if fac[2] != 0:
+                    return None, None, nfac, f"band LU failed (LAPACK info {fac[2]})"
+            sol = kkt.backsolve(prep, fac, S, data, y, delta)
+            nsolve += 1
+            if sol is None:
+                return None, None, nfac, "band solve failed"
+            wN, xN, muN = sol
+            gN = xN @ Cc.T + wN[:, None] * Dc[None, :]
+            ghN, glN = gaps(S, muN, gN, y)
+            if np.array_equal(active(ghN + y / sigma, glN + y / sigma), S):
+                w, x, mu, g, gh, gl = wN, xN, muN, gN, ghN, glN
+                continue
+            # the full step leaves the pieces of phi it was computed on: exact line search
+            dw, dx, dg = wN - w, xN - x, gN - g
+            z = x @ Cz.T + w[:, None] * Dz[None, :]
+            dz = dx @ Cz.T + dw[:, None] * Dz[None, :]
+            a0 = float(np.sum(data.Wz * (z - data.zref) * dz) + np.sum((data.r * w + data.q) * dw))
+            a1 = float(np.sum(data.Wz * dz**2) + np.sum(data.r * dw**2))
+            t = _exact_line_search(a0, a1, sigma, dg, gh + y / sigma, gl + y / sigma)
+            if not (t > 0 and math.isfinite(t)):
+                return None, None, nfac, f"line search found no decrease (t = {t:.3g})"
+            w, x, g = w + t * dw, x + t * dx, g + t * dg
+            gh, gl = gh + t * dg, gl + t * dg
+            eh, el = gh + y / sigma, gl + y / sigma
+            mu = np.where(fixed, 0.0, sigma * (np.maximum(eh, 0.0) + np.minimum(el, 0.0)))
 
     def solve_active_set(self, data: QPData, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Solve the equality-constrained QP of a fixed active set ``S``; returns ``(w, mu)``.

@@ -444,10 +444,35 @@ def test_slew_limited_tight_limit_optimal_and_agrees(slew_08):
         assert abs(res.objective - ref.objective) <= 1e-8 * abs(ref.objective)
 
 
-@pytest.mark.xfail(strict=True, reason="measured: on the second trial's QP (+-0.8 V, N = 1500, 20 limit rows active "
-                   "inside slew chains) PDAS from the piqp active set cycles on the split of the multipliers of the "
-                   "dependent rows; the answer is piqp's (KKT 1.2e-10), not the banded one")
-def test_slew_limited_tight_limit_no_fallback(slew_08):
-    st, problems = slew_08
+@pytest.fixture(scope="module")
+def slew_06():
+    from nnilc_opt.qp_bench import slew_limited_problems
+
+    return slew_limited_problems(1500, 0.6, 3)
+
+
+@pytest.mark.parametrize("level", ["slew_08", "slew_06"])
+def test_slew_limited_tight_limit_no_fallback(level, request):
+    """+-0.8 V and +-0.6 V, N = 1500: limit rows and slew rows active together (dependent rows,
+    multipliers not unique). Measured before the augmented-Lagrangian crossover: 2 of 3 QPs at
+    +-0.8 V and 2 of 3 at +-0.6 V fell back to PIQP (the crossover PDAS cycled on the split).
+    Now every QP, cold and warm, is the banded answer with a tight certificate and PIQP's cost,
+    and the dependent blocks really occur (the exact KKT matrix of the optimal active set is singular)."""
+    st, problems = request.getfixturevalue(level)
     solver = make_solver(st)
-    assert all(solver.solve(d).backend == DEFAULT_BACKEND for d in problems)
+    prev = None
+    dependent = 0
+    for data in problems:
+        for warm in ([None] if prev is None else [None, prev]):
+            res = solver.solve(data, warm_start=warm)
+            assert res.status == "optimal", res.message
+            assert res.backend == DEFAULT_BACKEND and "fallback" not in res.message, res.message
+            assert res.kkt_residual <= 1e-12
+            assert res.max_violation <= 1e-9
+            # dependent active rows: the exact KKT matrix of the optimal active set is singular
+            S = np.sign(res.multipliers).astype(np.int8)
+            dependent += int(solver.kkt.solve(solver.kkt.prepare(data), S, data, reg=0.0).info > 0)
+        prev = res
+    ref = make_solver(st, "casadi-piqp").solve(problems[-1])
+    assert abs(res.objective - ref.objective) <= 1e-8 * abs(ref.objective)
+    assert dependent > 0, dependent
