@@ -38,7 +38,7 @@ from .friction import FRICTION_PRESETS, LuGreFriction, StaticFriction
 from .laws import ConstrainedNormOptimalILC, GradientILC, NormOptimalILC, PDTypeILC, PlantInversionILC
 from .loop import FilterSettings, Schedule
 from .plant import RIG_PRESETS, Actuator, Rig, Sensor, rig_preset
-from .signals import Reference
+from .signals import Reference, parse_reference
 
 __all__ = ["RunConfig", "Variant", "load_config", "parse_config", "build_law", "build_q", "build_rig",
            "memory_estimate", "MemoryEstimate", "MEMORY_BUDGET_BYTES", "N_MAX", "TRIALS_MAX", "FILTER_ORDER_MAX",
@@ -455,18 +455,18 @@ def _check_budget(cfg: RunConfig, est: MemoryEstimate) -> None:
                       f"number of variants")
 
 
-def _reference(text: Any, duration_s: float, ts: float, where: str) -> Reference:
+def _reference(text: Any, duration_s: float, ts: float, where: str, base_dir: str | None = None):
     text = _as_str(text, where)
     try:
-        ref = Reference.parse(text, duration_s)
+        ref = parse_reference(text, duration_s, ts=ts, base_dir=base_dir)
     except NnilcError as exc:
         raise _rewrap(exc, where) from None
-    if ref.frequency_hz >= 0.5 / ts:
+    if isinstance(ref, Reference) and ref.frequency_hz >= 0.5 / ts:
         raise ConfigError(f"{where}: expected a frequency below the Nyquist frequency {0.5 / ts:g} Hz, got {text!r}")
     return ref
 
 
-def _schedule(task: Any, ts: float, where: str = "task") -> Schedule:
+def _schedule(task: Any, ts: float, where: str = "task", base_dir: str | None = None) -> Schedule:
     task = _take(task, where, {"reference", "trials", "schedule", "duration_s"})
     lo, hi = 2 * ts, N_MAX * ts
     dur = task.get("duration_s", 6.0)
@@ -493,12 +493,12 @@ def _schedule(task: Any, ts: float, where: str = "task") -> Schedule:
             if total > TRIALS_MAX:
                 raise ConfigError(f"{where}.schedule: expected at most {TRIALS_MAX} trials in all, got {total} "
                                   f"by segment {i}")
-            segs.append((_reference(seg["reference"], dur, ts, f"{w}.reference"), n))
+            segs.append((_reference(seg["reference"], dur, ts, f"{w}.reference", base_dir), n))
         return Schedule(tuple(segs))
     trials = _as_int(task.get("trials", 20), f"{where}.trials", 1, TRIALS_MAX)
     if "reference" not in task:
         raise ConfigError(f"{where}.reference: required (e.g. 'sine:0.5:20'), or give {where}.schedule")
-    return Schedule.single(_reference(task["reference"], dur, ts, f"{where}.reference"), trials)
+    return Schedule.single(_reference(task["reference"], dur, ts, f"{where}.reference", base_dir), trials)
 
 
 def _filter(spec: Any, where: str) -> FilterSettings:
@@ -593,7 +593,8 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
     else:
         plant = model
     limits = (max(model.v_min, plant.v_min), min(model.v_max, plant.v_max))
-    schedule = _schedule(raw["task"], model.ts) if "task" in raw else None
+    base_dir = str(Path(path).parent) if path and not path.startswith("<") else None
+    schedule = _schedule(raw["task"], model.ts, base_dir=base_dir) if "task" in raw else None
     default_filter = _filter(raw.get("filter"), "filter")
     variants = []
     if "law" in raw and "variants" in raw:

@@ -186,6 +186,13 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
     resuming = folder.open(resume)
+    if not quiet:
+        seen = set()
+        for ref, _ in cfg.schedule.segments:
+            for w in getattr(ref, "warnings", []):
+                if w not in seen:
+                    seen.add(w)
+                    print(f"warning: {w}", file=sys.stderr)
     out = folder.out
     results = {}
     nn_info = None

@@ -23,6 +23,8 @@ __all__ = [
     "as_signal",
     "Reference",
     "SampledReference",
+    "parse_reference",
+    "REFERENCE_FORMS",
     "Trial",
     "TrialRecord",
     "Campaign",
@@ -75,72 +77,245 @@ def mse(e: np.ndarray) -> float:
     return float(np.mean(e * e))
 
 
+REFERENCE_FORMS = (
+    "sine:FREQ_HZ:AMP_MM[:PHASE_DEG[:OFFSET_MM]]",
+    "smooth-sine:FREQ_HZ:AMP_MM[:PHASE_DEG[:OFFSET_MM]]",
+    "triangle:FREQ_HZ:AMP_MM[:PHASE_DEG[:OFFSET_MM]]",
+    "multisine:F1:A1,F2:A2[,...]",
+    "p2p:STROKE_MM:MOVE_S:DWELL_S",
+    "csv:PATH[:COLUMN]",
+)
+_KINDS = ("sine", "smooth-sine", "triangle", "multisine", "p2p")
+
+
+def _forms() -> str:
+    return ", ".join(repr(f) for f in REFERENCE_FORMS)
+
+
 @dataclass(frozen=True)
 class Reference:
-    """A reference trajectory specification.
+    r"""A reference trajectory specification (positions in mm).
 
-    The paper's references are sines :math:`r(t) = A \\sin(2\\pi f t)` over a
-    6 s trial at 1 kHz (paper Sec. IV). ``kind="sine"`` is that signal verbatim.
-    ``kind="smooth-sine"`` multiplies the amplitude by a raised-cosine fade-in of
-    ``ramp_s`` seconds, so that the trial starts at rest (no velocity step at
-    ``t = 0``).
+    The paper's references are sines :math:`r(t) = A \sin(2\pi f t)` over a 6 s trial at
+    1 kHz (paper Sec. IV). Kinds:
+
+    ``"sine"``
+        :math:`o + A \sin(2\pi f t + \varphi)`, verbatim (with :math:`\varphi = 0` it starts
+        with a velocity step of :math:`2\pi f A`: see :attr:`warnings`).
+    ``"smooth-sine"``
+        the sine (offset included) with a raised-cosine fade-in of ``ramp_s`` seconds, so the
+        trial starts at rest at 0 (recommended for hardware).
+    ``"triangle"``
+        a triangle wave of period :math:`1/f` and amplitude :math:`A` with rounded corners,
+        :math:`o + A \frac{\arcsin(c \sin(2\pi f t + \varphi))}{\arcsin c}`, ``c = 1 - corner``
+        (``corner`` = 0.02: the velocity turns round within about 6 % of a period).
+    ``"multisine"``
+        :math:`\sum_i A_i \sin(2\pi f_i t)` with the same fade-in as ``smooth-sine``
+        (``components`` = ((f1, A1), (f2, A2), ...)).
+    ``"p2p"``
+        point-to-point moves 0 → ``amplitude_mm`` → 0 ..., each a quintic (minimum-jerk)
+        profile of ``move_s`` seconds (zero velocity and acceleration at both ends), with a
+        dwell of ``dwell_s`` seconds after each move.
 
     Parameters
     ----------
-    kind : {"sine", "smooth-sine"}
+    kind : {"sine", "smooth-sine", "triangle", "multisine", "p2p"}
     frequency_hz : float
-        Sine frequency, > 0.
+        Frequency, > 0 (multisine: its highest component; p2p: 1 / (2 (move_s + dwell_s))).
     amplitude_mm : float
-        Amplitude, > 0.
+        Amplitude (p2p: the stroke), > 0.
     duration_s : float
         Trial length (default 6 s, paper Sec. IV).
     ramp_s : float
-        Fade-in length for ``smooth-sine``.
+        Fade-in length for ``smooth-sine`` and ``multisine``.
+    phase_deg, offset_mm : float
+        Phase and offset of ``sine``, ``smooth-sine`` and ``triangle``.
+    components : tuple of (float, float)
+        ``multisine`` components ``(frequency_hz, amplitude_mm)``.
+    move_s, dwell_s : float
+        ``p2p`` move and dwell times.
     """
 
-    kind: Literal["sine", "smooth-sine"] = "sine"
+    kind: Literal["sine", "smooth-sine", "triangle", "multisine", "p2p"] = "sine"
     frequency_hz: float = 0.5
     amplitude_mm: float = 20.0
     duration_s: float = 6.0
     ramp_s: float = 0.25
+    phase_deg: float = 0.0
+    offset_mm: float = 0.0
+    components: tuple = ()
+    move_s: float = 0.0
+    dwell_s: float = 0.0
 
     def __post_init__(self):
-        if self.kind not in ("sine", "smooth-sine"):
-            raise SignalError(f"reference.kind: expected 'sine' or 'smooth-sine', got {self.kind!r}")
+        if self.kind not in _KINDS:
+            raise SignalError(f"reference.kind: expected one of {list(_KINDS)}, got {self.kind!r}")
+        if self.kind == "multisine":
+            comps = tuple((float(f), float(a)) for f, a in self.components)
+            if not comps or not all(np.isfinite(f) and f > 0 and np.isfinite(a) and a > 0 for f, a in comps):
+                raise SignalError(f"reference.components: expected (frequency_hz > 0, amplitude_mm > 0) pairs, "
+                                  f"got {self.components!r}")
+            object.__setattr__(self, "components", comps)
+            object.__setattr__(self, "frequency_hz", max(f for f, _ in comps))
+            object.__setattr__(self, "amplitude_mm", float(sum(a for _, a in comps)))
+        if self.kind == "p2p":
+            for f in ("move_s", "dwell_s"):
+                v = getattr(self, f)
+                if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= (0 if f == "dwell_s" else 1e-9)):
+                    raise SignalError(f"reference.{f}: expected a finite number {'>= 0' if f == 'dwell_s' else '> 0'}, "
+                                      f"got {v!r}")
+            object.__setattr__(self, "frequency_hz", 1.0 / (2.0 * (self.move_s + self.dwell_s)))
         for f in ("frequency_hz", "amplitude_mm", "duration_s"):
             v = getattr(self, f)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise SignalError(f"reference.{f}: expected a finite number > 0, got {v!r}")
+        for f in ("phase_deg", "offset_mm"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v)):
+                raise SignalError(f"reference.{f}: expected a finite number, got {v!r}")
         if not (np.isfinite(self.ramp_s) and 0 <= self.ramp_s < self.duration_s):
             raise SignalError(f"reference.ramp_s: expected 0 <= ramp_s < duration_s, got {self.ramp_s!r}")
 
     @classmethod
     def parse(cls, text: str, duration_s: float = 6.0) -> "Reference":
-        """Parse ``"sine:FREQ_HZ:AMP_MM"`` or ``"smooth-sine:FREQ_HZ:AMP_MM"``."""
-        parts = str(text).split(":")
-        if len(parts) != 3 or parts[0] not in ("sine", "smooth-sine"):
-            raise SignalError(f"reference: expected 'sine:FREQ_HZ:AMP_MM', got {text!r}")
-        try:
-            f, a = float(parts[1]), float(parts[2])
-        except ValueError as exc:
-            raise SignalError(f"reference: FREQ_HZ and AMP_MM must be numbers, got {text!r}") from exc
-        return cls(kind=parts[0], frequency_hz=f, amplitude_mm=a, duration_s=duration_s)
+        """Parse one of :data:`REFERENCE_FORMS` except ``csv:`` (see :func:`parse_reference`)."""
+        text = str(text)
+        kind, _, rest = text.partition(":")
+        parts = rest.split(":") if rest else []
+
+        def num(x, what):
+            try:
+                v = float(x)
+            except ValueError:
+                raise SignalError(f"reference: {what} must be a number, got {x!r} in {text!r}") from None
+            if not np.isfinite(v):
+                raise SignalError(f"reference: {what} must be finite, got {x!r} in {text!r}")
+            return v
+
+        if kind in ("sine", "smooth-sine", "triangle") and 2 <= len(parts) <= 4:
+            f, a = num(parts[0], "FREQ_HZ"), num(parts[1], "AMP_MM")
+            ph = num(parts[2], "PHASE_DEG") if len(parts) > 2 else 0.0
+            off = num(parts[3], "OFFSET_MM") if len(parts) > 3 else 0.0
+            return cls(kind=kind, frequency_hz=f, amplitude_mm=a, duration_s=duration_s, phase_deg=ph, offset_mm=off)
+        if kind == "multisine" and rest:
+            comps = []
+            for item in rest.split(","):
+                fa = item.split(":")
+                if len(fa) != 2:
+                    raise SignalError(f"reference: expected 'multisine:F1:A1,F2:A2[,...]', got {text!r}")
+                comps.append((num(fa[0], "F"), num(fa[1], "A")))
+            return cls(kind="multisine", components=tuple(comps), duration_s=duration_s)
+        if kind == "p2p" and len(parts) == 3:
+            return cls(kind="p2p", amplitude_mm=num(parts[0], "STROKE_MM"), move_s=num(parts[1], "MOVE_S"),
+                       dwell_s=num(parts[2], "DWELL_S"), duration_s=duration_s)
+        raise SignalError(f"reference: expected one of {_forms()}, got {text!r}")
 
     @property
     def label(self) -> str:
-        return f"{self.kind}:{self.frequency_hz:g}:{self.amplitude_mm:g}"
+        if self.kind == "multisine":
+            return "multisine:" + ",".join(f"{f:g}:{a:g}" for f, a in self.components)
+        if self.kind == "p2p":
+            return f"p2p:{self.amplitude_mm:g}:{self.move_s:g}:{self.dwell_s:g}"
+        extra = ""
+        if self.phase_deg or self.offset_mm:
+            extra = f":{self.phase_deg:g}" + (f":{self.offset_mm:g}" if self.offset_mm else "")
+        return f"{self.kind}:{self.frequency_hz:g}:{self.amplitude_mm:g}{extra}"
+
+    @property
+    def warnings(self) -> list[str]:
+        """What a careful user should know before running this reference on hardware."""
+        out = []
+        if self.kind in ("sine", "triangle"):
+            ts = min(1e-4, 0.01 / self.frequency_hz)
+            r = Reference(**{**self.__dict__, "duration_s": 2 * ts, "ramp_s": 0.0}).samples(ts)
+            v0, x0 = abs(r[1] - r[0]) / ts, float(r[0])
+            if v0 > 1e-6 * self.amplitude_mm * self.frequency_hz or abs(x0) > 1e-9:
+                out.append(f"{self.label}: starts with a step (velocity {v0:.4g} mm/s, position {x0:.4g} mm) at t = 0; "
+                           "the seeded first trial and the feedback loop see it as a jump: use 'smooth-sine:' on hardware")
+        return out
+
+    def _fade(self, t: np.ndarray) -> np.ndarray:
+        w = np.ones(t.size)
+        if self.ramp_s > 0:
+            m = t < self.ramp_s
+            w[m] = 0.5 - 0.5 * np.cos(np.pi * t[m] / self.ramp_s)
+        return w
 
     def samples(self, ts: float) -> np.ndarray:
         """The reference sampled at ``k * ts``, ``k = 0..N-1``, in mm."""
         n = int(round(self.duration_s / ts))
         t = np.arange(n) * ts
-        r = self.amplitude_mm * np.sin(2.0 * np.pi * self.frequency_hz * t)
-        if self.kind == "smooth-sine" and self.ramp_s > 0:
-            w = np.ones(n)
-            m = t < self.ramp_s
-            w[m] = 0.5 - 0.5 * np.cos(np.pi * t[m] / self.ramp_s)
-            r = r * w
-        return r
+        ph = np.deg2rad(self.phase_deg)
+        if self.kind in ("sine", "smooth-sine"):
+            r = self.amplitude_mm * np.sin(2.0 * np.pi * self.frequency_hz * t + ph) + self.offset_mm
+            return r * self._fade(t) if self.kind == "smooth-sine" else r
+        if self.kind == "triangle":
+            c = 1.0 - 0.02
+            return self.offset_mm + self.amplitude_mm * np.arcsin(c * np.sin(2 * np.pi * self.frequency_hz * t + ph)) \
+                / np.arcsin(c)
+        if self.kind == "multisine":
+            r = sum(a * np.sin(2 * np.pi * f * t) for f, a in self.components)
+            return np.asarray(r, float) * self._fade(t)
+        # p2p: 0 -> S (move), dwell, S -> 0 (move), dwell, ...
+        T = self.move_s + self.dwell_s
+        k = np.floor(t / T).astype(int)
+        tau = np.clip((t - k * T) / self.move_s, 0.0, 1.0)
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)  # minimum-jerk (quintic) profile
+        up = (k % 2) == 0
+        return self.amplitude_mm * np.where(up, s, 1.0 - s)
+
+
+def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
+                    base_dir: str | None = None) -> "Reference | SampledReference":
+    """Any of :data:`REFERENCE_FORMS`; ``csv:PATH[:COLUMN]`` gives a :class:`SampledReference`.
+
+    A CSV reference is read in mm, one value per sample at ``ts`` (a header line is allowed;
+    ``COLUMN`` is a 0-based index or a header name); ``PATH`` is relative to ``base_dir``. It
+    must hold exactly ``duration_s / ts`` samples: nothing is resampled or cut.
+    """
+    text = str(text)
+    if not text.startswith("csv:"):
+        return Reference.parse(text, duration_s)
+    if ts is None:
+        raise SignalError(f"reference: a 'csv:' reference needs the sampling time, got {text!r}")
+    body = text[4:]
+    path, col = body, None
+    if ":" in body:
+        head, _, tail = body.rpartition(":")
+        if head and "/" not in tail and "\\" not in tail:
+            path, col = head, tail
+    from pathlib import Path
+
+    p = Path(path)
+    if base_dir is not None and not p.is_absolute():
+        p = Path(base_dir) / p
+    try:
+        lines = p.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SignalError(f"reference: {text!r}: cannot read {p} ({getattr(exc, 'strerror', None) or exc})") from None
+    rows = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+    header = None
+    try:
+        float(rows[0].split(",")[0])
+    except (ValueError, IndexError):
+        header, rows = (rows[0].split(",") if rows else []), rows[1:]
+    idx = 0
+    if col is not None:
+        if col.isdigit():
+            idx = int(col)
+        elif header is not None and col in [h.strip() for h in header]:
+            idx = [h.strip() for h in header].index(col)
+        else:
+            raise SignalError(f"reference: {text!r}: no column {col!r} in {p} (header {header})")
+    try:
+        vals = np.array([float(r.split(",")[idx]) for r in rows])
+    except (ValueError, IndexError):
+        raise SignalError(f"reference: {text!r}: {p} column {idx} must hold one number per row") from None
+    n = int(round(duration_s / ts))
+    if vals.size != n:
+        raise SignalError(f"reference: {text!r}: {p} holds {vals.size} samples, the trial has {n} "
+                          f"(duration_s {duration_s:g} s at ts {ts:g} s); nothing is resampled")
+    return SampledReference(values=vals, ts=ts, name=f"csv:{p.name}" + (f":{col}" if col is not None else ""))
 
 
 @dataclass(frozen=True, eq=False)

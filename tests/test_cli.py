@@ -27,7 +27,8 @@ def test_simulate_paper_table1_reports_inconsistency(tmp_path, capsys):
 
 def test_bad_reference_and_config_give_specific_errors(tmp_path, capsys):
     assert main(["simulate", "--reference", "square:1:2", "--out", str(tmp_path)]) == 2
-    assert "reference: expected 'sine:FREQ_HZ:AMP_MM'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "reference: expected one of 'sine:FREQ_HZ:AMP_MM" in err and "p2p:STROKE_MM:MOVE_S:DWELL_S" in err
     bad = tmp_path / "bad.toml"
     bad.write_text('[task]\nreference = "sine:0.5:20"\n[law]\ntype = "magic"\n')
     assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
