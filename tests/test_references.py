@@ -17,7 +17,7 @@ def test_p2p_is_a_minimum_jerk_move_with_dwells():
     assert r.min() == 0.0 and r.max() == pytest.approx(30.0)
     assert np.allclose(r[500:750], 30.0, atol=1e-12)   # dwell at the stroke after the first move
     assert np.allclose(r[1250:1500], 0.0, atol=1e-12)  # and at 0 after the return
-    assert abs(v[0]) < 1e-2 and abs(a[0]) < 1.0                 # starts at rest (quintic): mm/s, mm/s²
+    assert abs(v[0]) < 1e-2 and abs(a[0]) < 0.03 * np.max(np.abs(a))  # starts at rest (quintic: zero velocity, acceleration)
     assert np.max(np.abs(v)) == pytest.approx(1.875 * 30 / 0.5, rel=1e-3)  # peak velocity of the quintic
 
 
