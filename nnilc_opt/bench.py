@@ -164,30 +164,35 @@ def _import_cases(quick: bool) -> list[dict]:
 
 
 def _slew_cases(quick: bool) -> list[dict]:
-    """Constrained NOILC slew-limited update (0.01 V/sample, +-1.5 V), N = 6000, default backend,
-    warm-started along a campaign on the nonlinear simulator, against the PIQP backend on the
-    same QPs (measured in the same run)."""
+    """Constrained NOILC slew-limited update (0.01 V/sample) at +-1.5 V and at the tight +-0.8 V
+    (limit and slew rows active together), N = 6000, default backend, warm-started along a
+    campaign on the nonlinear simulator, against the PIQP backend on the same QPs (measured in
+    the same run). ``fallbacks`` counts the updates whose answer is not the default backend's."""
     from .qp import DEFAULT_BACKEND, make_solver
     from .qp_bench import slew_limited_problems
 
     N = 6000
-    st, problems = slew_limited_problems(N, 1.5, 3 if quick else 4)
-    solver = make_solver(st, DEFAULT_BACKEND)
-    piqp = make_solver(st, "casadi-piqp")
-    prev = solver.solve(problems[0])
-    times, iters, kkts, backends, t_ref = [], [], [], [], []
-    for data in problems[1:]:
-        t0 = time.perf_counter()
-        res = solver.solve(data, warm_start=prev)
-        times.append(time.perf_counter() - t0)
-        iters.append(res.iterations)
-        kkts.append(res.kkt_residual)
-        backends.append(res.backend)
-        prev = res
-        t_ref.append(median_time(lambda: piqp.solve(data), repeat=1, warmup=0))
-    return [case("constrained-noilc-slew-limited-update-warm", N, statistics.median(times),
-                 "casadi-piqp (same QPs)", statistics.median(t_ref), iterations=iters, kkt_residuals=kkts,
-                 backends=backends)]
+    out = []
+    for v_limit, suffix in ((1.5, ""), (0.8, "-0p8V")):
+        st, problems = slew_limited_problems(N, v_limit, 3 if quick else 4)
+        solver = make_solver(st, DEFAULT_BACKEND)
+        piqp = make_solver(st, "casadi-piqp")
+        prev = solver.solve(problems[0])
+        times, iters, kkts, backends, t_ref = [], [], [], [], []
+        for data in problems[1:]:
+            t0 = time.perf_counter()
+            res = solver.solve(data, warm_start=prev)
+            times.append(time.perf_counter() - t0)
+            iters.append(res.iterations)
+            kkts.append(res.kkt_residual)
+            backends.append(res.backend)
+            prev = res
+            t_ref.append(median_time(lambda: piqp.solve(data), repeat=1, warmup=0))
+        out.append(case(f"constrained-noilc-slew-limited-update-warm{suffix}", N, statistics.median(times),
+                        "casadi-piqp (same QPs)", statistics.median(t_ref), v_limit=v_limit, iterations=iters,
+                        kkt_residuals=kkts, backends=backends,
+                        fallbacks=sum(b != DEFAULT_BACKEND for b in backends)))
+    return out
 
 
 def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:

@@ -26,8 +26,9 @@ Backends (``make_solver(structure, backend, **options)``):
     13(3), 2002) on the KKT system kept in LAPACK band storage with a fixed dimension;
     the answer is certified by an independent KKT check.  PDAS is only locally
     convergent for general constraint rows, so a cold start or a failed warm start goes
-    through a crossover (active set read from a loose ``casadi-piqp`` solve, then PDAS),
-    and only if that fails too is the piqp answer returned (``result.backend`` says so).
+    through a crossover (active set and multipliers read from a ``casadi-piqp`` solve,
+    finished by a proximal augmented-Lagrangian active-set loop on the same band LU), and
+    only if that fails too is the piqp answer returned (``result.backend`` says so).
 ``"osqp"``
     OSQP 1.x (ADMM), set up once, ``update(q=, l=, u=)`` per trial.
 ``"cvxpy"``
@@ -1300,9 +1301,16 @@ class BandedPDASSolver:
        iterations (PDAS is only locally convergent for general constraint rows: cold on the
        realistic rig problem at ``r <= 1e-3`` it cycles, see the module report).
     2. If that cycles, stalls or fails verification: *crossover* -- solve with
-       ``casadi-piqp`` at a loose tolerance, read its active set
-       (:func:`_active_set_from_primal_dual`) and run PDAS from there (typically 1-3
-       iterations), verified again.  The answer is still the banded, exact one.
+       ``casadi-piqp`` (``eps_abs = 1e-9``), read its active set
+       (:func:`_active_set_from_primal_dual`) and its multipliers, and finish with the
+       proximal augmented-Lagrangian active-set loop :meth:`_alm` on the same band LU
+       (1-3 factorizations on the slew-limited QPs), verified again.  Its multipliers keep
+       their signs, so dependent active rows (a slew row and the limit rows of its chain,
+       where the split of the multipliers is not unique) get a valid split; the PDAS
+       crossover it replaces cycled on that split (measured: 2 of 3 slew-limited QPs at
+       +-0.8 V, N = 1500, fell back to PIQP; now none).  The answer is still the banded,
+       exact one.  A looser piqp seed (1e-7 and above) does not work: the finishing loop
+       then needs more than 40 factorizations on those QPs.
     3. Last resort (``fallback=True``): the ``casadi-piqp`` answer at tight tolerance,
        with ``backend = "casadi-piqp"`` in the result.  Infeasibility is reported from
        piqp's certificate, or, when piqp only runs out of iterations, from OSQP's
@@ -1546,7 +1554,8 @@ class BandedPDASSolver:
         Returns ``(w, mu, factorizations, reason)`` (``w = mu = None`` with a reason on failure).
         """
         st, kkt = self.structure, self.kkt
-        delta = self.dual_reg
+        # (dual_reg = 0 asks for exact LUs in PDAS; the augmented Lagrangian needs delta > 0)
+        delta = self.dual_reg if self.dual_reg > 0 else float(self.DEFAULTS["dual_reg"])
         sigma = np.broadcast_to((prep["d"][kkt.imu] ** 2 / delta)[None, :], (st.N, st.c))
         fixed = self._fixed
         lo, hi = data.lo, data.hi

@@ -476,3 +476,34 @@ def test_slew_limited_tight_limit_no_fallback(level, request):
     ref = make_solver(st, "casadi-piqp").solve(problems[-1])
     assert abs(res.objective - ref.objective) <= 1e-8 * abs(ref.objective)
     assert dependent > 0, dependent
+
+
+def test_exact_line_search_finds_the_minimizer_of_the_piecewise_quadratic():
+    """The augmented-Lagrangian line search against a direct minimization of
+    phi(t) = a0 t + a1 t^2 / 2 + sum sigma/2 (max(eh + t dg, 0)^2 + min(el + t dg, 0)^2)."""
+    from scipy.optimize import minimize_scalar
+
+    from nnilc_opt.qp import _exact_line_search
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        M = 200
+        sigma = 10.0 ** rng.uniform(-2, 4, M)
+        dg = rng.standard_normal(M)
+        el = rng.uniform(-1, 1, M)
+        eh = el - rng.uniform(0.0, 1.5, M)  # eh <= el (l <= h)
+        a1 = rng.uniform(0.1, 2.0)
+        psi0 = np.maximum(eh, 0) + np.minimum(el, 0)
+        a0 = -abs(rng.standard_normal()) * 50 - float(np.sum(sigma * dg * psi0))  # descent: phi'(0) < 0
+
+        def phi(t):
+            return (a0 * t + 0.5 * a1 * t**2
+                    + 0.5 * np.sum(sigma * (np.maximum(eh + t * dg, 0) ** 2 + np.minimum(el + t * dg, 0) ** 2)))
+
+        t = _exact_line_search(a0, a1, sigma, dg, eh, el)
+        ref = minimize_scalar(phi, bounds=(0.0, 1e3), method="bounded", options={"xatol": 1e-12})
+        assert t > 0
+        assert phi(t) <= ref.fun + 1e-9 * max(1.0, abs(ref.fun))
+        assert abs(t - ref.x) <= 1e-6 * max(1.0, abs(ref.x))
+    # no descent: zero step
+    assert _exact_line_search(1.0, 1.0, np.ones(3), np.ones(3), -np.ones(3), np.ones(3)) == 0.0
