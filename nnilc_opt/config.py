@@ -252,7 +252,11 @@ _LAW_SCHEMA: dict[str, dict[str, tuple]] = {
                           "u_min": ("float", {}), "u_max": ("float", {}), "margin_V": ("float", dict(lo=0.0)),
                           "margin_factor": ("float", dict(lo=0.0, lo_open=True)),
                           "margin_min_V": ("float", dict(lo=0.0)), "margin_max_V": ("float", dict(lo=0.0)),
-                          "backend": ("backend", {}), "verify_tol_V": ("float", dict(lo=0.0))},
+                          "backend": ("backend", {}), "verify_tol_V": ("float", dict(lo=0.0)),
+                          "ratio_prior": ("float", dict(lo=0.0, lo_open=True)),
+                          "margin_memory": ("int", dict(lo=1, hi=100)),
+                          "limit_tol_V": ("float", dict(lo=0.0)),
+                          "max_marked_trials": ("int", dict(lo=1, hi=1000))},
     "pd-type": {"kp": ("float", dict(lo=0.0)), "kd": ("float", dict(lo=0.0)), "q": ("q", {})},
     "gradient": {"beta": ("float", dict(lo=0.0, lo_open=True)),
                  "gamma": ("float", dict(lo=0.0, hi=2.0, lo_open=True, hi_open=True))},
@@ -289,6 +293,8 @@ def build_law(spec: Any, ts: float, where: str = "law", limits: tuple[float, flo
         w = f"{where}.{key}"
         if what == "float":
             kw[key] = _as_float(value, w, **opt)
+        elif what == "int":
+            kw[key] = _as_int(value, w, **opt)
         elif what == "str":
             kw[key] = _as_str(value, w, opt)
         elif what == "backend":
