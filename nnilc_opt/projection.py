@@ -39,7 +39,8 @@ class LimitProjector:
         A, B = ss.A, ss.B[:, 1]
         Cy, Cv = ss.C[0], ss.C[1]
         Dy, Dv = ss.D[0, 1], ss.D[1, 1]
-        self.stroke = model.sensor.stroke_mm / 2.0 if getattr(model.sensor, "bits", 0) else None
+        sensor = getattr(model, "sensor", None)
+        self.stroke = sensor.stroke_mm / 2.0 if getattr(sensor, "bits", 0) else None
         rows_C, rows_D = [Cv], [Dv]
         if self.stroke is not None:
             rows_C.append(Cy)

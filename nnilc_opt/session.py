@@ -206,11 +206,14 @@ def learned_signal_bounds(model: Rig, r: np.ndarray) -> tuple[np.ndarray, np.nda
     """Physical bounds of a learned signal: serial, ``r + u`` within the sensor's range
     (``±stroke_mm/2`` mm; a sensor without quantization has no range of its own, and then
     ``|u| <= stroke_mm``); parallel, ``|u|`` within the command span (V)."""
+    sensor = getattr(model, "sensor", None)
     if model.architecture == "serial":
-        if model.sensor.bits:
-            half = model.sensor.stroke_mm / 2.0
+        if sensor is None:  # a model without a sensor description: no position bound of its own
+            return np.full(r.size, -np.inf), np.full(r.size, np.inf)
+        if sensor.bits:
+            half = sensor.stroke_mm / 2.0
             return -half - r, half - r
-        return np.full(r.size, -model.sensor.stroke_mm), np.full(r.size, model.sensor.stroke_mm)
+        return np.full(r.size, -sensor.stroke_mm), np.full(r.size, sensor.stroke_mm)
     span = model.v_max - model.v_min
     return np.full(r.size, -span), np.full(r.size, span)
 
