@@ -30,6 +30,8 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 from typing import Any
 
 from .errors import ConfigError, NnilcError
@@ -317,7 +319,8 @@ def build_law(spec: Any, ts: float, where: str = "law", limits: tuple[float, flo
 # rig
 # ----------------------------------------------------------------------------------------------
 _ACTUATOR = {"M": dict(lo=0.0, lo_open=True), "C": dict(lo=0.0), "Ks": dict(lo=0.0), "gain": dict(lo=0.0, lo_open=True)}
-_RIG_KEYS = {"preset", "friction", "architecture", "v_min", "v_max", "actuator", "sensor", "friction_params", "name"}
+_RIG_KEYS = {"preset", "friction", "architecture", "v_min", "v_max", "actuator", "sensor", "friction_params", "name",
+             "delay_samples", "series"}
 
 
 def build_rig(spec: Any, where: str = "rig") -> Rig:
@@ -362,9 +365,24 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
                 kw[k] = _as_float(spec[k], f"{where}.{k}", unit="V")
         if "name" in spec:
             kw["name"] = _as_str(spec["name"], f"{where}.name")
-        return rig.with_(**kw) if kw else rig
+        if "delay_samples" in spec:
+            kw["delay_samples"] = _as_int(spec["delay_samples"], f"{where}.delay_samples", 0, 1000)
+        if "series" in spec:
+            ser = _take(spec["series"], f"{where}.series", {"num", "den"})
+            if "num" not in ser or "den" not in ser:
+                raise ConfigError(f"{where}.series: expected {{num = [...], den = [...]}}, a transfer function in z")
+            kw["series"] = (_as_floats(ser["num"], f"{where}.series.num", 1, 64),
+                            _as_floats(ser["den"], f"{where}.series.den", 1, 64))
+        rig = rig.with_(**kw) if kw else rig
     except NnilcError as exc:
         raise _rewrap(exc, where) from None
+    poles = rig.closed_loop().poles()
+    bad = poles[np.abs(poles) >= 1.0]
+    if bad.size:
+        shown = ", ".join(f"{complex(p_).real:.6g}{complex(p_).imag:+.6g}j (|{abs(p_):.6g}|)" for p_ in bad[:6])
+        raise ConfigError(f"{where}: the loop is unstable under feedback alone: closed-loop pole(s) {shown} "
+                          "outside the unit circle; ILC needs a stable feedback loop")
+    return rig
 
 
 # ----------------------------------------------------------------------------------------------

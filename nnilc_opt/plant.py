@@ -116,6 +116,54 @@ class DiscreteSS:
         return y
 
 
+def tf_to_ss(num, den, dt: float, where: str = "series") -> DiscreteSS:
+    """A proper discrete transfer function in ``z`` (descending powers) as a :class:`DiscreteSS`
+    (controllable canonical form)."""
+    num = np.atleast_1d(np.asarray(num, dtype=float))
+    den = np.atleast_1d(np.asarray(den, dtype=float))
+    if num.ndim != 1 or den.ndim != 1 or not den.size or not np.all(np.isfinite(num)) or not np.all(np.isfinite(den)):
+        raise ParameterError(f"{where}: expected finite 1-D num and den coefficient lists")
+    if den[0] == 0.0:
+        raise ParameterError(f"{where}.den: the leading coefficient must be non-zero, got {den.tolist()}")
+    if num.size > den.size:
+        raise ParameterError(f"{where}: improper transfer function (num of degree {num.size - 1} > den of degree "
+                             f"{den.size - 1}); a physical element is proper")
+    num, den = num / den[0], den / den[0]
+    n = den.size - 1
+    num = np.r_[np.zeros(den.size - num.size), num]
+    if n == 0:
+        return DiscreteSS(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), [[num[0]]], dt)
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    d0 = num[0]
+    C = (num[1:] - d0 * den[1:])[None, :]
+    return DiscreteSS(A, B, C, [[d0]], dt)
+
+
+def series_ss(first: DiscreteSS, second: DiscreteSS) -> DiscreteSS:
+    """``second`` after ``first`` (SISO): ``y = second(first(u))``."""
+    A1, B1, C1, D1 = first.A, first.B, first.C, first.D
+    A2, B2, C2, D2 = second.A, second.B, second.C, second.D
+    n1, n2 = A1.shape[0], A2.shape[0]
+    A = np.block([[A1, np.zeros((n1, n2))], [B2 @ C1, A2]])
+    B = np.vstack([B1, B2 @ D1])
+    C = np.hstack([D2 @ C1, C2])
+    return DiscreteSS(A, B, C, D2 @ D1, first.dt)
+
+
+def delay_ss(d: int, dt: float) -> DiscreteSS:
+    """``z^-d`` as a shift register (``d >= 1``)."""
+    A = np.eye(d, k=-1)
+    B = np.zeros((d, 1))
+    B[0, 0] = 1.0
+    C = np.zeros((1, d))
+    C[0, -1] = 1.0
+    return DiscreteSS(A, B, C, [[0.0]], dt)
+
+
 @dataclass(frozen=True)
 class Actuator:
     """Paper Eq. 15: ``M x'' + C x' + Ks x = gain * v`` with ``gain = Kt*Ka``.
@@ -335,6 +383,12 @@ class Rig:
     architecture : {"serial", "parallel"}
         Where the learned signal enters: the reference (serial) or the command (parallel).
     name : str
+    delay_samples : int
+        An unmodelled delay of the command (samples): the actuator receives the applied
+        command of ``delay_samples`` samples before.
+    series : (num, den) or None
+        A discrete transfer function in ``z`` (descending powers, at ``ts``) in series between
+        the amplifier and the actuator (a resonance, an all-pass); stable, proper.
     """
 
     actuator: Actuator = field(default_factory=Actuator)
@@ -346,8 +400,24 @@ class Rig:
     ts: float = 1e-3
     architecture: Architecture = "serial"
     name: str = "voice-coil"
+    delay_samples: int = 0
+    series: tuple | None = None
 
     def __post_init__(self):
+        if isinstance(self.delay_samples, bool) or not isinstance(self.delay_samples, (int, np.integer)) \
+                or not 0 <= self.delay_samples <= 1000:
+            raise ParameterError(f"rig.delay_samples: expected an integer in [0, 1000], got {self.delay_samples!r}")
+        if self.series is not None:
+            if not (isinstance(self.series, tuple) and len(self.series) == 2):
+                raise ParameterError(f"rig.series: expected (num, den) in z, got {self.series!r}")
+            num = tuple(float(x) for x in np.atleast_1d(self.series[0]))
+            den = tuple(float(x) for x in np.atleast_1d(self.series[1]))
+            object.__setattr__(self, "series", (num, den))
+            ss = tf_to_ss(num, den, self.ts, "rig.series")
+            pm = float(np.max(np.abs(ss.poles()))) if ss.nx else 0.0
+            if pm >= 1.0:
+                raise ParameterError(f"rig.series: expected a stable filter (poles inside the unit circle), largest pole "
+                                     f"modulus {pm:.6g}")
         _finite("rig.v_min", self.v_min)
         _finite("rig.v_max", self.v_max)
         if not self.v_min < self.v_max:
@@ -371,8 +441,18 @@ class Rig:
         return "mm" if self.architecture == "serial" else "V"
 
     def plant(self) -> DiscreteSS:
-        """ZOH-discretized actuator, V -> mm."""
-        return self.actuator.discretize(self.ts)
+        """The plant from command to position, V -> mm: the unmodelled delay ``z^-d`` of the
+        command, then the ``series`` filter, then the ZOH-discretized actuator."""
+        p = self.actuator.discretize(self.ts)
+        if self.series is not None:
+            p = series_ss(tf_to_ss(*self.series, self.ts, "rig.series"), p)
+        if self.delay_samples:
+            p = series_ss(delay_ss(int(self.delay_samples), self.ts), p)
+        return p
+
+    def series_ss(self) -> DiscreteSS | None:
+        """The ``series`` filter as a state-space system (None without one)."""
+        return None if self.series is None else tf_to_ss(*self.series, self.ts, "rig.series")
 
     def diagnostic(self, velocity_scale_m_s: float = 0.063, stroke_mm: float = 20.0):
         """Friction-actuator consistency report (see :func:`nnilc_opt.friction.diagnose`)."""

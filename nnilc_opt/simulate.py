@@ -145,6 +145,8 @@ class _Structure:
     quantize: bool
     substeps: int
     solver_steps: int = 0
+    delay: int = 0
+    n_series: int = 0
 
 
 #: Friction kinds the simulator integrates (every route: compiled, CasADi VM, Python reference).
@@ -221,8 +223,10 @@ def _structure(rig: Rig, options: SimOptions) -> _Structure:
     kind = _friction_kind(rig)
     nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
     steps = _static_solver_steps(rig, int(options.substeps)) if kind == "static" else 0
+    ser = rig.series_ss()
     return _Structure(kind, nc, rig.controller.integrator, rig.architecture,
-                      bool(options.quantize and rig.sensor.bits), int(options.substeps), steps)
+                      bool(options.quantize and rig.sensor.bits), int(options.substeps), steps,
+                      int(rig.delay_samples), 0 if ser is None else int(ser.nx))
 
 
 _PHYS = ("iM", "C", "Ks", "gain", "vmin", "vmax", "noise", "lsb", "ilsb", "stroke", "h")
@@ -246,6 +250,9 @@ def _params(rig: Rig, substeps: int) -> np.ndarray:
     p += list(np.atleast_2d(np.asarray(ctrl.Ac, float)).reshape(-1))
     p += list(np.asarray(ctrl.Br, float).reshape(-1)) + list(np.asarray(ctrl.By, float).reshape(-1))
     p += list(np.asarray(ctrl.Cc, float).reshape(-1)) + [ctrl.Dr, ctrl.Dy]
+    ser = rig.series_ss()
+    if ser is not None:  # the series filter between amplifier and actuator: As (row-major), Bs, Cs, Ds
+        p += list(ser.A.reshape(-1)) + list(ser.B.reshape(-1)) + list(ser.C.reshape(-1)) + [float(ser.D[0, 0])]
     return np.asarray(p, dtype=float)
 
 
@@ -363,7 +370,8 @@ def _step_function(st: _Structure) -> ca.Function:
     if st.friction not in SUPPORTED_FRICTION:
         raise ParameterError(f"friction: expected one of {list(SUPPORTED_FRICTION)}, got {st.friction!r}")
     names = list(_PHYS) + list(_FRIC[st.friction])
-    npar = len(names) + nc * nc + 3 * nc + 2
+    nd, nsr = st.delay, st.n_series
+    npar = len(names) + nc * nc + 3 * nc + 2 + (nsr * nsr + 2 * nsr + 1 if nsr else 0)
     p = ca.SX.sym("p", npar)
     P = {n: p[i] for i, n in enumerate(names)}
     o = len(names)
@@ -372,11 +380,18 @@ def _step_function(st: _Structure) -> ca.Function:
     Br, By, Cc = p[o:o + nc], p[o + nc:o + 2 * nc], p[o + 2 * nc:o + 3 * nc]
     o += 3 * nc
     Dr, Dy = p[o], p[o + 1]
-    s = ca.SX.sym("s", nm + nc)
+    o += 2
+    if nsr:
+        As = ca.reshape(p[o:o + nsr * nsr], nsr, nsr).T
+        o += nsr * nsr
+        Bs, Cs, Ds = p[o:o + nsr], p[o + nsr:o + 2 * nsr], p[o + 2 * nsr]
+    s = ca.SX.sym("s", nm + nc + nd + nsr)
     w = ca.SX.sym("w", 3)
     r, u, noise = w[0], w[1], w[2]
     xm = s[:nm]
-    xc = s[nm:]
+    xc = s[nm:nm + nc]
+    xd = s[nm + nc:nm + nc + nd]
+    xs = s[nm + nc + nd:]
     x_mm = 1000.0 * xm[0]
     y = x_mm + P["noise"] * noise
     if st.quantize:
@@ -395,7 +410,15 @@ def _step_function(st: _Structure) -> ca.Function:
         inc = xc_next[i] - xc[i]
         hold = ca.logic_or(ca.logic_and(v_req > P["vmax"], inc > 0), ca.logic_and(v_req < P["vmin"], inc < 0))
         xc_next[i] = ca.if_else(hold, xc[i], xc_next[i])
-    Fa = P["gain"] * v_app
+    # command path to the actuator: the unmodelled delay z^-d, then the series filter
+    v_del = xd[nd - 1] if nd else v_app
+    xd_next = ca.vertcat(v_app, xd[:nd - 1]) if nd else ca.SX(0, 1)
+    if nsr:
+        v_eff = ca.dot(Cs, xs) + Ds * v_del
+        xs_next = ca.mtimes(As, xs) + Bs * v_del
+    else:
+        v_eff, xs_next = v_del, ca.SX(0, 1)
+    Fa = P["gain"] * v_eff
     if st.friction == "none":
         # exact ZOH of the linear mechanics (E, G precomputed from expm)
         xm_next = ca.vertcat(P["E00"] * xm[0] + P["E01"] * xm[1] + P["G0"] * Fa,
@@ -421,7 +444,7 @@ def _step_function(st: _Structure) -> ca.Function:
             k2 = _wsolve(W, f1 - 2 * k1)
             cur = cur + 1.5 * h * k1 + 0.5 * h * k2
         xm_next = cur
-    s_next = ca.vertcat(xm_next, xc_next)
+    s_next = ca.vertcat(xm_next, xc_next, xd_next, xs_next)
     out = ca.vertcat(y, x_mm, v_req, v_app, sat)
     return ca.Function("step", [s, w, p], [s_next, out]).expand()
 
@@ -678,7 +701,8 @@ def _run(rig: Rig, options: SimOptions, S0: np.ndarray, W: np.ndarray) -> np.nda
 def _initial_state(rig: Rig) -> np.ndarray:
     nm = _nstates_mech(rig)
     nc = np.atleast_2d(np.asarray(rig.controller.Ac)).shape[0]
-    return np.zeros(nm + nc)
+    ser = rig.series_ss()
+    return np.zeros(nm + nc + int(rig.delay_samples) + (0 if ser is None else ser.nx))
 
 
 def _noise(rig: Rig, N: int, seed, noise):
@@ -801,6 +825,10 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     xc = np.zeros(Ac.shape[0])
     h = rig.ts / substeps
     out = np.empty(N)
+    nd = int(rig.delay_samples)
+    xd = np.zeros(nd)
+    ser = rig.series_ss()
+    xs_f = np.zeros(0 if ser is None else ser.nx)
 
     def f_and_J(s, Fa):
         x, v = s[0], s[1]
@@ -846,7 +874,15 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
             if (v_req > rig.v_max and inc > 0) or (v_req < rig.v_min and inc < 0):
                 xcn[i] = xc[i]
         xc = xcn
-        Fa = a.gain * v_app
+        v_del = v_app
+        if nd:
+            v_del = xd[-1]
+            xd = np.r_[v_app, xd[:-1]]
+        v_eff = v_del
+        if ser is not None:
+            v_eff = float(ser.C[0] @ xs_f) + float(ser.D[0, 0]) * v_del
+            xs_f = ser.A @ xs_f + ser.B[:, 0] * v_del
+        Fa = a.gain * v_eff
         if kind == "none":
             E00, E01, E10, E11, G0, G1 = zoh
             xm = np.array([E00 * xm[0] + E01 * xm[1] + G0 * Fa, E10 * xm[0] + E11 * xm[1] + G1 * Fa])
