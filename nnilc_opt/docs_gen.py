@@ -1,0 +1,202 @@
+"""Generated documentation: the command-line reference ``docs/cli.md`` from the argparse parser.
+
+``python -m nnilc_opt.docs_gen cli > docs/cli.md`` regenerates the page; ``tests/test_docs.py``
+fails when the committed page differs from what :func:`cli_reference` writes for the current
+parser, and when an option has no description.
+
+The page walks :func:`nnilc_opt.cli.build_parser` and every sub-parser (nested ones too, e.g.
+``nnilc-opt session init``) and lists, per command, its usage line and one row per argument: the
+flag(s) with the metavar, whether it is required, the default, the allowed choices and the help
+text. An argument whose parser gives no ``help=`` text is described by :data:`EXTRA_HELP` (keyed by
+command path and flag); the help text in the parser is preferred, so an entry here is dropped once
+the parser has its own (the test refuses stale entries).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["EXTRA_HELP", "cli_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
+
+#: Descriptions of the arguments whose parser has no ``help=`` text, keyed by
+#: ``(command path, flag or positional name)``.
+EXTRA_HELP: dict[tuple[str, str], str] = {
+    ("simulate", "--preset"): "rig preset: `voice-coil` (the paper's rig) or `emps` (the EMPS benchmark rig)",
+    ("simulate", "--architecture"): "where the learned signal enters (no learning runs here: it fixes the preset's loop)",
+    ("simulate", "--duration"): "trial length in s (at most the configuration's limit of samples at 1 kHz)",
+    ("simulate", "--seed"): "seed of the sensor noise, an integer in [0, 2**32)",
+    ("simulate", "--out"): "output folder: `metrics.json` and `trial.png`",
+    ("run", "config"): "TOML run configuration (`docs/config.md`)",
+    ("run", "--out"): "output folder: `metrics.json`, `run.json`, the campaign log and figures",
+    ("run", "--quiet"): "do not print one line per trial",
+    ("bench", "--json"): "print the cases as JSON instead of one line each",
+    ("identify", "log"): "campaign log: HDF5, or `.mat` / CSV with `--map`",
+    ("identify", "--json"): "print the full result as JSON instead of a summary",
+    ("identify", "--friction"): "friction model of the IDIM (`docs/identification.md`)",
+    ("identify", "--validate-map"): "MAP.toml for the `--validate` log",
+    ("check", "config"): "TOML run configuration; its `[stability]` table sets the uncertainty set and N",
+    ("check", "--json"): "print the report as JSON (`docs/stability.md`, section 10) instead of the go/no-go text",
+    ("check", "--plot"): "write the stability figures (Bode, Nyquist, singular values, robust) into DIR",
+    ("check", "--variant"): "name of the variant to check (default: the first)",
+    ("check", "--N"): "trial length in samples (default: `[stability] N`, else the task's, else 6000)",
+    ("check", "--no-robust"): "skip the uncertainty set: nominal and noise analysis only",
+    ("reproduce", "--out"): "output folder: `REPORT.md`, figures, `metrics.json`",
+    ("reproduce", "--quick"): "the reduced form of every study (what CI runs)",
+    ("train-nn", "config"): "TOML configuration with an `[nn]` table (`docs/config.md`, `docs/nn.md`)",
+    ("train-nn", "--out"): "output folder: the model file and its training metrics",
+    ("log convert", "IN"): "input log: `.mat` / CSV (with `--map`) or HDF5",
+    ("log convert", "--out"): "HDF5 campaign log to write (atomically; never the input)",
+    ("log validate", "LOG"): "log to read and check (partial trials included)",
+    ("session init", "config"): "TOML run configuration of the rig, law and task",
+    ("session init", "--variant"): "variant of the configuration to run (default: the first)",
+    ("session next", "log"): "campaign log holding the trial the session issued (HDF5, or `.mat` / CSV with `--map`)",
+    ("session next", "--session"): "session state file (updated atomically)",
+    ("session next", "--out"): "CSV of the next learned signal (+ `.json` sidecar)",
+    ("session next", "--variant"): "variant of the configuration (default: the session's)",
+    ("session emulate-trial", "--session"): "session state file",
+    ("session emulate-trial", "--config"): "default: the configuration the session was started with",
+    ("session show", "--session"): "session state file",
+    ("replay", "log"): "campaign log (HDF5, or `.mat` / CSV with `--map`)",
+    ("replay", "--config"): "TOML run configuration of the law",
+    ("replay", "--out"): "CSV of the next learned signal (+ `.json` sidecar)",
+    ("replay", "--variant"): "variant of the configuration (default: the first)",
+}
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> list[tuple[str, str, argparse.ArgumentParser]]:
+    """``(name, help, parser)`` of the sub-commands of ``parser``, in registration order."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help or "" for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                out.append((name, helps.get(name, ""), sub))
+    return out
+
+
+def iter_commands(parser: argparse.ArgumentParser | None = None, path: tuple[str, ...] = ()):
+    """Yield ``(path, help, parser)`` for every command and nested sub-command, depth first.
+
+    ``path`` is the tuple of sub-command names (``()`` for ``nnilc-opt`` itself).
+    """
+    if parser is None:
+        from .cli import build_parser
+
+        parser = build_parser()
+    for name, text, sub in _subparsers(parser):
+        yield path + (name,), text, sub
+        yield from iter_commands(sub, path + (name,))
+
+
+def _arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
+    return [a for a in parser._actions
+            if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction))]
+
+
+def _flag(action: argparse.Action) -> str:
+    """The key of an argument in :data:`EXTRA_HELP`: its longest flag, or its positional name."""
+    if action.option_strings:
+        return max(action.option_strings, key=len)
+    return action.metavar or action.dest
+
+
+def describe(command: tuple[str, ...], action: argparse.Action) -> str:
+    """The description of one argument: the parser's help text, else :data:`EXTRA_HELP`, else ``""``."""
+    if action.help and action.help != argparse.SUPPRESS:
+        return action.help.replace("%%", "%")
+    return EXTRA_HELP.get((" ".join(command), _flag(action)), "")
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _code(text: str) -> str:
+    return "`" + text.replace("|", "\\|") + "`"
+
+
+def _row(command: tuple[str, ...], a: argparse.Action) -> str:
+    if a.option_strings:
+        name = ", ".join(a.option_strings)
+        if a.nargs != 0:
+            name += " " + (a.metavar or a.dest.upper())
+    else:
+        name = a.metavar or a.dest
+    default = ""
+    if a.option_strings and a.nargs != 0 and a.default is not None and a.default != argparse.SUPPRESS:
+        default = _code(str(a.default))
+    req = "yes" if (a.required or not a.option_strings) else ""
+    choices = ", ".join(_code(str(c)) for c in a.choices) if a.choices else ""
+    return f"| {_code(name)} | {req} | {default} | {choices} | {_cell(describe(command, a))} |"
+
+
+def _usage(parser: argparse.ArgumentParser) -> str:
+    fmt = argparse.HelpFormatter(parser.prog, width=10_000)
+    fmt.add_usage(parser.usage, parser._actions, parser._mutually_exclusive_groups, prefix="")
+    return " ".join(fmt.format_help().split())
+
+
+def cli_reference() -> str:
+    """The Markdown text of ``docs/cli.md`` for the current parser."""
+    from .cli import build_parser
+
+    top = build_parser()
+    lines = [
+        "# Command-line reference (`nnilc-opt`)",
+        "",
+        "<!-- Generated by `python -m nnilc_opt.docs_gen cli > docs/cli.md` from `nnilc_opt.cli.build_parser()`;",
+        "     do not edit by hand: tests/test_docs.py fails when this page and the parser differ. -->",
+        "",
+        "Generated from the argparse parser (`python -m nnilc_opt.docs_gen cli > docs/cli.md`). Every command",
+        "prints its own help with `nnilc-opt COMMAND --help`. Errors are one line, `nnilc-opt COMMAND: error: ...`,",
+        "with exit status 2. Worked examples: [README](../README.md#command-line),",
+        "[real rig](howto-real-rig.md), [log format](log-format.md), [stability](stability.md).",
+        "",
+        "| command | what it does |",
+        "|---|---|",
+    ]
+    commands = list(iter_commands(top))
+    for path, text, _ in commands:
+        anchor = "nnilc-opt-" + "-".join(path)
+        lines.append(f"| [`nnilc-opt {' '.join(path)}`](#{anchor}) | {_cell(text)} |")
+    for path, text, parser in commands:
+        lines += ["", f"## `nnilc-opt {' '.join(path)}`", ""]
+        if text:
+            lines += [text[0].upper() + text[1:] + ".", ""]
+        lines += ["```", _usage(parser), "```", ""]
+        args = _arguments(parser)
+        subs = _subparsers(parser)
+        if subs:
+            lines.append("Sub-commands: " + ", ".join(f"`{n}`" for n, _, _ in subs) + ".")
+            lines.append("")
+        if args:
+            lines += ["| argument | required | default | choices | description |", "|---|---|---|---|---|"]
+            lines += [_row(path, a) for a in args]
+    return "\n".join(lines) + "\n"
+
+
+def undocumented_arguments() -> list[str]:
+    """``"command flag"`` of every argument that has neither help text nor an :data:`EXTRA_HELP` entry."""
+    return [f"{' '.join(path)} {_flag(a)}" for path, _, p in iter_commands() for a in _arguments(p)
+            if not describe(path, a)]
+
+
+def stale_extra_help() -> list[str]:
+    """:data:`EXTRA_HELP` keys that name no argument, or an argument that now has its own help text."""
+    live = {(" ".join(path), _flag(a)): bool(a.help) for path, _, p in iter_commands() for a in _arguments(p)}
+    return [f"{c} {f}" for (c, f) in EXTRA_HELP if (c, f) not in live or live[(c, f)]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m nnilc_opt.docs_gen cli``: print the CLI reference to stdout."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv != ["cli"]:
+        print("usage: python -m nnilc_opt.docs_gen cli > docs/cli.md", file=sys.stderr)
+        return 2
+    sys.stdout.write(cli_reference())
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
