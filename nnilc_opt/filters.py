@@ -56,8 +56,6 @@ from typing import Literal
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
-import scipy.signal
 from scipy.sparse.linalg import LinearOperator
 
 from nnilc_opt.errors import ParameterError, SignalError, StabilityConfigError
@@ -233,7 +231,9 @@ def butterworth_coefficients(order: int, cutoff_hz: float, ts: float) -> tuple[n
         raise ParameterError(
             f"cutoff_hz must be in (0, Nyquist = {nyquist:g}) Hz for ts = {ts:g} s, got {cutoff_hz!r}"
         )
-    b, a = scipy.signal.butter(int(order), fc, btype="lowpass", analog=False, output="ba", fs=1.0 / ts)
+    from scipy.signal import butter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
+    b, a = butter(int(order), fc, btype="lowpass", analog=False, output="ba", fs=1.0 / ts)
     return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
 
 
@@ -363,8 +363,10 @@ class QFilter:
         return b, a
 
     def _causal(self, x: np.ndarray) -> np.ndarray:
+        from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
         b, a = self._ba()
-        return scipy.signal.lfilter(b, a, x, axis=-1)
+        return lfilter(b, a, x, axis=-1)
 
     def _causal_adjoint(self, x: np.ndarray) -> np.ndarray:
         # T_q' = J T_q J
@@ -594,7 +596,9 @@ class QFilter:
         i = int(below[0])
         if vals[i] == 0.0:
             return float(grid[i])
-        return float(scipy.optimize.brentq(g, grid[i - 1], grid[i], xtol=1e-10, rtol=4 * np.finfo(float).eps))
+        from scipy.optimize import brentq  # lazy, as scipy.signal
+
+        return float(brentq(g, grid[i - 1], grid[i], xtol=1e-10, rtol=4 * np.finfo(float).eps))
 
     def poles(self) -> np.ndarray:
         """Poles of Q (roots of ``a``), complex, shape (len(a) - 1,)."""

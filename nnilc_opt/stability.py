@@ -59,8 +59,6 @@ from typing import Any, Callable, Literal, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.optimize
-import scipy.signal as sig
 from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, LinearOperator, eigs
 
 from .errors import ParameterError, SamplingTimeError, SolverError, StabilityConfigError
@@ -163,12 +161,16 @@ def _delay(x: np.ndarray, d: int) -> np.ndarray:
 
 def _causal_T(b, a, x):
     """Causal filtering with zero initial conditions (lower-triangular Toeplitz)."""
-    return sig.lfilter(b, a, x)
+    from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
+    return lfilter(b, a, x)
 
 
 def _anticausal_T(b, a, x):
     """Time-reversed causal filtering: the transpose of :func:`_causal_T`."""
-    return sig.lfilter(b, a, x[::-1])[::-1]
+    from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
+    return lfilter(b, a, x[::-1])[::-1]
 
 
 def _dot_test(apply, rapply, n: int, seed: int = 12345, pairs: int = 2) -> float:
@@ -845,14 +847,16 @@ def _lt_inverse_column(h: np.ndarray) -> np.ndarray:
     Newton iteration on power series, :math:`c \leftarrow c\,(2 - h c) \bmod z^{2m}`,
     with FFT products: :math:`O(N \log N)`. ``T(h)^{-1} = T(c)``.
     """
+    from scipy.signal import fftconvolve  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
     n = h.size
     c = np.array([1.0 / h[0]])
     m = 1
     with np.errstate(all="ignore"):
         while m < n:
             m2 = min(2 * m, n)
-            hc = sig.fftconvolve(h[:m2], c)[:m2]
-            c = 2.0 * np.r_[c, np.zeros(m2 - m)] - sig.fftconvolve(c, hc)[:m2]
+            hc = fftconvolve(h[:m2], c)[:m2]
+            c = 2.0 * np.r_[c, np.zeros(m2 - m)] - fftconvolve(c, hc)[:m2]
             m = m2
             if not np.all(np.isfinite(c)):
                 return c
@@ -1724,7 +1728,9 @@ def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[floa
     best_f, best_v = float(grid[i]), float(vals[i])
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
     if hi > lo:
-        r = scipy.optimize.minimize_scalar(lambda f: -float(fun(np.array([f]))[0]), bounds=(lo, hi), method="bounded",
+        from scipy.optimize import minimize_scalar  # lazy, as scipy.signal
+
+        r = minimize_scalar(lambda f: -float(fun(np.array([f]))[0]), bounds=(lo, hi), method="bounded",
                                            options={"xatol": 1e-9 * (hi - lo) + 1e-12})
         if -r.fun > best_v:
             best_f, best_v = float(r.x), float(-r.fun)

@@ -215,7 +215,10 @@ HEAVY = ("torch", "cvxpy", "casadi", "osqp", "control", "matplotlib", "piqp", "c
 @pytest.mark.parametrize("module", ["nnilc_opt.laws", "nnilc_opt.stability", "nnilc_opt.rig", "nnilc_opt.cli"])
 def test_importing_the_core_loads_no_solver_plotting_or_nn_package(module, tmp_path):
     """The laws, the stability check, the rig tools and the CLI import the heavy packages only when used."""
-    code = f"import sys, {module}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    # scipy.signal (with scipy.stats) and scipy.optimize cost 0.5 s of the 0.85 s import of the laws
+    # and the stability check: they are imported where they are used
+    heavy = HEAVY + (("scipy.signal", "scipy.optimize") if module in ("nnilc_opt.laws", "nnilc_opt.stability") else ())
+    code = f"import sys, {module}; print(','.join(m for m in {heavy!r} if m in sys.modules))"
     assert _run([sys.executable, "-c", code], cwd=tmp_path, env=_clean_env()).stdout.strip() == ""
 
 

@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.signal as sig
 
 from ..errors import ParameterError
 from ..filters import QFilter
@@ -65,6 +64,8 @@ class StableInverse:
 
     def apply(self, e: np.ndarray) -> np.ndarray:
         """``u = Ĝ^{-1} e`` in O(N)."""
+        import scipy.signal as sig  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
         e = np.asarray(e, dtype=float)
         N = e.shape[-1]
         es = np.empty_like(e)
@@ -104,6 +105,8 @@ class StableInverse:
 def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable", zpetc_radius: float = 0.9,
                    tol: float = 1e-9) -> StableInverse:
     """Factor ``sys`` and build its :class:`StableInverse` (see there for the method)."""
+    import scipy.signal as sig  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
+
     num, den = sig.ss2tf(sys.A, sys.B, sys.C, sys.D)
     num = np.atleast_2d(num)[0]
     # descending powers of z, equal length: num/den in z^-1 after dividing by z^n
