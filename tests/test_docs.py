@@ -375,3 +375,42 @@ def test_api_module_table_names_exist():
                 except ImportError:
                     missing.append(f"{mods[0]}.{name}")
     assert rows >= 15 and not missing, f"docs/api.md names that do not exist: {missing}"
+
+
+# --- every configuration key is documented in docs/config.md --------------------------------------
+
+def _config_keys() -> set[str]:
+    """Every key the configuration parser accepts: its key sets and the literal sets given to ``_take``."""
+    import ast
+
+    import nnilc_opt.config as cfg
+    import nnilc_opt.nn_workflow as nnw
+
+    keys: set[str] = set()
+    for mod in (cfg, nnw):
+        for name, val in vars(mod).items():
+            if name.endswith(("_KEYS", "_SETTINGS")) and isinstance(val, (set, frozenset)):
+                keys |= {k for k in val if isinstance(k, str)}
+            elif name.endswith("_KEYS") and isinstance(val, dict):
+                keys |= set(val) | {k for v in val.values() for k in v}
+        tree = ast.parse(Path(mod.__file__).read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.Call) and getattr(node.func, "id", "") == "_take" and len(node.args) == 3):
+                continue
+            arg = node.args[2]
+            if isinstance(arg, ast.Set):  # _take(spec, where, {"a", "b"})
+                keys |= {e.value for e in arg.elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+            elif (isinstance(arg, ast.Call) and getattr(arg.func, "id", "") == "set" and arg.args
+                  and isinstance(arg.args[0], ast.Name) and isinstance(vars(mod).get(arg.args[0].id), dict)):
+                keys |= set(vars(mod)[arg.args[0].id])  # _take(spec, where, set(_MODULE_TABLE))
+    return keys
+
+
+def test_every_config_key_is_documented():
+    text = (REPO / "docs" / "config.md").read_text(encoding="utf-8")
+    code = "\n".join(re.findall(r"`([^`\n]+)`", text)) + "\n" + "\n".join(b.text for b in parse_blocks(text))
+    keys = _config_keys()
+    assert {"rig", "task", "law", "variants", "stability", "seeding", "description", "name",
+            "on_reference_change", "uncertainty"} <= keys  # the parser's key sets were found
+    missing = sorted(k for k in keys if not re.search(rf"(?<![\w-]){re.escape(k)}(?![\w-])", code))
+    assert not missing, f"configuration keys accepted by nnilc_opt.config but not named in docs/config.md: {missing}"
