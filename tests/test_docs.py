@@ -20,10 +20,11 @@ What runs, by rule:
   folder, with a timeout.
 * **Data that cannot ship.** The measured EMPS logs are under the benchmark authors' licence. They
   are found in ``$NNILC_OPT_DATA_DIR`` (default ``<repo>/../shared/data``, as
-  ``nnilc_opt.resources.data_dir``), which the test exports to every command. A block that names
-  ``NNILC_OPT_DATA_DIR``, ``data_file(`` or ``DATA_EMPS`` needs them; when
-  ``$NNILC_OPT_DATA_DIR/emps/DATA_EMPS.mat`` is absent such blocks are left out and the test reports
-  them as skipped with that reason (the rest of the page still runs). No code block may contain a
+  ``nnilc_opt.resources.data_dir``), which the test exports to every command. A Python block or a
+  shell line that names ``NNILC_OPT_DATA_DIR``, ``data_file(`` or ``DATA_EMPS`` needs them; when
+  ``$NNILC_OPT_DATA_DIR/emps/DATA_EMPS.mat`` is absent such a Python block, or such a shell line and
+  the rest of its block, is left out and reported as skipped with that reason (the rest of the page
+  still runs; so a page puts its data lines last in a block). No code block may contain a
   ``../shared`` path.
 * **Heavy blocks.** A block preceded by the HTML comment ``<!-- docs-test: slow -->`` runs only
   under the ``slow`` marker (``pytest -m slow``); ``-m "not slow"`` (CI) runs the rest. A slow
@@ -235,10 +236,11 @@ def test_shell_commands_of_the_docs_run(page, slow, tmp_path):
     ran, notes = [], []
     for b in blocks:
         cmds, _ = shell_commands(b)
-        for cmd in cmds:
+        for i, cmd in enumerate(cmds):
             if not have_data and any(m in cmd for m in DATA_MARKERS):
-                notes.append(f"{b.where}: {cmd!r} skipped, {NO_DATA_REASON}")
-                continue
+                # the rest of the block may use what this line writes: skipped with it
+                notes.append(f"{b.where}: {cmds[i:]!r} skipped, {NO_DATA_REASON}")
+                break
             line = f'"{sys.executable}" -m nnilc_opt.cli' + cmd[len("nnilc-opt"):]
             t0 = time.perf_counter()
             try:
