@@ -41,6 +41,7 @@ import dataclasses
 import datetime
 import hashlib
 import io
+import itertools
 import json
 import math
 import os
@@ -71,6 +72,9 @@ __all__ = [
     "TrainingRun",
     "TrainingRecord",
     "TrainedEffortModel",
+    "TrainingDomain",
+    "ACTIVATIONS",
+    "PAPER_SETTINGS",
     "reference_features",
     "fit",
     "bench_cases",
@@ -82,6 +86,17 @@ FEATURES: dict[str, str] = {
     "velocity": "mm/s",
     "acceleration": "mm/s^2",
     "sign_velocity": "1",
+}
+
+#: Hidden-layer activations accepted in :attr:`NNSettings.activation` (torch functions).
+ACTIVATIONS: dict[str, Any] = {
+    "relu": torch.relu,
+    "tanh": torch.tanh,
+    "sigmoid": torch.sigmoid,
+    "gelu": torch.nn.functional.gelu,
+    "silu": torch.nn.functional.silu,
+    "elu": torch.nn.functional.elu,
+    "softplus": torch.nn.functional.softplus,
 }
 
 #: Identifier and version of the model file written by :meth:`TrainedEffortModel.save`.
@@ -162,6 +177,16 @@ class NNSettings:
     num_threads : int, default 1
         Torch intra-op threads while training and predicting.  The caller's
         thread count is restored afterwards.
+    activation : str, default "relu"
+        Activation of the hidden layers, one of :data:`ACTIVATIONS` (the
+        paper: ReLU).  ``third_activation="linear"`` still makes the third
+        hidden layer linear; ``"relu"`` there means "the same as the others".
+    trainer : {"autograd", "manual"}, default "autograd"
+        ``"autograd"``: torch autograd and ``torch.optim.Adam`` (any
+        activation, any layer sizes).  ``"manual"``: the hand-written
+        backward pass and Adam update on preallocated buffers (ReLU/linear
+        only), kept for the speed comparison in ``nnilc-opt bench``; the two
+        agree to rounding (tested), not bit for bit.
 
     Raises
     ------
@@ -173,6 +198,8 @@ class NNSettings:
     hidden: tuple[int, ...] = (8, 16, 8)
     third_activation: Literal["relu", "linear"] = "relu"
     features: tuple[str, ...] = ("position", "velocity")
+    activation: str = "relu"
+    trainer: Literal["autograd", "manual"] = "autograd"
     v_smooth_mm_s: float = 1.0
     epochs: int = 100
     batch_size: int = 128
@@ -189,6 +216,13 @@ class NNSettings:
         object.__setattr__(self, "hidden", tuple(int(h) for h in hidden))
         if self.third_activation not in ("relu", "linear"):
             raise ConfigError(f"third_activation must be 'relu' or 'linear', got {self.third_activation!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
+        if self.trainer not in ("autograd", "manual"):
+            raise ConfigError(f"trainer must be 'autograd' or 'manual', got {self.trainer!r}")
+        if self.trainer == "manual" and self.activation != "relu":
+            raise ConfigError(f"trainer='manual' (the hand-written backward pass) supports activation='relu' only, "
+                              f"got activation={self.activation!r}; use trainer='autograd'")
         if self.third_activation == "linear" and len(self.hidden) < 3:
             raise ConfigError(
                 f"third_activation='linear' needs at least 3 hidden layers, got hidden={self.hidden!r}"
@@ -212,9 +246,9 @@ class NNSettings:
     @property
     def activations(self) -> tuple[str, ...]:
         """Activation of every layer, hidden layers first, output last ("linear")."""
-        acts = ["relu"] * len(self.hidden)
-        if len(acts) >= 3:
-            acts[2] = self.third_activation
+        acts = [self.activation] * len(self.hidden)
+        if len(acts) >= 3 and self.third_activation == "linear":
+            acts[2] = "linear"
         return tuple(acts) + ("linear",)
 
     def layer_sizes(self) -> tuple[int, ...]:
@@ -240,6 +274,12 @@ class NNSettings:
             if key in kw and isinstance(kw[key], list):
                 kw[key] = tuple(kw[key])
         return cls(**kw)
+
+
+#: The paper's network and training (Sec. V): 8-16-8 ReLU, inputs position and velocity,
+#: Adam, MSE, 100 epochs, batch 128. ``NNSettings()`` equals it; kept under this name so that
+#: ``reproduce`` and the ``[nn] preset = "paper"`` table run it whatever the defaults become.
+PAPER_SETTINGS = NNSettings()
 
 
 # ---------------------------------------------------------------------------
@@ -488,16 +528,34 @@ def _init_params(sizes: Sequence[int], gen: torch.Generator) -> torch.Tensor:
 _CHUNK = 8192  # rows per forward chunk: keeps activations in cache for long inputs
 
 
-def _forward(flat: torch.Tensor, sizes: Sequence[int], relu: Sequence[bool], x: torch.Tensor) -> torch.Tensor:
-    """Network output, shape (n, 1): ``h_l = act_l(h_{l-1} W_l^T + b_l)``, in row chunks."""
+def _act_names(acts: Sequence[bool | str]) -> tuple[str, ...]:
+    """Activation names from names or ReLU flags (True = "relu", False = "linear")."""
+    return tuple(("relu" if a else "linear") if isinstance(a, (bool, np.bool_)) else str(a) for a in acts)
+
+
+def _forward(flat: torch.Tensor, sizes: Sequence[int], acts: Sequence[bool | str], x: torch.Tensor) -> torch.Tensor:
+    """Network output, shape (n, 1): ``h_l = act_l(h_{l-1} W_l^T + b_l)``, in row chunks.
+
+    ``acts``: one activation name per layer (or ReLU flags); differentiable in ``flat``.
+    """
     weights, biases = _layer_views(flat, sizes)
+    names = _act_names(acts)
+    if flat.requires_grad and torch.is_grad_enabled():
+        h = x
+        for w, b, a in zip(weights, biases, names):
+            h = torch.addmm(b, h, w.t())
+            if a != "linear":
+                h = ACTIVATIONS[a](h)
+        return h
     out = torch.empty(x.shape[0], 1, dtype=_DTYPE)
     for i in range(0, x.shape[0], _CHUNK):
         h = x[i : i + _CHUNK]
-        for w, b, act in zip(weights, biases, relu):
+        for w, b, a in zip(weights, biases, names):
             h = torch.addmm(b, h, w.t())
-            if act:
+            if a == "relu":
                 h.clamp_min_(0.0)
+            elif a != "linear":
+                h = ACTIVATIONS[a](h)
         out[i : i + _CHUNK] = h
     return out
 
@@ -590,6 +648,7 @@ class _RunResult:
     batches: int
     stopped_by_budget: bool
     epoch_loss: float | None
+    loss_curve: tuple = ()
 
 
 def _train(
@@ -602,6 +661,7 @@ def _train(
     lr: float,
     epochs: int,
     deadline: float | None,
+    progress: bool = False,
 ) -> _RunResult:
     """Mini-batch Adam for ``epochs`` epochs (shuffled each epoch, partial batch kept).
 
@@ -620,7 +680,8 @@ def _train(
         if b > 0:
             bufs[b] = _Buffers(b, sizes)
     starts = range(0, n, batch_size)
-    epochs_done, batches, stopped, epoch_loss = 0, 0, False, None
+    epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
+    bar = _progress_bar(epochs, "training (manual)", progress)
     for _ in range(epochs):
         perm = torch.randperm(n, generator=opt.gen)
         torch.index_select(x, 0, perm, out=xs)
@@ -642,7 +703,118 @@ def _train(
         if stopped:
             break
         epochs_done += 1
-    return _RunResult(epochs_done, batches, stopped, epoch_loss)
+        curve.append(epoch_loss)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return _RunResult(epochs_done, batches, stopped, epoch_loss, tuple(curve))
+
+
+def _progress_bar(total: int, desc: str, enabled: bool) -> Any:
+    """A tqdm bar on stderr when ``enabled`` and stderr is a terminal; else None (tqdm optional)."""
+    import sys
+
+    if not enabled or not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=desc, unit="epoch", file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+def _make_adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:
+    """``torch.optim.Adam`` with the fused CPU kernel where this torch has it (one call per step)."""
+    try:
+        return torch.optim.Adam(params, lr=lr, betas=ADAM_BETAS, eps=ADAM_EPS, fused=True)
+    except (RuntimeError, TypeError, ValueError):  # pragma: no cover - older torch without fused CPU Adam
+        return torch.optim.Adam(params, lr=lr, betas=ADAM_BETAS, eps=ADAM_EPS, foreach=False)
+
+
+def _train_autograd(
+    opt: _Optimizer,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    sizes: Sequence[int],
+    acts: Sequence[str],
+    batch_size: int,
+    lr: float,
+    epochs: int,
+    deadline: float | None,
+    progress: bool = False,
+) -> _RunResult:
+    """Mini-batch training with torch autograd and ``torch.optim.Adam`` (the default path).
+
+    Same data order as :func:`_train` (one ``torch.randperm`` per epoch from ``opt.gen``, partial
+    last batch kept), same loss ``J = (1/b) sum_k (f(x_k) - y_k)^2``; the layers are leaf tensors
+    copied from (and written back to) the flat parameter vector, and the Adam moments and step
+    count are loaded into (and read back from) the optimizer's state, so a later
+    :meth:`TrainedEffortModel.fine_tune` continues exactly where this run stopped.
+    """
+    n = x.shape[0]
+    shapes = _param_shapes(sizes)
+    offs = np.cumsum([0] + [math.prod(s) for s in shapes]).tolist()
+    leaves = [opt.params[a:b].view(s).clone().requires_grad_(True) for a, b, s in zip(offs[:-1], offs[1:], shapes)]
+    adam = _make_adam(leaves, lr)
+    if opt.step > 0:
+        for p, a, b, s in zip(leaves, offs[:-1], offs[1:], shapes):
+            adam.state[p] = {"step": torch.tensor(float(opt.step), dtype=torch.float32),
+                             "exp_avg": opt.m[a:b].view(s).clone(), "exp_avg_sq": opt.v[a:b].view(s).clone()}
+    weights, biases = leaves[0::2], leaves[1::2]
+    fns = [None if a == "linear" else ACTIVATIONS[a] for a in _act_names(acts)]
+    mse = torch.nn.functional.mse_loss
+    xs, ys = torch.empty_like(x), torch.empty_like(y)
+    sse = torch.zeros((), dtype=_DTYPE)
+    starts = range(0, n, batch_size)
+    epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
+    bar = _progress_bar(epochs, "training", progress)
+    try:
+        with torch.enable_grad():
+            for _ in range(epochs):
+                perm = torch.randperm(n, generator=opt.gen)
+                torch.index_select(x, 0, perm, out=xs)
+                torch.index_select(y, 0, perm, out=ys)
+                sse.zero_()
+                rows = 0
+                for i in starts:
+                    if deadline is not None and time.perf_counter() >= deadline:
+                        stopped = True
+                        break
+                    xb, yb = xs[i : i + batch_size], ys[i : i + batch_size]
+                    h = xb
+                    for w, b, f in zip(weights, biases, fns):
+                        h = torch.addmm(b, h, w.t())
+                        if f is not None:
+                            h = f(h)
+                    loss = mse(h, yb)
+                    adam.zero_grad(set_to_none=True)
+                    loss.backward()
+                    adam.step()
+                    sse.add_(loss.detach(), alpha=xb.shape[0])
+                    batches += 1
+                    rows += xb.shape[0]
+                if rows:
+                    epoch_loss = float(sse) / rows
+                if stopped:
+                    break
+                epochs_done += 1
+                curve.append(epoch_loss)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{epoch_loss:.4g}")
+    finally:
+        if bar is not None:
+            bar.close()
+    with torch.no_grad():
+        for p, a, b in zip(leaves, offs[:-1], offs[1:]):
+            opt.params[a:b] = p.detach().reshape(-1)
+            st = adam.state.get(p)
+            if st:
+                opt.m[a:b] = st["exp_avg"].reshape(-1)
+                opt.v[a:b] = st["exp_avg_sq"].reshape(-1)
+    opt.step += batches
+    return _RunResult(epochs_done, batches, stopped, epoch_loss, tuple(curve))
 
 
 # ---------------------------------------------------------------------------
@@ -677,6 +849,9 @@ class TrainingRun:
         accumulated before each step as Keras reports it; None if no batch ran.
     finished_utc : str
         ISO-8601 UTC time the run finished.
+    loss_curve : tuple of float
+        ``epoch_loss`` of every completed epoch, in order (the training curve;
+        empty in files written before it was recorded).
     """
 
     kind: Literal["fit", "fine_tune"]
@@ -690,6 +865,7 @@ class TrainingRun:
     n_new_samples: int
     epoch_loss: float | None
     finished_utc: str
+    loss_curve: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -730,8 +906,13 @@ class TrainingRecord:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainingRecord:
         kw = dict(d)
-        kw["runs"] = tuple(TrainingRun(**r) for r in d["runs"])
+        kw["runs"] = tuple(TrainingRun(**{**r, "loss_curve": tuple(r.get("loss_curve", ()))}) for r in d["runs"])
         return cls(**kw)
+
+    @property
+    def loss_curve(self) -> tuple[float, ...]:
+        """The training curve over all runs: ``epoch_loss`` per completed epoch (normalized MSE)."""
+        return tuple(x for r in self.runs for x in r.loss_curve)
 
 
 def _as_trials(x: object, name: str) -> list[np.ndarray]:
@@ -761,6 +942,121 @@ def _training_rows(
         return np.empty((0, n_feat)), np.empty(0), []
     feats = [reference_features(r, ts, settings.features, settings.v_smooth_mm_s) for r in refs]
     return np.concatenate(feats, axis=0), np.concatenate(tgts), [r.shape[0] for r in refs]
+
+
+#: Cells per feature of the coverage grid of :class:`TrainingDomain`.
+DOMAIN_BINS = 20
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingDomain:
+    """Where the network was trained: input ranges, joint coverage, training references.
+
+    The inputs ``x`` (raw feature units) are mapped to the unit box of the training ranges,
+    :math:`z_i = (x_i - \\mathrm{lo}_i) / (\\mathrm{hi}_i - \\mathrm{lo}_i)`, and the box is cut
+    into ``bins`` cells per feature. A cell is *occupied* when a training row falls in it. A
+    sample is **covered** when it lies in the box and its cell or a neighbouring cell
+    (Chebyshev distance <= 1, the occupied set dilated by one cell) is occupied: the network
+    was fitted within about one cell width of it. Two figures per reference:
+
+    * ``coverage``: the fraction of its samples that are covered (1 = in-domain);
+    * ``range_distance``: :math:`\\max_{k,i} \\max(0, \\mathrm{lo}_i - x_{ki}, x_{ki} - \\mathrm{hi}_i)
+      / (\\mathrm{hi}_i - \\mathrm{lo}_i)`, how far it leaves the box of training ranges, in units of
+      the range (0 inside; 0.25 = a quarter of a range beyond it).
+
+    Built by :func:`fit` from the training rows and saved with the model (header key
+    ``domain``); ``extra`` holds figures computed by the caller (e.g. the network's residual
+    ratio on the lifted model, :func:`nnilc_opt.augment.train_effort_model`).
+    """
+
+    features: tuple[str, ...]
+    lo: np.ndarray
+    hi: np.ndarray
+    bins: int
+    occupied: np.ndarray
+    references: tuple[str, ...] = ()
+    n_rows: int = 0
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        lo, hi = _readonly(self.lo), _readonly(self.hi)
+        if lo.shape != (len(self.features),) or hi.shape != lo.shape or not np.all(hi >= lo):
+            raise ConfigError(f"TrainingDomain: lo and hi must have one entry per feature with hi >= lo, "
+                              f"got {lo.shape}, {hi.shape}")
+        if not _is_int(self.bins) or self.bins < 1:
+            raise ConfigError(f"TrainingDomain.bins must be an int >= 1, got {self.bins!r}")
+        occ = np.unique(np.asarray(self.occupied, dtype=np.int64))
+        if occ.size and (occ[0] < 0 or occ[-1] >= self.bins ** len(self.features)):
+            raise ConfigError("TrainingDomain.occupied: cell index outside the grid")
+        occ.setflags(write=False)
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "occupied", occ)
+        object.__setattr__(self, "references", tuple(str(r) for r in self.references))
+        object.__setattr__(self, "extra", dict(self.extra))
+        object.__setattr__(self, "_grid", None)
+
+    @property
+    def width(self) -> np.ndarray:
+        w = self.hi - self.lo
+        return np.where(w > 0, w, 1.0)
+
+    @classmethod
+    def from_rows(cls, features: Sequence[str], x: np.ndarray, references: Sequence[str] = (),
+                  bins: int = DOMAIN_BINS, extra: dict | None = None) -> TrainingDomain:
+        """The domain of training rows ``x`` (n, F) in raw feature units."""
+        x = np.asarray(x, float)
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        d = cls(tuple(features), lo, hi, int(bins), np.empty(0, np.int64), tuple(references), int(x.shape[0]),
+                extra or {})
+        inside, idx = d._cells(x)
+        return dataclasses.replace(d, occupied=np.unique(idx[inside]))
+
+    def _cells(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = (np.asarray(x, float) - self.lo) / self.width
+        inside = np.all((z >= -1e-12) & (z <= 1 + 1e-12), axis=1)
+        c = np.clip(np.floor(z * self.bins).astype(np.int64), 0, self.bins - 1)
+        idx = np.ravel_multi_index(tuple(c.T), (self.bins,) * len(self.features))
+        return inside, idx
+
+    def _dilated(self) -> np.ndarray:
+        g = self._grid
+        if g is None:
+            F, B = len(self.features), self.bins
+            occ = np.zeros(B**F, bool)
+            occ[self.occupied] = True
+            occ = np.pad(occ.reshape((B,) * F), 1)
+            g = np.zeros((B,) * F, bool)
+            for shift in itertools.product((0, 1, 2), repeat=F):
+                g |= occ[tuple(slice(s, s + B) for s in shift)]
+            g = g.reshape(-1)
+            object.__setattr__(self, "_grid", g)
+        return g
+
+    def covered(self, x: np.ndarray) -> np.ndarray:
+        """Per-sample coverage flags (bool, shape (n,)) of inputs ``x`` (n, F), raw units."""
+        inside, idx = self._cells(x)
+        return inside & self._dilated()[idx]
+
+    def range_excess(self, x: np.ndarray) -> np.ndarray:
+        """Per-sample distance outside the box of training ranges, in units of the range (n,)."""
+        z = (np.asarray(x, float) - self.lo) / self.width
+        return np.max(np.maximum(0.0, np.maximum(-z, z - 1.0)), axis=1)
+
+    def assess(self, x: np.ndarray) -> dict[str, float]:
+        """``{"coverage", "range_distance"}`` of one reference's inputs (see the class docstring)."""
+        return {"coverage": float(np.mean(self.covered(x))), "range_distance": float(np.max(self.range_excess(x)))}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"features": list(self.features), "lo": self.lo.tolist(), "hi": self.hi.tolist(), "bins": self.bins,
+                "occupied": self.occupied.tolist(), "references": list(self.references), "n_rows": self.n_rows,
+                "extra": self.extra}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainingDomain:
+        return cls(tuple(d["features"]), np.asarray(d["lo"], float), np.asarray(d["hi"], float), int(d["bins"]),
+                   np.asarray(d["occupied"], np.int64), tuple(d.get("references", ())), int(d.get("n_rows", 0)),
+                   dict(d.get("extra", {})))
 
 
 class TrainedEffortModel:
@@ -794,6 +1090,7 @@ class TrainedEffortModel:
         train_features: np.ndarray,
         train_targets: np.ndarray,
         segment_lengths: Sequence[int],
+        domain: TrainingDomain | None = None,
     ) -> None:
         self.settings = settings
         self.normalizer = normalizer
@@ -804,7 +1101,10 @@ class TrainedEffortModel:
         self._train_targets = _readonly(train_targets)
         self._segments = tuple(int(s) for s in segment_lengths)
         self._sizes = settings.layer_sizes()
-        self._relu = tuple(a == "relu" for a in settings.activations)
+        self._acts = settings.activations
+        if domain is None:
+            domain = TrainingDomain.from_rows(settings.features, self._train_features)
+        self.domain = domain
 
     # -- inspection ---------------------------------------------------------
 
@@ -812,6 +1112,24 @@ class TrainedEffortModel:
     def features(self) -> tuple[str, ...]:
         """Feature names in input-column order."""
         return self.settings.features
+
+    def with_domain(self, **extra: Any) -> TrainedEffortModel:
+        """The same network with ``extra`` figures added to its :attr:`domain` (``domain.extra``)."""
+        dom = dataclasses.replace(self.domain, extra={**self.domain.extra, **extra})
+        return TrainedEffortModel(self.settings, self.normalizer, self.ts, self.training, self._opt,
+                                  self._train_features, self._train_targets, self._segments, dom)
+
+    def assess(self, r: np.ndarray, ts: float) -> dict[str, Any]:
+        """Where reference ``r`` lies relative to the training domain.
+
+        Returns ``{"coverage", "range_distance", "covered"}``: the fraction of covered samples,
+        the distance outside the training ranges (see :class:`TrainingDomain`) and the
+        per-sample flags (bool array, shape (N,)).
+        """
+        x = reference_features(r, ts, self.settings.features, self.settings.v_smooth_mm_s)
+        cov = self.domain.covered(x)
+        return {"coverage": float(np.mean(cov)), "range_distance": float(np.max(self.domain.range_excess(x))),
+                "covered": cov}
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Copies of the weights and biases, ``layers.{l}.weight`` (out, in) and ``layers.{l}.bias``."""
@@ -826,14 +1144,16 @@ class TrainedEffortModel:
         """An equivalent ``torch.nn.Sequential`` (float64) acting on normalized inputs."""
         layers: list[torch.nn.Module] = []
         weights, biases = _layer_views(self._opt.params, self._sizes)
-        for w, b, act in zip(weights, biases, self._relu):
+        modules = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "sigmoid": torch.nn.Sigmoid, "gelu": torch.nn.GELU,
+                   "silu": torch.nn.SiLU, "elu": torch.nn.ELU, "softplus": torch.nn.Softplus}
+        for w, b, act in zip(weights, biases, self._acts):
             lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=_DTYPE)
             with torch.no_grad():
                 lin.weight.copy_(w)
                 lin.bias.copy_(b)
             layers.append(lin)
-            if act:
-                layers.append(torch.nn.ReLU())
+            if act != "linear":
+                layers.append(modules[act]())
         return torch.nn.Sequential(*layers)
 
     # -- prediction ---------------------------------------------------------
@@ -841,7 +1161,7 @@ class TrainedEffortModel:
     def _predict_rows(self, x: np.ndarray) -> np.ndarray:
         z = np.ascontiguousarray(self.normalizer.normalize_features(x))
         with _torch_session(self.settings.num_threads), torch.inference_mode():
-            out = _forward(self._opt.params, self._sizes, self._relu, torch.from_numpy(z))
+            out = _forward(self._opt.params, self._sizes, self._acts, torch.from_numpy(z))
             zhat = out.numpy()[:, 0]
         return self.normalizer.denormalize_targets(zhat)
 
@@ -893,6 +1213,8 @@ class TrainedEffortModel:
         epochs: int,
         time_budget_s: float | None = None,
         ts: float | None = None,
+        labels: Sequence[str] | None = None,
+        progress: bool = False,
     ) -> TrainedEffortModel:
         """Continue training on the union of the stored and the new data.
 
@@ -917,6 +1239,10 @@ class TrainedEffortModel:
             and whether the budget stopped it.
         ts : float or None
             Sampling time of the new references; default the model's ``ts``.
+        labels : sequence of str, optional
+            Names of the new references, appended to ``domain.references``.
+        progress : bool
+            Show a progress bar (tqdm, on a terminal only).
 
         Returns
         -------
@@ -935,10 +1261,14 @@ class TrainedEffortModel:
         y_all = np.concatenate([self._train_targets, y_new])
         opt = self._opt.clone()
         deadline = None if time_budget_s is None else t0 + float(time_budget_s)
+        new_labels = list(labels) if labels is not None else [f"fine-tune-{len(self._segments) + i}"
+                                                              for i in range(len(seg_new))]
+        domain = TrainingDomain.from_rows(self.settings.features, x_all, [*self.domain.references, *new_labels],
+                                          self.domain.bins, self.domain.extra)
         return _run_and_record(
             "fine_tune", self.settings, self.normalizer, self.ts, opt, x_all, y_all,
             list(self._segments) + seg_new, int(epochs), deadline, time_budget_s, x_new.shape[0],
-            t0, self.training.runs, self.training.epochs_run,
+            t0, self.training.runs, self.training.epochs_run, domain, progress,
         )
 
     # -- persistence --------------------------------------------------------
@@ -971,6 +1301,7 @@ class TrainedEffortModel:
             "ts": self.ts,
             "adam": {"step": self._opt.step, "betas": list(ADAM_BETAS), "eps": ADAM_EPS},
             "training": self.training.to_dict(),
+            "domain": self.domain.to_dict(),
         }
         arrays = {
             "params": self._opt.params.numpy(),
@@ -1076,7 +1407,8 @@ class TrainedEffortModel:
             step,
             gen,
         )
-        return cls(settings, normalizer, ts, training, opt, xf, yt, seg.tolist())
+        domain = TrainingDomain.from_dict(meta["domain"]) if "domain" in meta else None
+        return cls(settings, normalizer, ts, training, opt, xf, yt, seg.tolist(), domain)
 
     def __repr__(self) -> str:
         t = self.training
@@ -1103,14 +1435,21 @@ def _run_and_record(
     t0: float,
     previous_runs: tuple[TrainingRun, ...],
     previous_epochs: int,
+    domain: TrainingDomain,
+    progress: bool = False,
 ) -> TrainedEffortModel:
     sizes = settings.layer_sizes()
-    relu = tuple(a == "relu" for a in settings.activations)
+    acts = settings.activations
     x = torch.from_numpy(np.ascontiguousarray(normalizer.normalize_features(x_raw)))
     y = torch.from_numpy(np.ascontiguousarray(normalizer.normalize_targets(y_raw)).reshape(-1, 1))
     with _torch_session(settings.num_threads):
-        res = _train(opt, x, y, sizes, relu, settings.batch_size, settings.learning_rate, epochs, deadline)
-        resid = _forward(opt.params, sizes, relu, x) - y
+        if settings.trainer == "manual":
+            res = _train(opt, x, y, sizes, tuple(a == "relu" for a in acts), settings.batch_size,
+                         settings.learning_rate, epochs, deadline, progress)
+        else:
+            res = _train_autograd(opt, x, y, sizes, acts, settings.batch_size, settings.learning_rate, epochs,
+                                  deadline, progress)
+        resid = _forward(opt.params, sizes, acts, x) - y
         final_loss = float(torch.dot(resid.view(-1), resid.view(-1))) / x.shape[0]
     run = TrainingRun(
         kind=kind,
@@ -1124,6 +1463,7 @@ def _run_and_record(
         n_new_samples=int(n_new),
         epoch_loss=res.epoch_loss,
         finished_utc=_utc_now(),
+        loss_curve=res.loss_curve,
     )
     record = TrainingRecord(
         n_references=len(segments),
@@ -1134,7 +1474,7 @@ def _run_and_record(
         final_rmse=math.sqrt(final_loss) * normalizer.target_std,
         runs=(*previous_runs, run),
     )
-    return TrainedEffortModel(settings, normalizer, ts, record, opt, x_raw, y_raw, segments)
+    return TrainedEffortModel(settings, normalizer, ts, record, opt, x_raw, y_raw, segments, domain)
 
 
 def fit(
@@ -1142,6 +1482,8 @@ def fit(
     targets: Sequence[np.ndarray] | np.ndarray,
     ts: float,
     settings: NNSettings | None = None,
+    labels: Sequence[str] | None = None,
+    progress: bool = False,
 ) -> TrainedEffortModel:
     """Train the effort network on converged ILC efforts.
 
@@ -1155,6 +1497,11 @@ def fit(
         Sampling time (s).
     settings : NNSettings, optional
         Defaults to ``NNSettings()`` (the paper's network and training).
+    labels : sequence of str, optional
+        Names of the references (e.g. ``Reference.label``), recorded in the model's
+        :class:`TrainingDomain`.
+    progress : bool
+        Show a tqdm progress bar over the epochs (only when stderr is a terminal).
 
     Returns
     -------
@@ -1199,9 +1546,12 @@ def fit(
     sizes = settings.layer_sizes()
     params = _init_params(sizes, gen)
     opt = _Optimizer(params, torch.zeros_like(params), torch.zeros_like(params), 0, gen)
+    if labels is not None and len(labels) != len(segments):
+        raise SignalError(f"labels must name every reference: got {len(labels)} labels for {len(segments)} references")
+    domain = TrainingDomain.from_rows(settings.features, x_raw, labels if labels is not None else ())
     return _run_and_record(
         "fit", settings, normalizer, ts, opt, x_raw, y_raw, segments, settings.epochs,
-        None, None, x_raw.shape[0], t0, (), 0,
+        None, None, x_raw.shape[0], t0, (), 0, domain, progress,
     )
 
 
