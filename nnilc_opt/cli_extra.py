@@ -121,7 +121,7 @@ def _cmd_reproduce(args) -> int:
 def _cmd_train_nn(args) -> int:
     from .nn_workflow import train_main
 
-    doc = train_main(args.config, args.out)
+    doc = train_main(args.config, args.out, quiet=args.quiet)
     print(json.dumps(doc, indent=2, default=float))
     return 0
 
@@ -155,4 +155,5 @@ def register(sub) -> None:
     p = sub.add_parser("train-nn", help="train the effort network on converged ILC efforts (TOML config)")
     p.add_argument("config")
     p.add_argument("--out", required=True)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_train_nn)

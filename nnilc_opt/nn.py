@@ -712,16 +712,10 @@ def _train(
 
 
 def _progress_bar(total: int, desc: str, enabled: bool) -> Any:
-    """A tqdm bar on stderr when ``enabled`` and stderr is a terminal; else None (tqdm optional)."""
-    import sys
+    """A tqdm bar over epochs (see :func:`nnilc_opt.nn_progress.progress_bar`)."""
+    from .nn_progress import progress_bar
 
-    if not enabled or not sys.stderr.isatty():
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, desc=desc, unit="epoch", file=sys.stderr, leave=False, dynamic_ncols=True)
+    return progress_bar(total, desc, enabled, unit="epoch")
 
 
 def _make_adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:

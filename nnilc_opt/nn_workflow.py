@@ -8,14 +8,21 @@ train_frequencies_hz = { start = 0.5, stop = 0.9, count = 30 }   # or train_refe
 train_amplitude_mm = 20.0
 train_trials = 15                 # trials to convergence per training reference
 epochs = 100                      # NNSettings fields: epochs, batch_size, learning_rate, seed,
-third_activation = "relu"         #   third_activation, features, hidden, v_smooth_mm_s, num_threads
+third_activation = "relu"         #   third_activation, features, hidden, v_smooth_mm_s, num_threads,
+                                  #   activation ("relu", "tanh", ...), trainer ("autograd", "manual")
 
 [variants.NAME.seeding]
 mode = "linear+nn"                # "linear+nn" (paper), "linear" (ablation), "nn", "zero"
 online = false                    # fine-tune at every reference change
 online_epochs = 20
 online_time_budget_s = 5.0
+domain_policy = "blend"           # reference outside the network's training domain: "blend" (default),
+min_coverage = 0.9                #   "fallback" (linear part below min_coverage), "ignore" (paper)
+blend_window_s = 0.05
 ```
+
+The network's targets are ``u_inf - Q u_l`` with the training law's Q, and the seeders filter
+the linear part with the running law's Q (:class:`nnilc_opt.augment.LinearPart`).
 
 Torch is imported (through :mod:`nnilc_opt.nn`) only when a network is trained or loaded.
 """
@@ -38,11 +45,12 @@ from .signals import Reference
 __all__ = ["NNSpec", "parse_nn", "validate_nn", "check_loaded_model", "obtain_effort_model", "build_seeders", "train_main", "training_references"]
 
 _NN_SETTINGS = {"epochs", "batch_size", "learning_rate", "seed", "third_activation", "features", "hidden",
-                "v_smooth_mm_s", "num_threads"}
+                "v_smooth_mm_s", "num_threads", "activation", "trainer"}
 _TRAIN_KEYS = {"train_law", "train_frequencies_hz", "train_references", "train_amplitude_mm", "train_trials",
                "exclude_frequencies_hz", "exclude_width_hz"}
 _KEYS = {"model"} | _TRAIN_KEYS | _NN_SETTINGS
-_SEED_KEYS = {"mode", "online", "online_epochs", "online_time_budget_s"}
+_SEED_KEYS = {"mode", "online", "online_epochs", "online_time_budget_s", "domain_policy", "min_coverage",
+              "blend_window_s"}
 #: Most training references (sines) of one ``[nn]`` table.
 REFERENCES_MAX = 1000
 #: Bytes per training sample and feature column kept while training (raw and normalized features, the
@@ -71,6 +79,10 @@ def _settings(raw: dict, where: str = "nn") -> dict:
             out[k] = tuple(_as_str(f, f"{w}[{i}]") for i, f in enumerate(_as_list(v, w, "feature names", 1, 4)))
         elif k == "third_activation":
             out[k] = _as_str(v, w, ("relu", "linear"))
+        elif k == "activation":
+            out[k] = _as_str(v, w, ("relu", "tanh", "sigmoid", "gelu", "silu", "elu", "softplus"))
+        elif k == "trainer":
+            out[k] = _as_str(v, w, ("autograd", "manual"))
         elif k == "v_smooth_mm_s":
             out[k] = _as_float(v, w, 0.0, lo_open=True, unit="mm/s")
         elif k == "learning_rate":
@@ -208,9 +220,13 @@ def check_loaded_model(model, spec: NNSpec, ts: float, source: str) -> None:
 
 
 def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = None, progress=None):
-    """Load or train the effort network of ``spec``; returns ``(model, info)``."""
+    """Load or train the effort network of ``spec``; returns ``(model, info)``.
+
+    ``progress``: True shows tqdm bars (terminal only) for the convergence campaigns and the
+    training epochs. The targets are ``u_inf - Q u_l`` with the training law's Q.
+    """
     from . import nn
-    from .augment import converged_efforts, train_effort_model
+    from .augment import converged_efforts, law_q, train_effort_model
 
     if spec.model is not None and spec.train_law is None:
         p = Path(spec.model)
@@ -226,13 +242,16 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
         raise ConfigError(f"nn: {exc}") from None
     t0 = time.perf_counter()
     eff = converged_efforts(law, cfg.model, SimulatedPlant(cfg.plant), spec.references, trials=spec.trials,
-                            seed=cfg.seed + 7919)
+                            seed=cfg.seed + 7919, progress=bool(progress))
     t1 = time.perf_counter()
     R = [ref.samples(cfg.model.ts) for ref in spec.references]
-    m = train_effort_model(cfg.model, R, eff, settings)
+    m = train_effort_model(cfg.model, R, eff, settings, q=law_q(law, cfg.model.ts),
+                           labels=[r.label for r in spec.references], progress=bool(progress))
     t2 = time.perf_counter()
     info = {"source": "trained", "references": [r.label for r in spec.references], "convergence_s": t1 - t0,
-            "training_s": t2 - t1, "settings": settings.to_dict()}
+            "training_s": t2 - t1, "settings": settings.to_dict(), "final_loss": m.training.final_loss,
+            "final_rmse": m.training.final_rmse, "domain": {k: v for k, v in m.domain.to_dict().items()
+                                                           if k in ("features", "lo", "hi", "bins", "extra")}}
     return m, info
 
 
@@ -249,29 +268,59 @@ def build_seeders(cfg: RunConfig, effort_model) -> dict:
         if unknown:
             raise ConfigError(f"variants.{v.name}.seeding: unknown key(s) {sorted(unknown)}; expected some of {sorted(_SEED_KEYS)}")
         mode = s.get("mode", "linear+nn")
+        dom = {k: s[k] for k in ("domain_policy", "min_coverage", "blend_window_s") if k in s}
         if s.get("online", False):
-            out[v.name] = OnlineNNSeeder(cfg.model, effort_model, mode, epochs=int(s.get("online_epochs", 20)),
+            out[v.name] = OnlineNNSeeder(cfg.model, effort_model, mode, **dom, epochs=int(s.get("online_epochs", 20)),
                                          time_budget_s=float(s.get("online_time_budget_s", 5.0)))
         else:
-            out[v.name] = NNSeeder(cfg.model, effort_model, mode)
+            out[v.name] = NNSeeder(cfg.model, effort_model, mode, **dom)
     return out
 
 
-def train_main(config_path, out) -> dict:
-    """CLI body of ``nnilc-opt train-nn``: train, save ``out/effort_model.nnilc`` and a summary."""
-    from .augment import split_efforts
+def plot_training_curve(model, path: Path, title: str = "effort network: training curve") -> Path:
+    """Plot ``model.training.loss_curve`` (normalized MSE per epoch, log scale) to ``path``."""
+    import matplotlib
 
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    curve = model.training.loss_curve
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.semilogy(np.arange(1, len(curve) + 1), curve, lw=1.5, label="epoch loss (before each step)")
+    ax.axhline(model.training.final_loss, color="k", ls="--", lw=1,
+               label=f"final loss {model.training.final_loss:.3g} (whole set, after training)")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("normalized MSE")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def train_main(config_path, out, quiet: bool = False) -> dict:
+    """CLI body of ``nnilc-opt train-nn``: train, save ``out/effort_model.nnilc``, ``training.json``
+    (final loss, training curve, domain) and ``training_curve.png``.
+
+    Progress bars (tqdm) for the convergence campaigns and the epochs unless ``quiet`` or stderr
+    is not a terminal.
+    """
     cfg = load_config(config_path)
     spec = parse_nn(cfg)
     if spec is None or spec.train_law is None:
         raise ConfigError(f"{config_path}: needs an [nn] table with 'train_law' to train a network")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    model, info = obtain_effort_model(cfg, spec)
+    model, info = obtain_effort_model(cfg, spec, progress=not quiet)
     path = out / "effort_model.nnilc"
     model.save(path)
     run = model.training.runs[-1]
-    doc = {"model": str(path), **info, "final_loss": getattr(run, "final_loss", None),
-           "epochs": getattr(run, "epochs_completed", None)}
+    curve = plot_training_curve(model, out / "training_curve.png")
+    doc = {"model": str(path), **info, "final_loss": model.training.final_loss,
+           "final_rmse": model.training.final_rmse, "epochs": run.epochs_completed,
+           "loss_curve": list(model.training.loss_curve), "training_curve": curve.name}
     (out / "training.json").write_text(json.dumps(doc, indent=2, default=str))
     return doc
