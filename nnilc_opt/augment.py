@@ -224,8 +224,9 @@ class NNSeeder:
             # w = 1 only where the whole window is covered: erode, then a raised-cosine smoothing
             k = np.hanning(n + 2)[1:-1]
             k /= k.sum()
-            w = np.convolve(w, k, mode="same")
+            w = np.convolve(np.pad(w, (n // 2, n - 1 - n // 2), mode="edge"), k, mode="valid")
             w = np.clip((w - 0.5) * 2.0, 0.0, 1.0)
+            w[w > 1.0 - 1e-9] = 1.0  # rounding of the kernel's sum
         return w
 
     def decide(self, r: np.ndarray, ts: float, q=None) -> tuple[np.ndarray, dict]:

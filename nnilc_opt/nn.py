@@ -1685,53 +1685,58 @@ def _baseline_epoch(
 def bench_cases(
     n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repeats: int = 3
 ) -> list[dict[str, Any]]:
-    """Speed of training and prediction against plain eager torch.
+    """Speed of training and prediction, every case on one thread against a baseline on one thread.
 
-    Cases (paper settings, 30 references x 6000 samples = 180,000 rows):
+    Cases (paper settings, 30 references x 6000 samples = 180,000 rows, batch 128):
 
-    1. ``train_epoch``: one epoch of :func:`fit` (median of ``repeats``
-       runs) against one epoch of a DataLoader + autograd + torch.optim.Adam
-       loop at torch's default thread count (measured once; 100 epochs of it
-       take 100 times as long).  On a heavily loaded machine the baseline
-       epoch is stopped after 25 s and extrapolated (said in ``baseline``).
-    2. ``train_100_epochs``: the full 100-epoch :func:`fit` (one run) against
-       100 x the baseline epoch (extrapolated; named after ``epochs``).
-    3. ``predict_6000``: :meth:`TrainedEffortModel.predict` on a 6000-sample
-       trial (median of 200) against the same features + normalization +
-       ``nn.Sequential`` forward with autograd enabled at the default thread
-       count.
-
-    Parameters
-    ----------
-    n_refs, n_samples, epochs, repeats : int
-        Problem size (defaults: the paper's), and repeats of case 1.  Smaller
-        values are for smoke tests only.
+    1. ``train_epoch``: one epoch of :func:`fit` on the default path (autograd +
+       ``torch.optim.Adam``; median of ``repeats``) against one epoch of a plain eager loop,
+       ``DataLoader`` + ``nn.Sequential`` + autograd + ``torch.optim.Adam`` (float64), also on
+       **one** thread (a fair comparison: the old baseline ran at torch's default thread count
+       and lost most of its time to thread contention).
+    2. ``train_epoch_manual``: one epoch of the hand-written path (``trainer="manual"``) against
+       the default path's epoch (``ratio`` = how much faster the hand-written path is; it is kept
+       only while this is >= 2).
+    3. ``train_{epochs}_epochs``: the full default :func:`fit` (one run, measured) against
+       ``epochs`` x the baseline epoch (extrapolated).
+    4. ``predict_6000``: :meth:`TrainedEffortModel.predict` on a 6000-sample trial (median of
+       200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
 
     Returns
     -------
     list of dict
-        ``{"name", "n", "median_s", "baseline", "baseline_median_s",
-        "ratio"}`` with ``ratio = baseline_median_s / median_s`` (speed-up).
-        Takes about 20 s on an idle 2-core machine at the default size and
-        at most ~50 s under load.
+        ``{"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"}`` with
+        ``ratio = baseline_median_s / median_s`` (speed-up).
     """
     ts = 1e-3
     refs, tgts = _synthetic_campaign(n_refs, n_samples, ts)
-    paper = NNSettings(epochs=epochs)
+    paper = NNSettings(epochs=epochs, num_threads=1)
     one = dataclasses.replace(paper, epochs=1)
+    manual = dataclasses.replace(one, trainer="manual")
     fit(refs[:1], tgts[:1], ts, one)  # warm-up: torch's first-call initialization
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fit(refs, tgts, ts, one)
-        times.append(time.perf_counter() - t0)
-    ours_epoch = statistics.median(times)
+    fit(refs[:1], tgts[:1], ts, manual)
+
+    def epoch_time(settings: NNSettings) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fit(refs, tgts, ts, settings)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    ours_epoch = epoch_time(one)
+    manual_epoch = epoch_time(manual)
 
     x_raw, y_raw, _ = _training_rows(refs, tgts, ts, paper, allow_empty=False)
     norm = Normalizer.from_data(x_raw, y_raw)
     x = torch.from_numpy(np.ascontiguousarray(norm.normalize_features(x_raw)))
     y = torch.from_numpy(np.ascontiguousarray(norm.normalize_targets(y_raw)).reshape(-1, 1))
-    base_epoch, base_done, base_total = _baseline_epoch(x, y, paper)
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        base_epoch, base_done, base_total = _baseline_epoch(x, y, paper)
+    finally:
+        torch.set_num_threads(prev)
     base_note = "" if base_done == base_total else f", extrapolated from {base_done}/{base_total} batches"
 
     t0 = time.perf_counter()
@@ -1757,24 +1762,36 @@ def bench_cases(
         return statistics.median(ts_)
 
     ours_pred = median_time(lambda: model.predict(r, ts))
-    base_pred = median_time(baseline_predict)
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        base_pred = median_time(baseline_predict)
+    finally:
+        torch.set_num_threads(prev)
     n_rows = x_raw.shape[0]
     return [
         {
             "name": "train_epoch", "n": n_rows, "median_s": ours_epoch,
-            "baseline": (
-                f"DataLoader + autograd + torch.optim.Adam, 1 epoch, {torch.get_num_threads()} threads{base_note}"
-            ),
+            "baseline": f"DataLoader + nn.Sequential + autograd + torch.optim.Adam, 1 epoch, 1 thread{base_note}",
             "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch,
+            "path": "autograd + torch.optim.Adam (fused), 1 thread",
+        },
+        {
+            "name": "train_epoch_manual", "n": n_rows, "median_s": manual_epoch,
+            "baseline": "the default path's epoch (autograd + torch.optim.Adam, 1 thread)",
+            "baseline_median_s": ours_epoch, "ratio": ours_epoch / manual_epoch,
+            "path": "hand-written backward + Adam on preallocated buffers, 1 thread",
         },
         {
             "name": f"train_{epochs}_epochs", "n": n_rows, "median_s": ours_full,
-            "baseline": f"{epochs} x the DataLoader baseline epoch (extrapolated)",
+            "baseline": f"{epochs} x the DataLoader baseline epoch (1 thread, extrapolated)",
             "baseline_median_s": epochs * base_epoch, "ratio": epochs * base_epoch / ours_full,
+            "path": "autograd + torch.optim.Adam (fused), 1 thread", "target_s": 20.0,
+            "final_loss": model.training.final_loss,
         },
         {
             "name": f"predict_{r.shape[0]}", "n": r.shape[0], "median_s": ours_pred,
-            "baseline": "features + nn.Sequential forward with autograd, default threads",
+            "baseline": "features + nn.Sequential forward with autograd, 1 thread",
             "baseline_median_s": base_pred, "ratio": base_pred / ours_pred,
         },
     ]

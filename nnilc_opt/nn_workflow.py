@@ -279,13 +279,11 @@ def build_seeders(cfg: RunConfig, effort_model) -> dict:
 
 def plot_training_curve(model, path: Path, title: str = "effort network: training curve") -> Path:
     """Plot ``model.training.loss_curve`` (normalized MSE per epoch, log scale) to ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: plotting changes no global state
 
     curve = model.training.loss_curve
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     ax.semilogy(np.arange(1, len(curve) + 1), curve, lw=1.5, label="epoch loss (before each step)")
     ax.axhline(model.training.final_loss, color="k", ls="--", lw=1,
                label=f"final loss {model.training.final_loss:.3g} (whole set, after training)")
@@ -297,7 +295,6 @@ def plot_training_curve(model, path: Path, title: str = "effort network: trainin
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

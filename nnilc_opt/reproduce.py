@@ -34,6 +34,7 @@ STUDIES = [
     "fig9_frequencies",
     "fig10_nn_augmented",
     "nn_features",
+    "nn_generalization",
     "kalman_bandwidth",
     "laws_compared",
     "robustness",

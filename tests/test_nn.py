@@ -497,7 +497,8 @@ def test_fits_static_friction_map_within_5_percent() -> None:
 
 def test_bench_cases_smoke() -> None:
     cases = nn.bench_cases(n_refs=2, n_samples=300, epochs=2, repeats=1)
-    assert [c["name"] for c in cases] == ["train_epoch", "train_2_epochs", "predict_300"]
+    assert [c["name"] for c in cases] == ["train_epoch", "train_epoch_manual", "train_2_epochs", "predict_300"]
     for c in cases:
-        assert set(c) == {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"}
+        assert {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"} <= set(c)
+        assert "1 thread" in c["baseline"]
         assert c["median_s"] > 0 and c["baseline_median_s"] > 0
