@@ -12,7 +12,9 @@ from nnilc_opt.estimation import (
     KalmanFilter,
     KalmanResult,
     KalmanSettings,
+    actuator_disturbance_model,
     actuator_two_state_model,
+    estimate_states,
     filter_trial,
     kalman_filter,
     kf_predict,
@@ -141,7 +143,8 @@ def test_table2_settings() -> None:
     [
         (dict(Qn=((1.0, 0.5), (0.0, 1.0))), "Qn must be symmetric"),
         (dict(Qn=((1.0, 0.0), (0.0, -1.0))), "Qn must be positive semi-definite"),
-        (dict(Qn=np.eye(3)), r"Qn must have shape \(2, 2\)"),
+        (dict(Qn=np.ones((2, 3))), r"Qn must be a square array"),
+        (dict(Qn=np.eye(3), x0=(0.0, 0.0)), r"x0 must have shape \(3,\)"),
         (dict(P0=((1.0, 2.0), (2.0, 1.0))), "P0 must be positive semi-definite"),
         (dict(R=0.0), "R must be"),
         (dict(R=-1.0), "R must be"),
@@ -289,7 +292,7 @@ def test_smoother_beats_filter_beats_measurement(model) -> None:
     "y,u,match",
     [
         (np.ones((3, 2)), np.ones(3), r"^y must be 1-D"),
-        (np.ones(3), np.ones((3, 1)), r"^u must be 1-D"),
+        (np.ones(3), np.ones((3, 2)), r"^u must be 1-D of shape \(N,\) or \(N, 1\)"),
         (np.ones(3), np.ones(4), "same length"),
         (np.array([1.0, np.nan]), np.ones(2), r"^y must be finite"),
         (np.ones(2), np.array([np.inf, 0.0]), r"^u must be finite"),
@@ -346,3 +349,173 @@ def test_singular_process_noise_smoother_uses_pinv(model) -> None:
     sm = rts_smoother(res, F, B, u, s.Qn_array)
     assert np.all(np.isfinite(sm.x_smooth)) and np.all(np.isfinite(sm.P_smooth))
     assert np.all(np.linalg.eigvalsh(sm.P_smooth) > -1e-9)
+
+
+# --------------------------------------------------------------------------- n states, several inputs
+DPLANT = dict(M=1.0, C=60.0, Ks=200.0, gain=80.0, ts=TS)
+
+
+def _batch_posterior_n(y, U, F, B, H, Qn, R, x0, P0):
+    """Posterior mean / marginal covariances of all states of an n-state model by one dense
+    least-squares solve (the independent route; small N only)."""
+    N, n = y.size, F.shape[0]
+    Qi, P0i = np.linalg.inv(Qn), np.linalg.inv(P0)
+    Hv = H.reshape(n)
+    A = np.zeros((n * N, n * N))
+    g = np.zeros(n * N)
+    A[:n, :n] += P0i
+    g[:n] += P0i @ x0
+    for k in range(N):
+        s = slice(n * k, n * k + n)
+        A[s, s] += np.outer(Hv, Hv) / R
+        g[s] += Hv * y[k] / R
+        if k + 1 < N:
+            t = slice(n * k + n, n * k + 2 * n)
+            bu = B @ U[k]
+            A[t, t] += Qi
+            A[s, s] += F.T @ Qi @ F
+            A[s, t] -= F.T @ Qi
+            A[t, s] -= Qi @ F
+            g[t] += Qi @ bu
+            g[s] -= F.T @ Qi @ bu
+    cov = np.linalg.inv(A)
+    mean = cov @ g
+    return mean.reshape(N, n), np.array([cov[n * k:n * k + n, n * k:n * k + n] for k in range(N)])
+
+
+def _dist_settings(N_conv_fast: bool = True) -> KalmanSettings:
+    Qn = np.diag([1e-6, 1.0, 4.0])  # mm^2, (mm/s)^2, N^2 per sample
+    return KalmanSettings(Qn=Qn, R=0.02**2, x0=(0.05, 0.0, 1.0), P0=np.diag([1e-3, 1.0, 25.0]))
+
+
+def test_disturbance_model_discretization() -> None:
+    F, B, H = actuator_disturbance_model(**DPLANT)
+    M, C, Ks, gain = 1.0, 60.0, 200.0, 80.0
+    A = np.array([[0.0, 1.0, 0.0], [-Ks / M, -C / M, -1000.0 / M], [0.0, 0.0, 0.0]])
+    Bc = np.array([[0.0, 0.0], [1000.0 * gain / M, -1000.0 / M], [0.0, 0.0]])
+    Fd, Bd, *_ = scipy.signal.cont2discrete((A, Bc, np.eye(3), np.zeros((3, 2))), TS, method="zoh")
+    np.testing.assert_allclose(F, Fd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(B, Bd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(H, [[1.0, 0.0, 0.0]])
+    # the position/velocity block is the two-state model; the known force acts like -d
+    F2, B2, _ = actuator_two_state_model(**DPLANT)
+    np.testing.assert_allclose(F[:2, :2], F2, rtol=1e-12)
+    np.testing.assert_allclose(B[:2, :1], B2, rtol=1e-12)
+    np.testing.assert_allclose(F[2], [0.0, 0.0, 1.0])  # random walk
+    Fg, _, _ = actuator_disturbance_model(**DPLANT, tau_s=0.02)
+    assert Fg[2, 2] == pytest.approx(np.exp(-TS / 0.02), rel=1e-12)
+    with pytest.raises(ParameterError, match=r"^tau_s"):
+        actuator_disturbance_model(**DPLANT, tau_s=0.0)
+
+
+@pytest.mark.parametrize("N", [30, 400])
+def test_n_state_filter_and_smoother_equal_batch_posterior(N: int) -> None:
+    """Three states, two inputs (command and a known force): the KF at each k and the RTS smoother equal
+    the dense least-squares posterior; N = 400 runs past the gain convergence (the modal lfilter path)."""
+    F, B, H = actuator_disturbance_model(**DPLANT)
+    s = _dist_settings()
+    rng = np.random.default_rng(21)
+    U = np.column_stack([0.3 * np.sin(np.linspace(0, 6, N)), 5.0 * np.sign(np.sin(np.linspace(0, 9, N)))])
+    y = 0.1 * np.sin(np.linspace(0, 4, N)) + 0.02 * rng.standard_normal(N)
+    res = kalman_filter(y, U, F, B, H, s)
+    if N == 400:
+        assert 0 < res.converged_at < N  # both paths are exercised
+    else:
+        assert res.converged_at == N
+    sm = rts_smoother(res, F, B, U, s.Qn_array)
+    mean, cov = _batch_posterior_n(y, U, F, B, H, s.Qn_array, s.R, s.x0_array, s.P0_array)
+    scale = np.abs(mean).max(axis=0)
+    np.testing.assert_allclose(sm.x_smooth, mean, rtol=0, atol=1e-9 * scale.max())
+    np.testing.assert_allclose(sm.P_smooth, cov, rtol=1e-7, atol=1e-10 * np.abs(cov).max())
+    for k in (0, 7, N - 1):
+        m_k, c_k = _batch_posterior_n(y[: k + 1], U[: k + 1], F, B, H, s.Qn_array, s.R, s.x0_array, s.P0_array)
+        np.testing.assert_allclose(res.x_filt[k], m_k[-1], rtol=0, atol=1e-9 * scale.max())
+        np.testing.assert_allclose(res.P_filt[k], c_k[-1], rtol=1e-7, atol=1e-10 * np.abs(c_k[-1]).max())
+
+
+def test_steady_state_gain_independent_routes() -> None:
+    """DARE gain (scipy.linalg.solve_discrete_are) = fixed point of the Riccati recursion iterated by hand
+    = the time-varying gains once converged; the steady-state filter = a plain loop with the constant gain."""
+    F, B, H = actuator_disturbance_model(**DPLANT)
+    s = _dist_settings()
+    K = steady_state_gain(F, H, s.Qn_array, s.R)
+    P = np.eye(3)
+    Hv = H.ravel()
+    for _ in range(20000):
+        S = Hv @ P @ Hv + s.R
+        P = F @ (P - np.outer(P @ Hv, Hv @ P) / S) @ F.T + s.Qn_array
+    K_iter = P @ Hv / (Hv @ P @ Hv + s.R)
+    np.testing.assert_allclose(K, K_iter, rtol=1e-9)
+    N = 600
+    rng = np.random.default_rng(4)
+    y, U = rng.standard_normal(N), rng.standard_normal((N, 2))
+    res = kalman_filter(y, U, F, B, H, s)
+    np.testing.assert_allclose(res.gain[-1], K, rtol=1e-10)
+    ss = kalman_filter(y, U, F, B, H, s, gain="steady-state")
+    assert ss.converged_at == 0
+    np.testing.assert_array_equal(ss.gain, np.broadcast_to(K, (N, 3)))
+    x = s.x0_array.copy()
+    xs = []
+    for k in range(N):
+        if k:
+            x = F @ x + B @ U[k - 1]
+        x = x + K * (y[k] - Hv @ x)
+        xs.append(x)
+    np.testing.assert_allclose(ss.x_filt, np.array(xs), rtol=0, atol=1e-10 * np.abs(xs).max())
+    # the smoother of the steady-state filter equals the plain backward recursion with its constant gain
+    sm = rts_smoother(ss, F, B, U, s.Qn_array)
+    Pp = ss.P_pred[0]
+    Cg = ss.P_filt[0] @ F.T @ np.linalg.inv(Pp)
+    x_s = ss.x_filt[-1].copy()
+    back = [x_s]
+    for k in range(N - 2, -1, -1):
+        x_s = ss.x_filt[k] + Cg @ (x_s - ss.x_pred[k + 1])
+        back.append(x_s)
+    np.testing.assert_allclose(sm.x_smooth, np.array(back[::-1]), rtol=0, atol=1e-9 * np.abs(back).max())
+    with pytest.raises(ParameterError, match="gain must be"):
+        kalman_filter(y, U, F, B, H, s, gain="fixed")  # type: ignore[arg-type]
+
+
+def test_n_state_class_equals_functional() -> None:
+    F, B, H = actuator_disturbance_model(**DPLANT)
+    s = _dist_settings()
+    rng = np.random.default_rng(8)
+    N = 250
+    y, U = rng.standard_normal(N), rng.standard_normal((N, 2))
+    res = kalman_filter(y, U, F, B, H, s)
+    kf = KalmanFilter(F, B, H, s)
+    xs = [kf.step(None if k == 0 else U[k - 1], y[k]) for k in range(N)]
+    np.testing.assert_allclose(np.array(xs), res.x_filt, rtol=0, atol=1e-10 * np.abs(res.x_filt).max())
+    np.testing.assert_allclose(kf.P, res.P_filt[-1], rtol=1e-9)
+    with pytest.raises(SignalError, match=r"2 value"):
+        kf.predict(1.0)
+    with pytest.raises(ParameterError, match=r"F must have shape \(3, 3\)"):
+        KalmanFilter(np.eye(2), B, H, s)
+    with pytest.raises(SignalError, match=r"shape \(N, 2\)"):
+        kalman_filter(y, y, F, B, H, s)
+
+
+def test_disturbance_state_removes_a_force_bias() -> None:
+    """A constant unknown force of 20 N on the actuator: the two-state filter (Table 2) is biased, the
+    force-augmented filter is not and estimates the force."""
+    F, B, H = actuator_disturbance_model(**DPLANT)
+    N = 3000
+    rng = np.random.default_rng(13)
+    t = np.arange(N) * TS
+    v = 0.6 * np.sin(2 * np.pi * 1.0 * t)
+    d = 20.0 * np.ones(N)
+    x = np.zeros((N, 3))
+    for k in range(N - 1):
+        x[k + 1] = F @ x[k] + B @ np.array([v[k], d[k]])
+    y = x[:, 0] + 0.01 * rng.standard_normal(N)
+    F2, B2, H2 = actuator_two_state_model(**DPLANT)
+    e2 = filter_trial(y, v, F2, B2, H2, KalmanSettings.table2()) - x[:, 0]
+    sd = KalmanSettings(Qn=np.diag([0.0, 1.0, 1.0]), R=1e-4)
+    X = estimate_states(y, np.column_stack([v, np.zeros(N)]), F, B, H, sd)
+    e3 = X[:, 0] - x[:, 0]
+    late = slice(1000, None)
+    assert abs(np.mean(e2[late])) > 0.05  # measured: 0.30 mm of bias
+    assert abs(np.mean(e3[late])) < 2e-3
+    raw = np.sqrt(np.mean((y - x[:, 0])[late] ** 2))
+    assert np.sqrt(np.mean(e3[late] ** 2)) < 0.8 * raw  # measured: 0.0072 against 0.0100 mm
+    assert np.mean(X[late, 2]) == pytest.approx(20.0, abs=0.5)
