@@ -34,6 +34,7 @@ __all__ = [
     "markov_parameters",
     "ToeplitzOperator",
     "LiftedLoop",
+    "structural_siso",
 ]
 
 
@@ -107,6 +108,39 @@ def markov_parameters(sys, N: int, out: int = 0, inp: int = 0) -> np.ndarray:
     if not np.all(np.isfinite(h)):
         raise ParameterError("sys: Markov parameters overflow over the horizon (unstable system?)")
     return h
+
+
+def structural_siso(ss: DiscreteSS, out: int, inp: int) -> DiscreteSS:
+    """The channel ``inp -> out`` of ``ss`` without the states that structurally cannot matter.
+
+    A state is kept when it is reachable from the input through the sparsity graph of
+    ``A`` (an edge ``j -> i`` where ``A[i, j] != 0``) and reaches the output. This is exact
+    (no tolerance: a structural zero is an exact zero) and removes, e.g., the other blocks of
+    a block-diagonal realization (:meth:`nnilc_opt.systems.ILCProblem.from_closed_loops`).
+    When every state is kept the result is ``ss.siso(out, inp)`` itself.
+    """
+    full = ss.siso(out, inp)
+    n = ss.nx
+    if n == 0:
+        return full
+    adj = ss.A != 0
+
+    def closure(seed: np.ndarray, M: np.ndarray) -> np.ndarray:
+        seen = seed.copy()
+        frontier = seed.copy()
+        while frontier.any():
+            nxt = M[:, frontier].any(axis=1) & ~seen
+            seen |= nxt
+            frontier = nxt
+        return seen
+
+    reach = closure(full.B[:, 0] != 0, adj)
+    obs = closure(full.C[0] != 0, adj.T)
+    keep = reach & obs
+    if keep.all():
+        return full
+    k = np.flatnonzero(keep)
+    return DiscreteSS(full.A[np.ix_(k, k)], full.B[k], full.C[:, k], full.D, full.dt)
 
 
 class ToeplitzOperator(LinearOperator):
@@ -214,7 +248,7 @@ class _TransposedToeplitz(LinearOperator):
 
 @dataclass(frozen=True, eq=False)
 class LiftedLoop:
-    """The lifted maps of a rig's linear closed loop for one architecture.
+    """The lifted maps of a linear closed loop (a rig's or an :class:`~nnilc_opt.systems.ILCProblem`'s) for one architecture.
 
     Attributes
     ----------
@@ -230,6 +264,7 @@ class LiftedLoop:
 
     @classmethod
     def from_rig(cls, rig: Rig, N: int, architecture: str | None = None) -> "LiftedLoop":
+        """From anything with ``closed_loop(architecture)`` and ``architecture``: a :class:`Rig` or an ILCProblem."""
         arch = architecture or rig.architecture
         return cls(rig.closed_loop(arch), int(N), arch)
 
@@ -258,8 +293,8 @@ class LiftedLoop:
         return ToeplitzOperator.from_system(self.ss, self.N, out=1, inp=0)
 
     def siso(self, out: str, inp: str) -> DiscreteSS:
-        """State-space of one channel: ``out`` in {"y", "v"}, ``inp`` in {"r", "u"}."""
-        return self.ss.siso({"y": 0, "v": 1}[out], {"r": 0, "u": 1}[inp])
+        """State-space of one channel: ``out`` in {"y", "v"}, ``inp`` in {"r", "u"} (see :func:`structural_siso`)."""
+        return structural_siso(self.ss, {"y": 0, "v": 1}[out], {"r": 0, "u": 1}[inp])
 
     def relative_degree(self, tol: float = 0.0) -> int:
         """Index of the first nonzero Markov parameter of ``G``."""

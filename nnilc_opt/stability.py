@@ -63,6 +63,10 @@ from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, LinearOperator
 
 from .errors import ParameterError, SamplingTimeError, SolverError, StabilityConfigError
 from .filters import QFilter
+from .laws.linear import (LearningFilter, LinearUpdate, advance as _advance, advance_adjoint as _advance_adjoint,
+                          anticausal_filter as _anticausal_T, causal_filter as _causal_T, delay as _delay,
+                          dot_test as _dot_test, filter_update, freqresp, noilc_solver, pick_adjoint as _pick_adjoint,
+                          scaled_update as _scaled)
 from .lifted import LiftedLoop, ToeplitzOperator, markov_parameters
 from .plant import Actuator, DiscreteSS, Rig, closed_loop
 
@@ -80,6 +84,7 @@ __all__ = [
     "StabilityReport",
     "as_qfilter",
     "law_update",
+    "linear_workspace",
     "filter_update",
     "freqresp",
     "lanczos_svd",
@@ -126,65 +131,6 @@ def _check_ts(name: str, ts: float, expected: float) -> None:
         raise SamplingTimeError(f"{name}: expected the model's ts = {expected:g} s, got {ts:g} s")
 
 
-def _advance(e: np.ndarray, d: int, fill: str) -> np.ndarray:
-    """``es[:N-d] = e[d:]``; the last ``d`` samples zero (``fill="zero"``) or held at ``e[-1]``."""
-    if d == 0:
-        return np.array(e, dtype=float, copy=True)
-    N = e.shape[-1]
-    es = np.zeros_like(e, dtype=float)
-    es[: N - d] = e[d:]
-    if fill == "hold":
-        es[N - d:] = e[-1]
-    return es
-
-
-def _advance_adjoint(z: np.ndarray, d: int, fill: str) -> np.ndarray:
-    """Adjoint of :func:`_advance`."""
-    if d == 0:
-        return np.array(z, dtype=float, copy=True)
-    N = z.shape[-1]
-    r = np.zeros_like(z, dtype=float)
-    r[d:] = z[: N - d]
-    if fill == "hold":
-        r[N - 1] += np.sum(z[N - d:])
-    return r
-
-
-def _delay(x: np.ndarray, d: int) -> np.ndarray:
-    """``y[d:] = x[:N-d]`` (a pure delay of ``d`` samples, zeros first)."""
-    if d == 0:
-        return np.array(x, dtype=float, copy=True)
-    y = np.zeros_like(x, dtype=float)
-    y[d:] = x[: x.shape[-1] - d]
-    return y
-
-
-def _causal_T(b, a, x):
-    """Causal filtering with zero initial conditions (lower-triangular Toeplitz)."""
-    from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
-
-    return lfilter(b, a, x)
-
-
-def _anticausal_T(b, a, x):
-    """Time-reversed causal filtering: the transpose of :func:`_causal_T`."""
-    from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
-
-    return lfilter(b, a, x[::-1])[::-1]
-
-
-def _dot_test(apply, rapply, n: int, seed: int = 12345, pairs: int = 2) -> float:
-    """Largest relative mismatch of :math:`\\langle Ax, y\\rangle - \\langle x, A^T y\\rangle` over random pairs."""
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    for _ in range(pairs):
-        x, y = rng.standard_normal(n), rng.standard_normal(n)
-        ax, aty = apply(x), rapply(y)
-        scale = max(np.linalg.norm(ax) * np.linalg.norm(y), np.linalg.norm(x) * np.linalg.norm(aty), 1e-300)
-        worst = max(worst, abs(float(ax @ y - x @ aty)) / scale)
-    return worst
-
-
 def _finite_or_str(v):
     """JSON-safe float: non-finite values become the strings ``"inf"``, ``"-inf"``, ``"nan"``."""
     if v is None:
@@ -216,26 +162,6 @@ def _jsonify(obj):
 # =============================================================================
 # frequency responses
 # =============================================================================
-def freqresp(sys: DiscreteSS, freqs_hz: np.ndarray) -> np.ndarray:
-    """Frequency response :math:`C (zI - A)^{-1} B + D` of a SISO :class:`DiscreteSS`, batched.
-
-    Same values as :meth:`DiscreteSS.freqresp` (one batched solve instead of a loop).
-    """
-    f = np.atleast_1d(np.asarray(freqs_hz, dtype=float))
-    z = np.exp(2j * np.pi * f * sys.dt)
-    n = sys.nx
-    if n == 0:
-        return np.full(f.shape, complex(sys.D[0, 0]))
-    M = z[:, None, None] * np.eye(n)[None] - sys.A[None].astype(complex)
-    X = np.linalg.solve(M, np.broadcast_to(sys.B[:, :1].astype(complex), (f.size, n, 1)))
-    return (sys.C[:1] @ X)[:, 0, 0] + sys.D[0, 0]
-
-
-def _poly_zinv(c, zinv):
-    """``c[0] + c[1] z^-1 + ...`` for coefficients in descending powers of z (equal-length form)."""
-    return np.polyval(np.asarray(c, float)[::-1], zinv)
-
-
 # =============================================================================
 # Q filter from an object or raw coefficients
 # =============================================================================
@@ -272,209 +198,6 @@ def as_qfilter(q: Any, ts: float, where: str = "q") -> QFilter | None:
 # =============================================================================
 # learning operators and the homogeneous update
 # =============================================================================
-@dataclass(frozen=True)
-class LearningFilter:
-    r"""A user-supplied causal LTI learning filter, applied with a time advance.
-
-    .. math::
-
-        (L e)_k = \text{gain}\cdot\bigl[b(z)/a(z)\bigr]\, e_{k + \text{lead}},
-
-    with ``b``, ``a`` in descending powers of z (``len(b) <= len(a)``: proper), zero
-    initial conditions, and the advanced signal zero beyond the horizon. ``lead`` is
-    usually the relative degree of ``G`` (what :class:`~nnilc_opt.laws.PDTypeILC` does).
-
-    Raises
-    ------
-    StabilityConfigError
-        Non-proper filter (``len(b) > len(a)``), a pole on/outside the unit circle,
-        ``gain <= 0``, non-finite coefficients.
-    """
-
-    b: tuple
-    a: tuple
-    ts: float
-    lead: int = 0
-    gain: float = 1.0
-    name: str = "custom L"
-
-    def __post_init__(self):
-        try:
-            b = np.atleast_1d(np.asarray(self.b, dtype=float))
-            a = np.atleast_1d(np.asarray(self.a, dtype=float))
-        except (TypeError, ValueError):
-            raise StabilityConfigError(f"L.b/L.a: expected sequences of numbers, got {self.b!r}, {self.a!r}") from None
-        if b.ndim != 1 or a.ndim != 1 or b.size == 0 or a.size == 0 or not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
-            raise StabilityConfigError(f"L.b/L.a: expected non-empty finite 1-D coefficient sequences, got {self.b!r}, {self.a!r}")
-        if a[0] == 0:
-            raise StabilityConfigError(f"L.a[0]: expected a non-zero leading denominator coefficient, got a = {a.tolist()}")
-        if b.size > a.size:
-            raise StabilityConfigError(
-                f"L: expected a proper learning filter, len(b) <= len(a) in descending powers of z, got len(b) = {b.size} "
-                f"> len(a) = {a.size}; express a non-causal advance with lead=")
-        poles = np.roots(a)
-        if poles.size and np.max(np.abs(poles)) >= 1.0:
-            raise StabilityConfigError(
-                f"L.a: expected all poles strictly inside the unit circle, largest modulus {np.max(np.abs(poles)):.6g}")
-        _as_float("L.ts", self.ts, lo=0.0, lo_open=True)
-        _as_int("L.lead", self.lead, 0)
-        _as_float("L.gain (beta)", self.gain, lo=0.0, lo_open=True)
-        object.__setattr__(self, "b", tuple(b.tolist()))
-        object.__setattr__(self, "a", tuple(a.tolist()))
-
-    def _ba(self):
-        a = np.asarray(self.a, float)
-        b = np.zeros_like(a)
-        b[a.size - len(self.b):] = self.b
-        return b, a
-
-    def apply(self, e: np.ndarray) -> np.ndarray:
-        b, a = self._ba()
-        return self.gain * _causal_T(b, a, _advance(np.asarray(e, float), self.lead, "zero"))
-
-    def rapply(self, z: np.ndarray) -> np.ndarray:
-        b, a = self._ba()
-        return self.gain * _advance_adjoint(_anticausal_T(b, a, np.asarray(z, float)), self.lead, "zero")
-
-    def frequency_response(self, freqs_hz) -> np.ndarray:
-        b, a = self._ba()
-        w = 2 * np.pi * np.asarray(freqs_hz, float) * self.ts
-        zinv = np.exp(-1j * w)
-        return self.gain * _poly_zinv(b, zinv) / _poly_zinv(a, zinv) * np.exp(1j * w * self.lead)
-
-
-@dataclass(frozen=True, eq=False)
-class LinearUpdate:
-    r"""The homogeneous linear part of one ILC update, :math:`u_{j+1} = A u_j + B e_j`.
-
-    Attributes
-    ----------
-    step : callable ``(u, e) -> u_next``
-        Exactly the law's update (its own operators) with the affine terms removed.
-    step_adjoint : callable ``y -> (A^T y, B^T y)``
-    A_freq, L_freq : callable ``freqs_hz -> complex array``
-        :math:`A(e^{j\omega})` (the effective Q) and :math:`L` with :math:`B = A L`.
-    lead : int
-        Time advance of ``L`` (samples): ``(L e)_k`` depends on ``e`` up to ``k + lead``
-        when ``causal_L``.
-    causal_L, causal_A : bool
-        Structure: L causal after the advance; A lower-triangular (causal or no Q).
-    gain, gain_name : float or None, str
-        The scalar learning gain ``L = gain * L1`` (β, or the PD gain scale) if any.
-    q : QFilter or None
-    name : str
-    noilc : tuple or None
-        ``(we, wdu, wu)`` for norm-optimal laws (closed-form rate bound).
-    """
-
-    step: Callable
-    step_adjoint: Callable
-    A_freq: Callable
-    L_freq: Callable
-    lead: int
-    causal_L: bool
-    causal_A: bool
-    gain: float | None
-    gain_name: str
-    q: QFilter | None
-    name: str
-    noilc: tuple | None = None
-    notes: tuple = ()
-
-
-def filter_update(L: LearningFilter | Callable, q: QFilter | None, *, rapply: Callable | None = None,
-                  L_freq: Callable | None = None, lead: int = 0, causal_L: bool = False, gain: float | None = None,
-                  gain_name: str = "", name: str = "") -> LinearUpdate:
-    r"""The update :math:`u_{j+1} = Q(u_j + L e_j)` (paper Eq. 3) as a :class:`LinearUpdate`.
-
-    ``L`` is a :class:`LearningFilter` or a callable ``e -> L e``; for a callable give its
-    adjoint ``rapply`` and frequency response ``L_freq``.
-    """
-    if isinstance(L, LearningFilter):
-        apply, rapply, L_freq = L.apply, L.rapply, L.frequency_response
-        lead, causal_L, gain, gain_name, name = L.lead, True, L.gain, "gain", name or L.name
-    else:
-        apply = L
-        if rapply is None or L_freq is None:
-            raise StabilityConfigError("L: a callable learning operator needs its adjoint (rapply=) and L_freq=")
-    if q is None:
-        def step(u, e):
-            return u + apply(e)
-
-        def step_adjoint(y):
-            return y, rapply(y)
-
-        def A_freq(f):
-            return np.ones(np.shape(f), dtype=complex)
-    else:
-        def step(u, e):
-            return q.apply(u + apply(e))
-
-        def step_adjoint(y):
-            z = q.rapply(y)
-            return z, rapply(z)
-
-        A_freq = q.effective_frequency_response
-    return LinearUpdate(step, step_adjoint, A_freq, L_freq, int(lead), bool(causal_L),
-                        q is None or not q.zero_phase, gain, gain_name, q, name or "Q(u + L e)")
-
-
-def _stable_inverse_adjoints(inv, N: int):
-    """Candidate adjoints of ``StableInverse.apply`` (edge handling 'hold' and 'zero')."""
-
-    def make(fill):
-        def rapply(z):
-            x = np.asarray(z, float) / inv.gain
-            if inv.b_zpetc.size > 1:
-                x = _causal_T(inv.b_zpetc, [1.0], x) / np.sum(inv.b_zpetc) ** 2
-            if inv.n_unstable:
-                m = inv.n_unstable
-                x = inv.unstable_gain * _delay(x, m)
-                x = _causal_T([1.0], inv.b_unstable_rev, x)
-            x = _anticausal_T([1.0], inv.b_stable, x)
-            x = _anticausal_T(inv.den, [1.0], x)
-            return _advance_adjoint(x, inv.d, fill)
-        return rapply
-
-    return {"hold": make("hold"), "zero": make("zero")}
-
-
-def _pd_adjoints(kp, kd, d):
-    def make(fill):
-        def rapply(z):
-            z = np.asarray(z, float)
-            # L = (kp + kd) A_d - kd S A_d ;  L^T = A_d^T ((kp + kd) z - kd S^T z),  S^T z = z advanced by one
-            st = np.zeros_like(z)
-            st[:-1] = z[1:]
-            return _advance_adjoint((kp + kd) * z - kd * st, d, fill)
-        return rapply
-
-    return {"zero": make("zero"), "hold": make("hold")}
-
-
-def _scaled(upd: LinearUpdate, gain: float) -> LinearUpdate:
-    """The same update with the learning gain set to ``gain`` (``L -> (gain / upd.gain) L``), any gain > 0."""
-    if not upd.gain:
-        raise StabilityConfigError(f"{upd.name}: the law has no scalar learning gain")
-    s = float(gain) / float(upd.gain)
-    step, step_adj, lfreq = upd.step, upd.step_adjoint, upd.L_freq
-    return replace(upd, step=lambda u, e: step(u, s * np.asarray(e, float)),
-                   step_adjoint=lambda y: (lambda ab: (ab[0], s * ab[1]))(step_adj(y)),
-                   L_freq=lambda f: s * lfreq(f), gain=float(gain))
-
-
-def _pick_adjoint(apply, candidates: dict, N: int, who: str) -> Callable:
-    errs = {}
-    for k, rap in candidates.items():
-        err = _dot_test(apply, rap, N)
-        errs[k] = err
-        if err < 1e-9:
-            return rap
-    raise SolverError(
-        f"{who}: no adjoint matches the law's learning operator (dot-product test mismatch {errs}); "
-        "the law's implementation changed: update nnilc_opt.stability")
-
-
 def _law_q(law, ws=None, ts: float | None = None):
     """The Q-filter a law runs: the prepared workspace's ``q`` if it has one, else ``law.resolved_q(ts)`` / ``law.q``."""
     if ws is not None and "q" in getattr(ws, "__dict__", {}):
@@ -485,195 +208,33 @@ def _law_q(law, ws=None, ts: float | None = None):
 
 
 def law_update(law, ws) -> LinearUpdate:
-    """The :class:`LinearUpdate` of a prepared law (what ``law.update`` does, without its affine terms).
+    """The :class:`LinearUpdate` of a prepared law: ``law.linear_form(ws)`` (what ``law.update`` does, without
+    its affine terms). Every law owns its linear form (:mod:`nnilc_opt.laws.linear`); the checker has no
+    per-law code, so a law defined anywhere (a test file) is checked as it is.
 
-    Supported: :class:`~nnilc_opt.laws.PlantInversionILC`, :class:`~nnilc_opt.laws.PDTypeILC`,
-    :class:`~nnilc_opt.laws.GradientILC`, :class:`~nnilc_opt.laws.NormOptimalILC` and
-    :class:`~nnilc_opt.laws.ConstrainedNormOptimalILC` (its unconstrained counterpart).
-    The forward map is always the law's own code; the adjoint is built from the law's
-    data and verified by a dot-product test.
+    Raises
+    ------
+    StabilityConfigError
+        The law has no ``linear_form``, or it returns something else than a :class:`LinearUpdate`.
     """
-    from .laws import ConstrainedNormOptimalILC, GradientILC, NormOptimalILC, PDTypeILC, PlantInversionILC
-
-    N = ws.N
-    dt = ws.loop.dt
+    lf = getattr(law, "linear_form", None)
+    if not callable(lf):
+        raise StabilityConfigError(
+            f"law: {type(law).__name__} has no linear_form(ws) -> LinearUpdate; the checker needs the law's linear "
+            "form (its lifted trial-to-trial map, adjoint and frequency response, see nnilc_opt.laws.linear)")
     q = _law_q(law, ws)
     if q is not None:
-        _check_ts(f"{type(law).__name__}.q.ts", q.ts, dt)
-    if isinstance(law, PlantInversionILC):
-        beta = _as_float("PlantInversionILC.beta", law.beta, lo=0.0, lo_open=True)
-        inv = ws.inverse
-
-        def apply(e):
-            return law.learning_operator(ws, e)
-
-        cands = _stable_inverse_adjoints(inv, N)
-        raw = _pick_adjoint(apply, {k: (lambda r: (lambda z: beta * r(z)))(v) for k, v in cands.items()}, N,
-                            "PlantInversionILC.learning_operator")
-
-        def L_freq(f):
-            return beta * inv.frequency_response(f, dt)
-
-        causal = inv.n_unstable == 0 and inv.b_zpetc.size <= 1
-        return filter_update(apply, q, rapply=raw, L_freq=L_freq, lead=inv.d, causal_L=causal, gain=beta,
-                             gain_name="beta", name=law.name)
-    if isinstance(law, PDTypeILC):
-        kp, kd, d = float(getattr(ws, "kp", law.kp)), float(law.kd), int(ws.d)
-        if kp + kd <= 0:
-            raise StabilityConfigError(f"PDTypeILC.kp: expected kp + kd > 0, got kp={kp}, kd={kd}")
-
-        def apply(e):
-            return law.learning_operator(ws, e)
-
-        raw = _pick_adjoint(apply, _pd_adjoints(kp, kd, d), N, "PDTypeILC.learning_operator")
-
-        def L_freq(f):
-            w = 2 * np.pi * np.asarray(f, float) * dt
-            return (kp + kd * (1 - np.exp(-1j * w))) * np.exp(1j * w * d)
-
-        return filter_update(apply, q, rapply=raw, L_freq=L_freq, lead=d, causal_L=True, gain=1.0,
-                             gain_name="pd-gain-scale", name=law.name)
-    if isinstance(law, GradientILC):
-        beta = _as_float("GradientILC.beta", ws.beta, lo=0.0, lo_open=True)
-        Gm = ws.loop.G
-        sysm = ws.loop.siso("y", "u")
-
-        def apply(e):
-            return beta * Gm.rmatvec(e)
-
-        def rapply(z):
-            return beta * Gm.matvec(z)
-
-        def L_freq(f):
-            return beta * np.conj(freqresp(sysm, f))
-
-        return filter_update(apply, None, rapply=rapply, L_freq=L_freq, lead=0, causal_L=False, gain=beta,
-                             gain_name="beta", name=law.name)
-    if isinstance(law, ConstrainedNormOptimalILC):
-        un = NormOptimalILC(we=law.we, wdu=law.wdu, wu=law.wu, method="riccati")
-        upd = law_update(un, un.prepare(ws.model, N))
-        return replace(upd, name=law.name, notes=("analysed as its unconstrained counterpart (constraints inactive)",))
-    if isinstance(law, NormOptimalILC):
-        we, wdu, wu = float(law.we), float(law.wdu), float(law.wu)
-        rho = wdu + wu
-        Gm = ws.loop.G
-        sysm = ws.loop.siso("y", "u")
-        fast = noilc_solver(sysm, N, we, rho)
-        rng = np.random.default_rng(7)
-        u0, e0 = rng.standard_normal(N), rng.standard_normal(N)
-        ref = law.delta(ws, u0, e0)
-        got = fast(we * Gm.rmatvec(e0) - wu * u0)
-        err = np.linalg.norm(got - ref) / max(np.linalg.norm(ref), 1e-300)
-        if err > 1e-7:
-            raise SolverError(f"NormOptimalILC.delta: the law's update does not match (we G'G + rho I)^-1 (we G'e - wu u) "
-                              f"(relative mismatch {err:.2e}); the law's implementation changed")
-
-        def step(u, e):
-            # u + delta(u, e) of the law, through the verified banded solver (the law's Riccati loop is O(N) in Python)
-            return np.asarray(u, float) + fast(we * Gm.rmatvec(e) - wu * np.asarray(u, float))
-
-        def step_adjoint(y):
-            z = fast(y)
-            return np.asarray(y, float) - wu * z, we * Gm.matvec(z)
-
-        def _Gf(f):
-            return freqresp(sysm, f)
-
-        def A_freq(f):
-            g2 = np.abs(_Gf(f)) ** 2
-            return ((we * g2 + wdu) / (we * g2 + rho)).astype(complex)
-
-        def L_freq(f):
-            g = _Gf(f)
-            if wdu > 0:
-                return we * np.conj(g) / (we * np.abs(g) ** 2 + wdu)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                return np.where(g == 0, 0.0, 1.0 / g)
-
-        return LinearUpdate(step, step_adjoint, A_freq, L_freq, 0, False, False, None, "", None, law.name,
-                            noilc=(we, wdu, wu), notes=(f"norm-optimal update verified against the law's own delta "
-                                                        f"(relative mismatch {err:.1e})",))
-    raise StabilityConfigError(
-        f"law: expected one of PlantInversionILC, NormOptimalILC, ConstrainedNormOptimalILC, PDTypeILC, GradientILC "
-        f"or a LearningFilter, got {type(law).__name__}")
+        _check_ts(f"{type(law).__name__}.q.ts", q.ts, ws.loop.dt)
+    upd = lf(ws)
+    if not isinstance(upd, LinearUpdate):
+        raise StabilityConfigError(f"{type(law).__name__}.linear_form: expected a LinearUpdate, got {type(upd).__name__}")
+    return upd
 
 
-def noilc_solver(sys: DiscreteSS, N: int, we: float, rho: float) -> Callable[[np.ndarray], np.ndarray]:
-    r"""A direct solver of :math:`(w_e G^{\mathsf T} G + \rho I)\,w = y` for the lifted ``G`` of ``sys``.
-
-    The optimality conditions of :math:`\min_w \tfrac{w_e}{2}\|Gw\|^2 + \tfrac{\rho}{2}\|w\|^2 - y^{\mathsf T}w`
-    with the state recursion :math:`x_{k+1} = A x_k + B w_k`, :math:`z_k = C x_k + D w_k`, :math:`x_0 = 0`:
-
-    .. math::
-
-        \lambda_k = A^{\mathsf T}\lambda_{k+1} + w_e C^{\mathsf T} z_k,\quad \lambda_N = 0, \qquad
-        \rho\, w_k + w_e D z_k + B^{\mathsf T}\lambda_{k+1} = y_k,
-
-    form a sparse banded system in :math:`(x_k, w_k, \lambda_k)` of size :math:`N(2n + 1)`, factored once
-    (SuperLU) and solved in :math:`O(N n^2)` per right-hand side. Same solution as the Riccati
-    recursion of :func:`nnilc_opt.laws.norm_optimal.riccati_solve` (the law checks this).
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
-
-    A, B, C = sys.A, sys.B[:, 0], sys.C[0]
-    D = float(sys.D[0, 0])
-    n = A.shape[0]
-    bs = 2 * n + 1
-    rows, cols, vals = [], [], []
-
-    def add(r, c, v):
-        rows.append(r)
-        cols.append(c)
-        vals.append(v)
-
-    for k in range(N):
-        b = k * bs
-        xk, wk, lk = b, b + n, b + n + 1
-        # E1: x_k - A x_{k-1} - B w_{k-1} = 0   (x_0 = 0)
-        for i in range(n):
-            add(xk + i, xk + i, 1.0)
-            if k > 0:
-                pb = (k - 1) * bs
-                for j in range(n):
-                    if A[i, j] != 0.0:
-                        add(xk + i, pb + j, -A[i, j])
-                if B[i] != 0.0:
-                    add(xk + i, pb + n, -B[i])
-        # E2: lambda_k - A' lambda_{k+1} - we C' (C x_k + D w_k) = 0
-        for i in range(n):
-            add(lk + i, lk + i, 1.0)
-            if k + 1 < N:
-                nb = (k + 1) * bs + n + 1
-                for j in range(n):
-                    if A[j, i] != 0.0:
-                        add(lk + i, nb + j, -A[j, i])
-            for j in range(n):
-                v = we * C[i] * C[j]
-                if v != 0.0:
-                    add(lk + i, xk + j, -v)
-            if C[i] * D != 0.0:
-                add(lk + i, wk, -we * C[i] * D)
-        # E3: (rho + we D^2) w_k + we D C x_k + B' lambda_{k+1} = y_k
-        add(wk, wk, rho + we * D * D)
-        for j in range(n):
-            if D * C[j] != 0.0:
-                add(wk, xk + j, we * D * C[j])
-        if k + 1 < N:
-            nb = (k + 1) * bs + n + 1
-            for j in range(n):
-                if B[j] != 0.0:
-                    add(wk, nb + j, B[j])
-    K = sp.csc_matrix((vals, (rows, cols)), shape=(N * bs, N * bs))
-    lu = splu(K, permc_spec="COLAMD")
-    widx = np.arange(N) * bs + n
-
-    def solve(y):
-        rhs = np.zeros(N * bs)
-        rhs[widx] = np.asarray(y, float).reshape(-1)
-        return lu.solve(rhs)[widx]
-
-    return solve
+def linear_workspace(law, model, N: int):
+    """The workspace the law's linear form needs: ``law.linear_workspace(model, N)`` if it has one, else ``prepare``."""
+    lw = getattr(law, "linear_workspace", None)
+    return lw(model, N) if callable(lw) else law.prepare(model, N)
 
 
 # =============================================================================
@@ -2619,7 +2180,8 @@ def check_operators(G: DiscreteSS, L: LearningFilter | LinearUpdate, Q: Any = No
                      noilc_nominal=False, constrained=False)
 
 
-def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None, plant: Rig | None = None,
+def check(model: "Rig | ILCProblem", law, N: int, *, uncertainty: UncertaintySet | None = None,
+          plant: "Rig | ILCProblem | None" = None,
           q: Any = None, reference_hz: float = 0.5, n_freq: int = 2048, spectrum_k: int = 10, dense_max_n: int = 600,
           lifted_top_k: int = 2, beta_search: Literal["frequency", "lifted"] = "frequency", seed: int = 0,
           lanczos_m: int = 160, noise: "NoiseModel | Literal['rig'] | None" = "rig",
@@ -2631,15 +2193,17 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
 
     Parameters
     ----------
-    model : Rig
-        The nominal model the law knows (its architecture and controller define ``G``).
+    model : Rig or ILCProblem
+        The nominal model the law knows (its architecture and closed loop define ``G``); an
+        :class:`~nnilc_opt.systems.ILCProblem` is any linear loop (python-control, scipy).
     law : ILC law or LearningFilter
-        One of :mod:`nnilc_opt.laws`, or a custom :class:`LearningFilter` (then ``q`` is its Q).
+        Any law with ``prepare`` and ``linear_form`` (:mod:`nnilc_opt.laws`, or one defined
+        elsewhere), or a custom :class:`LearningFilter` (then ``q`` is its Q).
     N : int
         Trial length in samples (6 s at 1 kHz: 6000).
     uncertainty : UncertaintySet, optional
         Robustness over a set of true plants around ``plant`` (or ``model``).
-    plant : Rig, optional
+    plant : Rig or ILCProblem, optional
         The true plant (default: ``model``); same ``ts`` and architecture.
     q : QFilter, (b, a) or None
         Only with a :class:`LearningFilter` law.
@@ -2687,36 +2251,38 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
     >>> rep.monotonic, round(rep.lifted_norm, 6)
     (True, 0.2)
     """
-    if not isinstance(model, Rig):
-        raise StabilityConfigError(f"model: expected a Rig, got {type(model).__name__}")
+    from .systems import ILCProblem
+
+    if not isinstance(model, (Rig, ILCProblem)):
+        raise StabilityConfigError(f"model: expected a Rig or an ILCProblem, got {type(model).__name__}")
     N = _as_int("N", N, 2)
     true_rig = plant if plant is not None else model
-    if not isinstance(true_rig, Rig):
-        raise StabilityConfigError(f"plant: expected a Rig, got {type(true_rig).__name__}")
+    if not isinstance(true_rig, (Rig, ILCProblem)):
+        raise StabilityConfigError(f"plant: expected a Rig or an ILCProblem, got {type(true_rig).__name__}")
     _check_ts("plant.ts", true_rig.ts, model.ts)
     if true_rig.architecture != model.architecture:
         raise StabilityConfigError(f"plant.architecture: expected the model's {model.architecture!r}, got "
                                    f"{true_rig.architecture!r}")
     if uncertainty is not None and not isinstance(uncertainty, UncertaintySet):
         raise StabilityConfigError(f"uncertainty: expected an UncertaintySet, got {type(uncertainty).__name__}")
+    if uncertainty is not None and not isinstance(true_rig, Rig):
+        raise StabilityConfigError("uncertainty: the uncertainty set perturbs a Rig's actuator; with an ILCProblem "
+                                   "check each member as plant= instead")
     if beta_search not in ("frequency", "lifted"):
         raise StabilityConfigError(f"beta_search: expected 'frequency' or 'lifted', got {beta_search!r}")
     _as_float("reference_hz", reference_hz, lo=0.0, hi=0.5 / model.ts)
     model_sys = LiftedLoop.from_rig(model, N).siso("y", "u")
-    if np.max(np.abs(model_sys.poles())) >= 1.0:
+    if model_sys.nx and np.max(np.abs(model_sys.poles())) >= 1.0:
         raise StabilityConfigError(f"model: the nominal feedback loop is unstable (largest pole modulus "
                                    f"{np.max(np.abs(model_sys.poles())):.6g}); ILC needs a stable loop")
     true_sys = model_sys if true_rig is model else LiftedLoop.from_rig(true_rig, N).siso("y", "u")
-    if np.max(np.abs(true_sys.poles())) >= 1.0:
+    if true_sys.nx and np.max(np.abs(true_sys.poles())) >= 1.0:
         raise StabilityConfigError(f"plant: the feedback loop is unstable (largest pole modulus "
                                    f"{np.max(np.abs(true_sys.poles())):.6g})")
-    from .laws import ConstrainedNormOptimalILC, PDTypeILC, PlantInversionILC
-
     if isinstance(law, LearningFilter):
         _check_ts("L.ts", law.ts, model.ts)
         qf = as_qfilter(q, model.ts)
         upd = filter_update(law, qf)
-        make = (lambda b, up=upd: _scaled(up, b))
         name = law.name
     else:
         if q is not None:
@@ -2726,35 +2292,29 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
             as_qfilter(lq, model.ts, where=f"{type(law).__name__}.q")
         if not hasattr(law, "prepare"):
             raise StabilityConfigError(f"law: expected an ILC law with prepare(model, N), got {type(law).__name__}")
-        if isinstance(law, ConstrainedNormOptimalILC):
-            # analysed as its unconstrained counterpart: no QP set-up needed
-            from .laws import NormOptimalILC as _NO
-
-            un = _NO(we=law.we, wdu=law.wdu, wu=law.wu, method="riccati")
-            upd = replace(law_update(un, un.prepare(model, N)), name=law.name,
-                          notes=("constrained law analysed as its unconstrained counterpart (constraints inactive)",))
-        else:
-            ws = law.prepare(model, N)
-            upd = law_update(law, ws)
+        if not callable(getattr(law, "linear_form", None)):
+            law_update(law, None)  # raises the missing-linear-form error before any preparation
+        upd = law_update(law, linear_workspace(law, model, N))
         name = getattr(law, "name", type(law).__name__)
-        make = (lambda b, up=upd: _scaled(up, b)) if upd.gain else None
+    make = (lambda b, up=upd: _scaled(up, b)) if upd.gain else None
     G_true = ToeplitzOperator(markov_parameters(true_sys, N), model.ts)
-    from .laws import GradientILC, NormOptimalILC
-
-    is_pi = (not isinstance(law, LearningFilter)) and isinstance(law, PlantInversionILC)
-    noilc_nominal = (not isinstance(law, LearningFilter)) and isinstance(law, (NormOptimalILC, ConstrainedNormOptimalILC)) \
-        and true_rig is model
-    constrained = isinstance(law, ConstrainedNormOptimalILC)
+    noilc_nominal = upd.noilc is not None and true_rig is model
     extra = []
-    if model.friction.__class__.__name__ != "NoFriction":
+    fr_model = getattr(model, "friction", None)
+    if fr_model is not None and fr_model.__class__.__name__ != "NoFriction":
         extra.append("the analysis is linear: friction and saturation of the rig are not part of G (noise: see noise)")
     if isinstance(noise, str):
         if noise != "rig":
             raise StabilityConfigError(f"noise: expected a NoiseModel, 'rig' or None, got {noise!r}")
-        nm = NoiseModel.from_sensor(true_rig.sensor, in_loop=True)
-        noise = nm if nm.variance_mm2 > 0 else None
+        sensor = getattr(true_rig, "sensor", None)
+        nm = NoiseModel.from_sensor(sensor, in_loop=True) if sensor is not None else None
+        noise = nm if nm is not None and nm.variance_mm2 > 0 else None
     elif noise is not None and not isinstance(noise, NoiseModel):
         raise StabilityConfigError(f"noise: expected a NoiseModel, 'rig' or None, got {type(noise).__name__}")
+    noise_rig = true_rig if isinstance(true_rig, Rig) else getattr(true_rig, "rig", None)
+    if noise is not None and noise_rig is None:
+        extra.append("noise analysis skipped: the plant is an ILCProblem without the rig that defines its noise path")
+        noise = None
     if reference is not None:
         reference = np.asarray(reference, dtype=float).reshape(-1)
         if reference.size != N or not np.all(np.isfinite(reference)):
@@ -2763,11 +2323,12 @@ def check(model: Rig, law, N: int, *, uncertainty: UncertaintySet | None = None,
     if not isinstance(law, LearningFilter) and hasattr(law, "q"):
         q_family = _butterworth_family(upd.q, model.ts)
     return _assemble(name=name, N=N, ts=model.ts, arch=model.architecture, upd=upd, model_sys=model_sys, G_true=G_true,
-                     G_freq=lambda f: freqresp(true_sys, f), base_rig=true_rig, uncertainty=uncertainty,
+                     G_freq=lambda f: freqresp(true_sys, f), base_rig=noise_rig if uncertainty is None else true_rig,
+                     uncertainty=uncertainty,
                      reference_hz=reference_hz, n_freq=n_freq, spectrum_k=spectrum_k, dense_max_n=dense_max_n,
                      lifted_top_k=lifted_top_k, beta_search=beta_search, seed=seed, lanczos_m=lanczos_m,
-                     make_update=make, harte_inverse=is_pi, noilc_nominal=noilc_nominal, constrained=constrained,
-                     extra_notes=extra, q_family=q_family, noise=noise, reference=reference)
+                     make_update=make, harte_inverse=upd.inverse_based, noilc_nominal=noilc_nominal,
+                     constrained=upd.constrained, extra_notes=extra, q_family=q_family, noise=noise, reference=reference)
 
 
 # =============================================================================

@@ -6,7 +6,16 @@ IterativeLearningControl2.jl design, see ``../shared/STYLE.md``):
 * ``prepare(model, N) -> Workspace`` does all expensive work once
   (lifted operators, factorizations, Riccati gains, QP set-up);
 * ``update(ws, u, e, trial=None) -> Update`` returns the next learned signal
-  from the current one and the (filtered) error of the trial just run.
+  from the current one and the (filtered) error of the trial just run;
+* ``linear_form(ws) -> LinearUpdate`` (:mod:`nnilc_opt.laws.linear`) is what one update
+  is on the linear loop: the homogeneous map, its adjoint and its frequency response.
+  The convergence checker reads only this, so a law written in one file is checked
+  with no edit to the checker. A law may also offer ``linear_workspace(model, N)``, the
+  workspace its linear form needs (default: ``prepare``), when ``prepare`` does work the
+  linear form does not need (the constrained law's QP set-up).
+
+The model handed to ``prepare`` is a :class:`~nnilc_opt.plant.Rig` or an
+:class:`~nnilc_opt.systems.ILCProblem` (any linear loop, from python-control or scipy).
 
 A law never simulates and never reaches into a solver's internals; the loop
 never knows which law it runs.
@@ -23,7 +32,7 @@ from ..errors import ParameterError
 from ..lifted import LiftedLoop
 from ..plant import Rig
 
-__all__ = ["Update", "Law", "Workspace", "model_loop", "check_weight"]
+__all__ = ["Update", "Law", "Workspace", "model_loop", "is_model", "check_weight"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,11 +72,20 @@ class Law(Protocol):
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update: ...
 
+    def linear_form(self, ws: Workspace): ...
+
+
+def is_model(model) -> bool:
+    """A nominal model: a :class:`Rig` or an :class:`~nnilc_opt.systems.ILCProblem`."""
+    from ..systems import ILCProblem
+
+    return isinstance(model, (Rig, ILCProblem))
+
 
 def model_loop(model: Rig, N: int) -> LiftedLoop:
     """Validate the model handed to ``prepare`` and build its lifted loop."""
-    if not isinstance(model, Rig):
-        raise ParameterError(f"model: expected a Rig (the nominal model), got {type(model).__name__}")
+    if not is_model(model):
+        raise ParameterError(f"model: expected a Rig or an ILCProblem (the nominal model), got {type(model).__name__}")
     if not isinstance(N, (int, np.integer)) or N < 2:
         raise ParameterError(f"N: expected an integer >= 2, got {N!r}")
     return LiftedLoop.from_rig(model, int(N))

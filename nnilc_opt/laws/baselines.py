@@ -10,6 +10,7 @@ from ..errors import ParameterError
 from ..filters import QFilter
 from ..plant import Rig
 from .base import Update, Workspace, check_weight, model_loop
+from .linear import LinearUpdate, advance_adjoint, filter_update, freqresp, pick_adjoint
 
 __all__ = ["PDTypeILC", "GradientILC"]
 
@@ -83,6 +84,29 @@ class PDTypeILC:
         x = u + self.learning_operator(ws, e)
         return Update(ws.q.apply(x) if ws.q is not None else x)
 
+    def linear_form(self, ws: Workspace) -> LinearUpdate:
+        """:math:`u_{j+1} = Q(u_j + L e_j)` with :math:`L = (k_p + k_d(1 - z^{-1})) z^{d}`; the adjoint
+        :math:`L^T = A_d^T((k_p + k_d) - k_d S^T)` is verified by a dot-product test."""
+        kp, kd, d, dt = float(ws.kp), float(self.kd), int(ws.d), ws.loop.dt
+
+        def apply(e):
+            return self.learning_operator(ws, e)
+
+        def rapply(z):
+            z = np.asarray(z, float)
+            st = np.zeros_like(z)
+            st[:-1] = z[1:]
+            return advance_adjoint((kp + kd) * z - kd * st, d, "zero")
+
+        rapply = pick_adjoint(apply, {"own": rapply}, ws.N, "PDTypeILC.learning_operator")
+
+        def L_freq(f):
+            w = 2 * np.pi * np.asarray(f, float) * dt
+            return (kp + kd * (1 - np.exp(-1j * w))) * np.exp(1j * w * d)
+
+        return filter_update(apply, ws.q, rapply=rapply, L_freq=L_freq, lead=d, causal_L=True, gain=1.0,
+                             gain_name="pd-gain-scale", name=self.name)
+
 
 @dataclass(frozen=True, eq=False)
 class GradientILC:
@@ -118,3 +142,20 @@ class GradientILC:
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         return Update(u + ws.beta * (ws.loop.G.T @ e))
+
+    def linear_form(self, ws: Workspace) -> LinearUpdate:
+        """:math:`u_{j+1} = u_j + \\beta G^T e_j`: :math:`L = \\beta G^T`, adjoint :math:`\\beta G`,
+        :math:`L(e^{j\\omega}) = \\beta \\overline{G(e^{j\\omega})}`."""
+        beta, Gm, sysm = float(ws.beta), ws.loop.G, ws.loop.siso("y", "u")
+
+        def apply(e):
+            return beta * Gm.rmatvec(e)
+
+        def rapply(z):
+            return beta * Gm.matvec(z)
+
+        def L_freq(f):
+            return beta * np.conj(freqresp(sysm, f))
+
+        return filter_update(apply, None, rapply=rapply, L_freq=L_freq, lead=0, causal_L=False, gain=beta,
+                             gain_name="beta", name=self.name)

@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import ParameterError, SignalError
 from ..plant import Rig
 from .base import Update, Workspace, check_weight, model_loop
+from .linear import LinearUpdate
 
 __all__ = ["ConstrainedNormOptimalILC", "GUARANTEE"]
 
@@ -215,6 +216,10 @@ class ConstrainedNormOptimalILC:
         from .. import qp
 
         loop = model_loop(model, N)
+        if not getattr(model, "has_command", True):
+            raise ParameterError("ConstrainedNormOptimalILC: the model has no command maps (Gvr, Gvu); the command "
+                                 "limits cannot be predicted. Build the problem with them "
+                                 "(ILCProblem.from_closed_loops(..., Gvr=..., Gvu=...) or from_plant_controller)")
         ss = loop.ss
         A, Bu = ss.A, ss.B[:, 1]
         Cy, Cv = ss.C[0], ss.C[1]
@@ -261,16 +266,40 @@ class ConstrainedNormOptimalILC:
         )
 
     def friction_margin(self, model: Rig, vmin: float, vmax: float) -> float:
-        r""":math:`\kappa (F_s + |F_{off}|)/K`: the friction the nominal model knows of, as a command."""
-        fr = model.friction
+        r""":math:`\kappa (F_s + |F_{off}|)/K`: the friction the nominal model knows of, as a command
+        (0 for a model without friction or actuator description, e.g. an ILCProblem from python-control)."""
+        fr = getattr(model, "friction", None)
+        act = getattr(model, "actuator", None)
+        if fr is None or act is None:
+            return 0.0
         force = getattr(fr, "Fs", 0.0) + abs(getattr(fr, "offset", 0.0))
-        return float(min(self.margin_factor * force / model.actuator.gain, 0.95 * 0.5 * (vmax - vmin)))
+        return float(min(self.margin_factor * force / act.gain, 0.95 * 0.5 * (vmax - vmin)))
 
     def prior_margin(self, model: Rig, vmin: float, vmax: float) -> float:
         """The lower bound on the margin before any measurement (see ``margin_V``)."""
         if self.margin_V is not None:
             return float(self.margin_V)
         return self.friction_margin(model, vmin, vmax)
+
+    # ------------------------------------------------------------------ linear form
+    def unconstrained(self):
+        """The unconstrained counterpart: :class:`~nnilc_opt.laws.NormOptimalILC` with the same weights."""
+        from .norm_optimal import NormOptimalILC
+
+        return NormOptimalILC(we=self.we, wdu=self.wdu, wu=self.wu, method="riccati")
+
+    def linear_workspace(self, model: Rig, N: int) -> Workspace:
+        """The workspace :meth:`linear_form` needs: the unconstrained counterpart's (no QP set-up)."""
+        return self.unconstrained().prepare(model, N)
+
+    def linear_form(self, ws: Workspace) -> LinearUpdate:
+        """The unconstrained counterpart's linear form (the constraints inactive), marked ``constrained``."""
+        from dataclasses import replace
+
+        un = self.unconstrained()
+        uws = ws if isinstance(ws.law, type(un)) else un.prepare(ws.model, ws.N)
+        return replace(un.linear_form(uws), name=self.name, constrained=True,
+                       notes=("constrained law analysed as its unconstrained counterpart (constraints inactive)",))
 
     # ------------------------------------------------------------------ error model
     def _max_margin(self, ws: Workspace) -> float:

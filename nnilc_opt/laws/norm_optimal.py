@@ -11,6 +11,7 @@ import scipy.linalg as sla
 from ..errors import ParameterError
 from ..plant import DiscreteSS, Rig
 from .base import Update, Workspace, check_weight, model_loop
+from .linear import LinearUpdate, freqresp, noilc_solver
 
 __all__ = ["NormOptimalILC", "RiccatiGains", "riccati_gains", "riccati_solve"]
 
@@ -142,3 +143,48 @@ class NormOptimalILC:
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         return Update(u + self.delta(ws, u, e))
+
+    def linear_form(self, ws: Workspace) -> LinearUpdate:
+        r"""The update :math:`u_{j+1} = u_j + (w_e G^T G + \rho I)^{-1}(w_e G^T e_j - w_u u_j)` through the
+        banded direct solver :func:`~nnilc_opt.laws.linear.noilc_solver`, verified against the law's own
+        :meth:`delta` on a seeded random pair (relative 1e-7); :math:`A(e^{j\omega}) = (w_e|G|^2 + w_{\Delta u})/
+        (w_e|G|^2 + \rho)`, :math:`L = w_e \bar G/(w_e |G|^2 + w_{\Delta u})`."""
+        from ..errors import SolverError
+
+        we, wdu, wu = float(self.we), float(self.wdu), float(self.wu)
+        rho = wdu + wu
+        N = ws.N
+        Gm = ws.loop.G
+        sysm = ws.loop.siso("y", "u")
+        fast = noilc_solver(sysm, N, we, rho)
+        rng = np.random.default_rng(7)
+        u0, e0 = rng.standard_normal(N), rng.standard_normal(N)
+        ref = self.delta(ws, u0, e0)
+        got = fast(we * Gm.rmatvec(e0) - wu * u0)
+        err = np.linalg.norm(got - ref) / max(np.linalg.norm(ref), 1e-300)
+        if err > 1e-7:
+            raise SolverError(f"NormOptimalILC.delta: the law's update does not match (we G'G + rho I)^-1 (we G'e - wu u) "
+                              f"(relative mismatch {err:.2e}); the law's implementation changed")
+
+        def step(u, e):
+            # u + delta(u, e) of the law, through the verified banded solver (the law's Riccati loop is O(N) in Python)
+            return np.asarray(u, float) + fast(we * Gm.rmatvec(e) - wu * np.asarray(u, float))
+
+        def step_adjoint(y):
+            z = fast(y)
+            return np.asarray(y, float) - wu * z, we * Gm.matvec(z)
+
+        def A_freq(f):
+            g2 = np.abs(freqresp(sysm, f)) ** 2
+            return ((we * g2 + wdu) / (we * g2 + rho)).astype(complex)
+
+        def L_freq(f):
+            g = freqresp(sysm, f)
+            if wdu > 0:
+                return we * np.conj(g) / (we * np.abs(g) ** 2 + wdu)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(g == 0, 0.0, 1.0 / g)
+
+        return LinearUpdate(step, step_adjoint, A_freq, L_freq, 0, False, False, None, "", None, self.name,
+                            noilc=(we, wdu, wu), notes=(f"norm-optimal update verified against the law's own delta "
+                                                        f"(relative mismatch {err:.1e})",))

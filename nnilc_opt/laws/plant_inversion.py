@@ -11,6 +11,7 @@ from ..errors import ParameterError
 from ..filters import QFilter
 from ..plant import DiscreteSS, Rig
 from .base import Update, Workspace, check_weight, model_loop
+from .linear import LinearUpdate, filter_update, pick_adjoint
 
 __all__ = ["PlantInversionILC", "StableInverse", "stable_inverse", "DEFAULT_Q_ORDER", "DEFAULT_Q_CUTOFF_HZ",
            "default_q"]
@@ -61,17 +62,27 @@ class StableInverse:
     unstable_gain: float  # prod(-1 / c_i)
     n_unstable: int
     b_zpetc: np.ndarray  # monic polynomial of the zpetc zeros (in z^-1)
+    edges: Literal["hold", "peer"] = "hold"
 
     def apply(self, e: np.ndarray) -> np.ndarray:
-        """``u = Ĝ^{-1} e`` in O(N)."""
+        """``u = Ĝ^{-1} e`` in O(N).
+
+        ``edges="hold"``: the error is advanced by ``d`` first, its last ``d`` samples held at
+        the edge value. ``edges="peer"`` (IterativeLearningControl2.jl's ``lsim_noncausal``):
+        the filter runs on the unshifted error, its output is shifted left by ``d`` and its
+        last ``d`` samples are left as they are.
+        """
         import scipy.signal as sig  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
 
         e = np.asarray(e, dtype=float)
         N = e.shape[-1]
-        es = np.empty_like(e)
-        es[..., : N - self.d] = e[..., self.d:]
-        # the last d samples act only beyond the horizon: hold the edge value (no artificial step)
-        es[..., N - self.d:] = e[..., -1:]
+        if self.edges == "peer":
+            es = e
+        else:
+            es = np.empty_like(e)
+            es[..., : N - self.d] = e[..., self.d:]
+            # the last d samples act only beyond the horizon: hold the edge value (no artificial step)
+            es[..., N - self.d:] = e[..., -1:]
         x = sig.lfilter(self.den, [1.0], es, axis=-1)
         x = sig.lfilter([1.0], self.b_stable, x, axis=-1)
         if self.n_unstable:
@@ -85,7 +96,30 @@ class StableInverse:
             # B_c(z) / B_c(1)^2: anticausal FIR (time-reversed causal filtering)
             bc = self.b_zpetc
             x = sig.lfilter(bc, [1.0], x[..., ::-1], axis=-1)[..., ::-1] / np.sum(bc) ** 2
+        if self.edges == "peer" and self.d:
+            x = x.copy()
+            x[..., : N - self.d] = x[..., self.d:].copy()
         return x / self.gain
+
+    def rapply(self, z: np.ndarray) -> np.ndarray:
+        """The adjoint of :meth:`apply` (1-D signals), the chain in reverse with every filter transposed."""
+        from .linear import advance_adjoint, anticausal_filter, causal_filter, delay
+
+        x = np.asarray(z, float) / self.gain
+        N = x.shape[-1]
+        if self.edges == "peer" and self.d:
+            # adjoint of "out[:N-d] = x[d:], out[N-d:] = x[N-d:]"
+            xr = delay(x, self.d)
+            xr[N - self.d:] += x[N - self.d:]
+            x = xr
+        if self.b_zpetc.size > 1:
+            x = causal_filter(self.b_zpetc, [1.0], x) / np.sum(self.b_zpetc) ** 2
+        if self.n_unstable:
+            x = self.unstable_gain * delay(x, self.n_unstable)
+            x = causal_filter([1.0], self.b_unstable_rev, x)
+        x = anticausal_filter([1.0], self.b_stable, x)
+        x = anticausal_filter(self.den, [1.0], x)
+        return x if self.edges == "peer" else advance_adjoint(x, self.d, "hold")
 
     def frequency_response(self, freqs_hz, dt: float) -> np.ndarray:
         """Frequency response of the (noncausal) inverse at ``freqs_hz``."""
@@ -103,7 +137,7 @@ class StableInverse:
 
 
 def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable", zpetc_radius: float = 0.9,
-                   tol: float = 1e-9) -> StableInverse:
+                   tol: float = 1e-9, edges: Literal["hold", "peer"] = "hold") -> StableInverse:
     """Factor ``sys`` and build its :class:`StableInverse` (see there for the method)."""
     import scipy.signal as sig  # lazy: scipy.signal costs ~0.5 s of import (docs/install.md)
 
@@ -138,7 +172,7 @@ def stable_inverse(sys: DiscreteSS, method: Literal["stable", "zpetc"] = "stable
     if inside.size and np.iscomplexobj(b_s):
         b_s = np.real(b_s)
     return StableInverse(d=d, gain=float(K), den=np.asarray(den, float), b_stable=b_s, b_unstable_rev=b_u_rev,
-                         unstable_gain=ug, n_unstable=int(outside.size), b_zpetc=b_c)
+                         unstable_gain=ug, n_unstable=int(outside.size), b_zpetc=b_c, edges=edges)
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +207,11 @@ class PlantInversionILC:
         29.6 mm² in 25 trials, ``docs/stability.md``). With the 70 Hz Q it is 3.5 mV.
     inversion : {"stable", "zpetc"}
     zpetc_radius : float
+    edges : {"hold", "peer"}
+        How the relative degree ``d`` is removed at the ends of the horizon (see
+        :meth:`StableInverse.apply`): ``"hold"`` (default) advances the error and holds its
+        edge value; ``"peer"`` is IterativeLearningControl2.jl's convention (filter, then
+        shift the output left by ``d``, last ``d`` samples as they are).
     """
 
     beta: float = 0.8
@@ -180,6 +219,7 @@ class PlantInversionILC:
     inversion: Literal["stable", "zpetc"] = "stable"
     zpetc_radius: float = 0.9
     name: str = "plant-inversion"
+    edges: Literal["hold", "peer"] = "hold"
 
     def __post_init__(self):
         check_weight("PlantInversionILC", "beta", self.beta, positive=True)
@@ -189,6 +229,8 @@ class PlantInversionILC:
             raise ParameterError(f"PlantInversionILC.inversion: expected 'stable' or 'zpetc', got {self.inversion!r}")
         if not (self.q is None or isinstance(self.q, QFilter) or (isinstance(self.q, str) and self.q == "default")):
             raise ParameterError(f"PlantInversionILC.q: expected a QFilter, None or 'default', got {self.q!r}")
+        if self.edges not in ("hold", "peer"):
+            raise ParameterError(f"PlantInversionILC.edges: expected 'hold' or 'peer', got {self.edges!r}")
 
     def resolved_q(self, ts: float) -> QFilter | None:
         """The Q that runs at sampling time ``ts`` (:func:`default_q` for ``q="default"``)."""
@@ -201,7 +243,7 @@ class PlantInversionILC:
             from ..errors import SamplingTimeError
 
             raise SamplingTimeError(f"PlantInversionILC.q.ts: expected the model's ts = {model.ts}, got {q.ts}")
-        inv = stable_inverse(loop.siso("y", "u"), self.inversion, self.zpetc_radius)
+        inv = stable_inverse(loop.siso("y", "u"), self.inversion, self.zpetc_radius, edges=self.edges)
         return Workspace(self, model, loop, inverse=inv, q=q)
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
@@ -211,3 +253,23 @@ class PlantInversionILC:
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         x = u + self.learning_operator(ws, e)
         return Update(ws.q.apply(x) if ws.q is not None else x)
+
+    def linear_form(self, ws: Workspace) -> LinearUpdate:
+        """:math:`u_{j+1} = Q(u_j + \\beta \\hat G^{-1} e_j)`: the law's own operators, the inverse's adjoint
+        (verified by a dot-product test) and :math:`L(e^{j\\omega}) = \\beta \\hat G^{-1}(e^{j\\omega})`."""
+        inv, dt, beta = ws.inverse, ws.loop.dt, float(self.beta)
+
+        def apply(e):
+            return self.learning_operator(ws, e)
+
+        def rapply(z):
+            return beta * inv.rapply(z)
+
+        rapply = pick_adjoint(apply, {"own": rapply}, ws.N, "PlantInversionILC.learning_operator")
+
+        def L_freq(f):
+            return beta * inv.frequency_response(f, dt)
+
+        causal = inv.n_unstable == 0 and inv.b_zpetc.size <= 1
+        return filter_update(apply, ws.q, rapply=rapply, L_freq=L_freq, lead=inv.d, causal_L=causal, gain=beta,
+                             gain_name="beta", name=self.name, inverse_based=True)
