@@ -64,15 +64,24 @@ class SimulatedPlant:
 
 
 class LinearPlant:
-    """The rig's linear closed loop (no friction) through its lifted operators.
+    """A linear closed loop (a rig's without friction, or any :class:`~nnilc_opt.systems.ILCProblem`'s)
+    through its lifted operators.
 
     ``y = T_yr r + G u + d`` with an optional repeating output disturbance ``d``
     (mm) and seeded white measurement noise of ``noise_std_mm``. The command is
     the linear prediction ``v = T_vr r + T_vu u`` (the applied command is its
     saturation; the output is linear, i.e. as if the amplifier did not saturate).
+
+    ``rig`` is a :class:`Rig` or an ILCProblem (built from python-control or scipy systems,
+    e.g. ``ILCProblem.from_plant_controller(P_true, C, dt)``): the plant-model mismatch of a
+    campaign is a ``LinearPlant`` of another problem than the model handed to the law.
     """
 
     def __init__(self, rig: Rig, N: int, d=None, noise_std_mm: float = 0.0):
+        from .laws.base import is_model
+
+        if not is_model(rig):
+            raise ParameterError(f"LinearPlant.rig: expected a Rig or an ILCProblem, got {type(rig).__name__}")
         self.rig = rig
         self.loop = LiftedLoop.from_rig(rig, N)
         self.d = np.zeros(N) if d is None else as_signal(d, "d", N)
