@@ -525,21 +525,32 @@ def _schedule(task: Any, ts: float, where: str = "task", base_dir: str | None = 
     return Schedule.single(_reference(task["reference"], dur, ts, f"{where}.reference", base_dir), trials)
 
 
+#: Keys of a ``[filter]`` table (documented in ``docs/config.md``).
+_FILTER_KEYS = {"mode", "Qn", "R", "model", "Qd", "disturbance", "tau_s", "gain"}
+
+
 def _filter(spec: Any, where: str) -> FilterSettings:
+    from .loop import FILTER_MODELS
+
     if spec is None:
         return FilterSettings()
-    spec = _take(spec, where, {"mode", "Qn", "R", "model"})
+    spec = _take(spec, where, _FILTER_KEYS)
     kw: dict[str, Any] = {"mode": _as_str(spec.get("mode", "none"), f"{where}.mode", ("none", "kalman", "rts")),
-                          "model": _as_str(spec.get("model", "actuator"), f"{where}.model", ("actuator", "kinematic"))}
+                          "model": _as_str(spec.get("model", "actuator"), f"{where}.model", FILTER_MODELS)}
     if "Qn" in spec:
         rows = _as_list(spec["Qn"], f"{where}.Qn", "rows (a 2×2 matrix)", 2, 2)
         kw["Qn"] = tuple(_as_floats(row, f"{where}.Qn[{i}]", 2, 2) for i, row in enumerate(rows))
     if "R" in spec:
         kw["R"] = _as_float(spec["R"], f"{where}.R", lo=0.0, lo_open=True, unit="mm²")
-    from .estimation import KalmanSettings
-
+    if "Qd" in spec:
+        kw["Qd"] = _as_float(spec["Qd"], f"{where}.Qd", lo=0.0, unit="N² per sample")
+    if "disturbance" in spec:
+        kw["disturbance"] = _as_str(spec["disturbance"], f"{where}.disturbance", ("random-walk", "gauss-markov"))
+    if "tau_s" in spec:
+        kw["tau_s"] = _as_float(spec["tau_s"], f"{where}.tau_s", lo=0.0, lo_open=True, unit="s")
+    if "gain" in spec:
+        kw["gain"] = _as_str(spec["gain"], f"{where}.gain", ("time-varying", "steady-state"))
     try:
-        KalmanSettings(Qn=kw.get("Qn", FilterSettings.Qn), R=kw.get("R", FilterSettings.R))
         return FilterSettings(**kw)
     except NnilcError as exc:
         raise _rewrap(exc, where) from None

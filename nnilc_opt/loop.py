@@ -131,25 +131,87 @@ class Schedule:
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """Filtering of the measured output before the update (paper Sec. II-C).
+    """Filtering of the measured output before the update (paper Sec. II-C; ``docs/kalman.md``).
 
     ``mode``: ``"none"``, ``"kalman"`` (causal, as on the rig) or ``"rts"``
-    (whole-trial Rauch-Tung-Striebel smoother, zero lag). ``model``: ``"actuator"``,
-    the nominal actuator (two states, position mm and velocity mm/s) driven by the
-    applied command, or ``"kinematic"``, a constant-velocity model with no input
-    (the velocity a random walk). ``Qn`` and ``R`` default to paper Table 2.
+    (whole-trial Rauch-Tung-Striebel smoother, zero lag). ``model``:
+
+    * ``"actuator"``: the nominal actuator (position mm, velocity mm/s) driven by the
+      applied command (paper Table 2's filter);
+    * ``"kinematic"``: a constant-velocity model with no input (the velocity a random walk);
+    * ``"disturbance"``: the actuator plus a force state ``d`` (N) against the motion
+      (friction), a random walk or a first-order Gauss-Markov process (``disturbance``,
+      ``tau_s``), increment variance ``Qd`` (N² per sample);
+    * ``"trial-to-trial"``: the disturbance model with the previous trial's smoothed force
+      estimate as a known input; ``d`` is then the trial-to-trial change. The previous
+      estimate is read from ``trial.meta["disturbance_prior_N"]`` (set by whoever holds the
+      trials: see ``docs/kalman.md``); without it (the first trial) the prior is zero.
+
+    ``Qn`` (2x2 for position and velocity: mm², (mm/s)² per sample) and ``R`` (mm²): None
+    (the default) is paper Table 2 (``diag(1e-5, 1e4)``, 1 mm²) for the actuator and kinematic
+    models, and ``diag(0, 1)`` with ``R`` = the model rig's sensor variance (noise² + LSB²/12)
+    for the disturbance models. ``gain``: the optimal time-varying gains from ``P0 = 0`` or the
+    steady-state (DARE) gain.
     """
 
     mode: Literal["none", "kalman", "rts"] = "none"
-    Qn: tuple = ((1e-5, 0.0), (0.0, 1e4))
-    R: float = 1.0
-    model: Literal["actuator", "kinematic"] = "actuator"
+    Qn: tuple | None = None
+    R: float | None = None
+    model: Literal["actuator", "kinematic", "disturbance", "trial-to-trial"] = "actuator"
+    Qd: float = 1.0
+    disturbance: Literal["random-walk", "gauss-markov"] = "random-walk"
+    tau_s: float = 0.05
+    gain: Literal["time-varying", "steady-state"] = "time-varying"
 
     def __post_init__(self):
+        import math
+
+        from .estimation import KalmanSettings
+
         if self.mode not in ("none", "kalman", "rts"):
             raise ConfigError(f"filter.mode: expected 'none', 'kalman' or 'rts', got {self.mode!r}")
-        if self.model not in ("actuator", "kinematic"):
-            raise ConfigError(f"filter.model: expected 'actuator' or 'kinematic', got {self.model!r}")
+        if self.model not in FILTER_MODELS:
+            raise ConfigError(f"filter.model: expected one of {', '.join(repr(m) for m in FILTER_MODELS)}, "
+                              f"got {self.model!r}")
+        if self.disturbance not in ("random-walk", "gauss-markov"):
+            raise ConfigError(f"filter.disturbance: expected 'random-walk' or 'gauss-markov', got {self.disturbance!r}")
+        if self.gain not in ("time-varying", "steady-state"):
+            raise ConfigError(f"filter.gain: expected 'time-varying' or 'steady-state', got {self.gain!r}")
+        for name, lo_open in (("Qd", False), ("tau_s", True)):
+            v = getattr(self, name)
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) \
+                and (v > 0 if lo_open else v >= 0)
+            if not ok:
+                unit = "N² per sample, >= 0" if name == "Qd" else "s, > 0"
+                raise ConfigError(f"filter.{name}: expected a finite number ({unit}), got {v!r}")
+        if self.Qn is None:
+            object.__setattr__(self, "Qn", TABLE2_QN if self.model in ("actuator", "kinematic") else DISTURBANCE_QN)
+        try:
+            ks = KalmanSettings(Qn=self.Qn, R=1.0 if self.R is None else self.R)
+        except ParameterError as exc:
+            raise ConfigError(f"filter: {exc}") from None
+        if ks.n != 2:
+            raise ConfigError(f"filter.Qn: expected a 2x2 matrix (position mm², velocity (mm/s)²), got {ks.n}x{ks.n}")
+        object.__setattr__(self, "Qn", ks.Qn)
+        if self.R is not None:
+            object.__setattr__(self, "R", ks.R)
+
+    def r_for(self, model: Rig) -> float:
+        """The measurement variance used with ``model`` (mm²): ``R``, or its default (class docstring)."""
+        if self.R is not None:
+            return float(self.R)
+        if self.model in ("actuator", "kinematic"):
+            return 1.0
+        s = model.sensor
+        return float(s.noise_std_mm ** 2 + s.lsb_mm ** 2 / 12.0) or 1e-12
+
+
+#: The filter models of :class:`FilterSettings`.
+FILTER_MODELS = ("actuator", "kinematic", "disturbance", "trial-to-trial")
+#: Paper Table 2's process noise (mm², (mm/s)² per sample): the default of the actuator and kinematic models.
+TABLE2_QN = ((1e-5, 0.0), (0.0, 1e4))
+#: Default position/velocity process noise of the disturbance models (mm², (mm/s)² per sample).
+DISTURBANCE_QN = ((0.0, 0.0), (0.0, 1.0))
 
 
 #: Seeder hook: (new reference r, ts, context dict) -> initial learned signal for it.
@@ -158,24 +220,57 @@ Seeder = Callable[[np.ndarray, float, dict], np.ndarray]
 
 @lru_cache(maxsize=32)
 def _filter_model(fs: FilterSettings, model: Rig):
-    """(F, B, H, KalmanSettings) of the filter: built once per (settings, model), not per trial."""
-    from .estimation import KalmanSettings, actuator_two_state_model
+    """(F, B, H, KalmanSettings) of the filter: built once per (settings, model), not per trial.
 
-    ks = KalmanSettings(Qn=fs.Qn, R=fs.R)
-    if fs.model == "kinematic":
-        return np.array([[1.0, model.ts], [0.0, 1.0]]), np.zeros((2, 1)), np.array([[1.0, 0.0]]), ks
+    B has one column (the command, V) for the actuator model, none used for the kinematic one,
+    and two (command V, known force N) for the disturbance and trial-to-trial models, whose
+    process noise is ``blockdiag(Qn, Qd)``.
+    """
+    from .estimation import KalmanSettings, actuator_disturbance_model, actuator_two_state_model
+
     a = model.actuator
-    return (*actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts), ks)
+    if fs.model == "kinematic":
+        ks = KalmanSettings(Qn=fs.Qn, R=fs.r_for(model))
+        return np.array([[1.0, model.ts], [0.0, 1.0]]), np.zeros((2, 1)), np.array([[1.0, 0.0]]), ks
+    if fs.model == "actuator":
+        return (*actuator_two_state_model(a.M, a.C, a.Ks, a.gain, model.ts), KalmanSettings(Qn=fs.Qn, R=fs.r_for(model)))
+    gm = fs.disturbance == "gauss-markov"
+    F, B, H = actuator_disturbance_model(a.M, a.C, a.Ks, a.gain, model.ts, tau_s=fs.tau_s if gm else None)
+    Qn = np.zeros((3, 3))
+    Qn[:2, :2] = np.asarray(fs.Qn, float)
+    Qn[2, 2] = float(fs.Qd)
+    return F, B, H, KalmanSettings(Qn=Qn, R=fs.r_for(model))
 
 
 def _filter_output(fs: FilterSettings, model: Rig, trial: Trial) -> np.ndarray:
+    """The position the update sees (mm): ``trial.y`` filtered as ``fs`` says.
+
+    For the disturbance and trial-to-trial models the force estimate is recorded in
+    ``trial.meta["disturbance_estimate_N"]`` (this mode's estimate) and
+    ``trial.meta["disturbance_smoothed_N"]`` (the RTS estimate, what the next trial's
+    trial-to-trial filter takes as its known input ``trial.meta["disturbance_prior_N"]``).
+    """
     if fs.mode == "none":
         return trial.y
-    from .estimation import filter_trial
+    from .estimation import estimate_states
 
     F, B, H, ks = _filter_model(fs, model)
-    u = np.zeros_like(trial.y) if fs.model == "kinematic" else trial.v_applied
-    return filter_trial(trial.y, u, F, B, H, ks, mode=fs.mode)
+    N = trial.y.size
+    if fs.model == "kinematic":
+        return estimate_states(trial.y, np.zeros(N), F, B, H, ks, mode=fs.mode, gain=fs.gain)[:, 0].copy()
+    if fs.model == "actuator":
+        return estimate_states(trial.y, trial.v_applied, F, B, H, ks, mode=fs.mode, gain=fs.gain)[:, 0].copy()
+    prior = np.zeros(N)
+    if fs.model == "trial-to-trial":
+        p = trial.meta.get("disturbance_prior_N")
+        if p is not None:
+            prior = as_signal(p, "trial.meta['disturbance_prior_N']", N)
+    U = np.column_stack([trial.v_applied, prior])
+    X = estimate_states(trial.y, U, F, B, H, ks, mode=fs.mode, gain=fs.gain)
+    Xs = X if fs.mode == "rts" else estimate_states(trial.y, U, F, B, H, ks, mode="rts", gain=fs.gain)
+    trial.meta["disturbance_estimate_N"] = X[:, 2] + prior
+    trial.meta["disturbance_smoothed_N"] = Xs[:, 2] + prior
+    return X[:, 0].copy()
 
 
 def run_campaign(law, model: Rig, plant: Plant, schedule: Schedule, *, seed: int = 0,

@@ -519,3 +519,119 @@ def test_disturbance_state_removes_a_force_bias() -> None:
     raw = np.sqrt(np.mean((y - x[:, 0])[late] ** 2))
     assert np.sqrt(np.mean(e3[late] ** 2)) < 0.8 * raw  # measured: 0.0072 against 0.0100 mm
     assert np.mean(X[late, 2]) == pytest.approx(20.0, abs=0.5)
+
+
+# --------------------------------------------------------------------------- the loop's filter settings
+def test_filter_settings_defaults_and_validation() -> None:
+    from nnilc_opt.errors import ConfigError
+    from nnilc_opt.loop import DISTURBANCE_QN, TABLE2_QN, FilterSettings
+    from nnilc_opt.plant import Sensor, rig_preset
+
+    rig = rig_preset().with_(sensor=Sensor(noise_std_mm=0.03))
+    fs = FilterSettings(mode="kalman")
+    assert fs.Qn == TABLE2_QN and fs.r_for(rig) == 1.0
+    fd = FilterSettings(mode="kalman", model="disturbance")
+    assert fd.Qn == DISTURBANCE_QN
+    assert fd.r_for(rig) == pytest.approx(0.03 ** 2 + (400 / 2 ** 16) ** 2 / 12, rel=1e-12)
+    assert FilterSettings(mode="rts", model="disturbance", R=0.5).r_for(rig) == 0.5
+    for kw, needle in ((dict(model="ukf"), "filter.model"), (dict(Qd=-1.0), "filter.Qd"),
+                       (dict(tau_s=0.0), "filter.tau_s"), (dict(gain="fixed"), "filter.gain"),
+                       (dict(disturbance="white"), "filter.disturbance"), (dict(Qn=np.eye(3)), "filter.Qn"),
+                       (dict(Qn=((1.0, 0.0), (0.0, -1.0))), "positive semi-definite"), (dict(R=0.0), "R must be")):
+        with pytest.raises(ConfigError, match=needle):
+            FilterSettings(mode="kalman", **kw)
+
+
+def test_config_filter_table() -> None:
+    from nnilc_opt import config as C
+    from nnilc_opt.errors import ConfigError
+
+    base = {"task": {"reference": "sine:0.5:20"}, "law": {"type": "plant-inversion"}}
+    cfg = C.parse_config({**base, "filter": {"mode": "rts", "model": "trial-to-trial", "Qd": 0.02, "R": 1e-4,
+                                             "disturbance": "gauss-markov", "tau_s": 0.02, "gain": "steady-state"}})
+    fs = cfg.variants[0].filter
+    assert (fs.mode, fs.model, fs.Qd, fs.R, fs.disturbance, fs.tau_s, fs.gain) == \
+        ("rts", "trial-to-trial", 0.02, 1e-4, "gauss-markov", 0.02, "steady-state")
+    for bad, needle in (({"Qd": -1.0}, "filter.Qd"), ({"tau_s": 0}, "filter.tau_s"), ({"gain": "x"}, "filter.gain"),
+                        ({"model": "dist"}, "filter.model"), ({"Qd": "big"}, "filter.Qd")):
+        with pytest.raises(ConfigError, match=needle):
+            C.parse_config({**base, "filter": {"mode": "kalman", **bad}})
+
+
+def _linear_trial(u_scale: float = 0.2):
+    from nnilc_opt.loop import LinearPlant
+    from nnilc_opt.plant import rig_preset
+    from nnilc_opt.signals import Reference
+
+    rig = rig_preset(friction="none")
+    N = 1500
+    r = Reference(frequency_hz=1.0, duration_s=N * rig.ts).samples(rig.ts)
+    u = u_scale * np.sin(np.linspace(0, 20, N))
+    return rig, LinearPlant(rig, N).run(r, u, seed=0)
+
+
+@pytest.mark.parametrize("model", ["actuator", "disturbance", "trial-to-trial"])
+@pytest.mark.parametrize("mode", ["kalman", "rts"])
+def test_filter_leaves_the_nominal_learned_map_unchanged(model: str, mode: str) -> None:
+    """On the nominal linear loop without noise the innovation is zero: a filter whose model is the
+    nominal actuator returns y exactly, so the learned map T = Q (I - L G) is unchanged (what
+    nnilc_opt.stability checks); the kinematic model, with no input, does not."""
+    from nnilc_opt.loop import FilterSettings, _filter_output
+
+    rig, trial = _linear_trial()
+    assert not trial.saturated.any()
+    yf = _filter_output(FilterSettings(mode=mode, model=model), rig, trial)
+    np.testing.assert_allclose(yf, trial.y, rtol=0, atol=1e-9 * np.abs(trial.y).max())
+    yk = _filter_output(FilterSettings(mode=mode, model="kinematic"), rig, trial)
+    assert np.abs(yk - trial.y).max() > 1e-4 * np.abs(trial.y).max()  # measured: 0.0092 mm of 20 mm (lag)
+
+
+def test_trial_to_trial_uses_the_previous_estimate() -> None:
+    """The prior in trial.meta is a known force: a prior of the true force (zero here) leaves y, a wrong
+    prior moves the estimate; the filter records its smoothed force estimate for the next trial."""
+    from nnilc_opt.errors import SignalError as SE
+    from nnilc_opt.loop import FilterSettings, _filter_output
+
+    rig, trial = _linear_trial()
+    fs = FilterSettings(mode="kalman", model="trial-to-trial", Qd=1e-4)
+    trial.meta["disturbance_prior_N"] = np.zeros(trial.N)
+    y0 = _filter_output(fs, rig, trial)
+    np.testing.assert_allclose(y0, trial.y, rtol=0, atol=1e-9 * np.abs(trial.y).max())
+    np.testing.assert_allclose(trial.meta["disturbance_smoothed_N"], 0.0, atol=1e-6)
+    trial.meta["disturbance_prior_N"] = 5.0 * np.ones(trial.N)
+    y5 = _filter_output(fs, rig, trial)
+    assert np.abs(y5 - trial.y).max() > 1e-3
+    # the total force estimate comes back towards the truth (0 N) from the wrong 5 N prior
+    assert abs(np.mean(trial.meta["disturbance_smoothed_N"][500:])) < 1.0
+    trial.meta["disturbance_prior_N"] = np.ones(3)
+    with pytest.raises(SE, match="disturbance_prior_N"):
+        _filter_output(fs, rig, trial)
+
+
+def test_friction_bias_removed_at_reversals() -> None:
+    """On the LuGre simulator (PI only, no ILC) the Table-2 filter's position estimate is biased by the
+    friction force; the force state removes the bias, the previous trial's force estimate as a known
+    input reduces the error at the reversals further."""
+    from nnilc_opt.loop import FilterSettings, SimulatedPlant, _filter_output
+    from nnilc_opt.plant import rig_preset
+    from nnilc_opt.signals import Reference
+
+    rig = rig_preset(friction="default")
+    ref = Reference(frequency_hz=0.5, duration_s=3.0)
+    r = ref.samples(rig.ts)
+    plant = SimulatedPlant(rig)
+    t1, t2 = plant.run(r, np.zeros(r.size), 1), plant.run(r, np.zeros(r.size), 2)
+    rev = np.flatnonzero(np.diff(np.sign(np.diff(r))) != 0) + 1
+    win = np.zeros(r.size, bool)
+    for k in rev:
+        win[k - 50:k + 50] = True
+    rms = lambda e: float(np.sqrt(np.mean(e[win] ** 2)))  # noqa: E731
+    e_raw = rms(t2.y - t2.y_true)
+    e_t2 = rms(_filter_output(FilterSettings(mode="kalman"), rig, t2) - t2.y_true)
+    e_d = rms(_filter_output(FilterSettings(mode="kalman", model="disturbance"), rig, t2) - t2.y_true)
+    _filter_output(FilterSettings(mode="kalman", model="trial-to-trial", Qd=0.01), rig, t1)
+    t2.meta["disturbance_prior_N"] = t1.meta["disturbance_smoothed_N"]
+    e_tt = rms(_filter_output(FilterSettings(mode="kalman", model="trial-to-trial", Qd=0.01), rig, t2) - t2.y_true)
+    assert e_t2 > 10 * e_raw
+    assert e_d < e_raw
+    assert e_tt < e_d
