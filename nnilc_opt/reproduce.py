@@ -42,6 +42,7 @@ STUDIES = [
     "emps_ilc",
     "stress",
     "emps_nn",
+    "peer_benchmark",
 ]
 
 
