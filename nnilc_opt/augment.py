@@ -194,6 +194,7 @@ class NNSeeder:
     _lp: LinearPart | None = field(default=None, repr=False)
     last_info: dict = field(default_factory=dict, repr=False)
     decisions: list = field(default_factory=list, repr=False)
+    announce: str | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.mode not in ("linear+nn", "linear", "nn", "zero"):
@@ -279,19 +280,24 @@ class NNSeeder:
             info["trial"] = int(context["j"])
         self.last_info = info
         self.decisions.append(info)
+        if self.announce is not None:
+            import sys
+
+            print(f"{self.announce} {self._line(info)}", file=sys.stderr)
         return u
 
     def summary(self) -> str:
         """One line per seeding decision (for the CLI output)."""
-        out = []
-        for d in self.decisions:
-            line = f"seed at trial {d.get('trial', '?')}: {d['seed_source']}"
-            if "seed_coverage" in d:
-                line += (f" (coverage {d['seed_coverage']:.2f}, range distance {d['seed_range_distance']:.2f}, "
-                         f"NN weight {d['seed_nn_weight']:.2f}, predicted MSE {d['seed_predicted_mse_mm2']:.3g} mm² "
-                         f"vs linear part {d['seed_predicted_linear_mse_mm2']:.3g} mm²)")
-            out.append(line)
-        return "\n".join(out)
+        return "\n".join(self._line(d) for d in self.decisions)
+
+    @staticmethod
+    def _line(d: dict) -> str:
+        line = f"seed at trial {d.get('trial', '?')}: {d['seed_source']}"
+        if "seed_coverage" in d:
+            line += (f" (coverage {d['seed_coverage']:.2f}, range distance {d['seed_range_distance']:.2f}, "
+                     f"NN weight {d['seed_nn_weight']:.2f}, predicted MSE {d['seed_predicted_mse_mm2']:.3g} mm² "
+                     f"vs linear part {d['seed_predicted_linear_mse_mm2']:.3g} mm²)")
+        return line
 
 
 @dataclass

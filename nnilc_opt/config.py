@@ -561,7 +561,8 @@ _SEEDING_MODES = ("linear+nn", "linear", "nn", "zero")
 
 def _seeding(spec: Any, where: str) -> dict:
     """A ``seeding`` table, typed (see ``docs/config.md``)."""
-    spec = _take(spec, where, {"mode", "online", "online_epochs", "online_time_budget_s"})
+    spec = _take(spec, where, {"mode", "online", "online_epochs", "online_time_budget_s", "domain_policy",
+                               "min_coverage", "blend_window_s"})
     out = dict(spec)
     if "mode" in spec:
         _as_str(spec["mode"], f"{where}.mode", _SEEDING_MODES)
@@ -572,6 +573,11 @@ def _seeding(spec: Any, where: str) -> dict:
     if "online_time_budget_s" in spec:
         out["online_time_budget_s"] = _as_float(spec["online_time_budget_s"], f"{where}.online_time_budget_s",
                                                 0.0, 3600.0, lo_open=True, unit="s")
+    if "domain_policy" in spec:  # see nnilc_opt.augment.NNSeeder
+        _as_str(spec["domain_policy"], f"{where}.domain_policy", ("blend", "fallback", "ignore"))
+    for k, hi in (("min_coverage", 1.0), ("blend_window_s", 10.0)):
+        if k in spec:
+            out[k] = _as_float(spec[k], f"{where}.{k}", 0.0, hi, unit="s" if k.endswith("_s") else "")
     return out
 
 

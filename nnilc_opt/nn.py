@@ -20,16 +20,23 @@ public API is functional:
 * :func:`reference_features` -- the per-sample inputs computed from ``r``;
 * :class:`Normalizer` -- per-feature and target mean/std, frozen with the model;
 * :func:`fit` -- train from converged efforts, returns a :class:`TrainedEffortModel`;
-* :class:`TrainedEffortModel` -- ``predict``, ``predict_batch``, ``fine_tune``,
-  ``save`` and ``load``;
+* :class:`TrainedEffortModel` -- ``predict``, ``predict_batch``, ``assess``,
+  ``fine_tune``, ``save`` and ``load``;
+* :class:`TrainingDomain` -- where the network was trained (coverage, range distance);
 * :func:`bench_cases` -- the speed measurements quoted in ``docs/nn.md``.
 
-Training runs a hand-written forward/backward pass and Adam update on
-preallocated float64 tensors (no autograd, no DataLoader); it is checked
-against ``torch.autograd`` and ``torch.optim.Adam`` in the tests.  Every call
+Training (default, ``NNSettings.trainer = "autograd"``) uses torch autograd and
+``torch.optim.Adam`` (fused CPU kernel) on float64 leaf tensors, any hidden
+activation of :data:`ACTIVATIONS`, any layer sizes.  A hand-written
+forward/backward pass and Adam update on preallocated buffers
+(``trainer="manual"``, ReLU/linear only) is kept because the single-thread
+comparison in ``nnilc-opt bench`` measures it 2.8x faster; both give the same
+training curve to rounding (tested).  The model records its
+:class:`TrainingDomain` (input ranges, joint coverage, training references)
+and its training curve (:attr:`TrainingRecord.loss_curve`).  Every call
 that runs torch does so inside a context that fixes the intra-op thread count
 to ``NNSettings.num_threads``, enables deterministic algorithms and disables
-autograd, and restores the caller's global torch state on exit.  Torch's
+autograd (re-enabled only inside the autograd training loop), and restores the caller's global torch state on exit.  Torch's
 global random number generator is never used: initialization and shuffling
 draw from an explicit, seeded ``torch.Generator``.
 """
@@ -479,7 +486,8 @@ class Normalizer:
 
 @contextlib.contextmanager
 def _torch_session(num_threads: int) -> Iterator[None]:
-    """Fixed threads, deterministic algorithms, no autograd; caller's state restored."""
+    """Fixed threads, deterministic algorithms, no autograd (the autograd trainer re-enables it
+    locally); caller's state restored."""
     prev_threads = torch.get_num_threads()
     prev_det = torch.are_deterministic_algorithms_enabled()
     prev_warn = torch.is_deterministic_algorithms_warn_only_enabled()

@@ -2,6 +2,7 @@
 
 ```toml
 [nn]
+preset = "default"                # training design without train_*: "default" (wide) or "paper" (PRESETS)
 model = "effort.nnilc"            # load a trained model, or train one:
 train_law = { type = "plant-inversion", beta = 0.8, q = { type = "butterworth", order = 4, cutoff_hz = 70.0 } }
 train_frequencies_hz = { start = 0.5, stop = 0.9, count = 30 }   # or train_references = ["sine:0.5:20", ...]
@@ -42,13 +43,40 @@ from .errors import ConfigError, ModelFileError, NnilcError
 from .loop import SimulatedPlant
 from .signals import Reference
 
-__all__ = ["NNSpec", "parse_nn", "validate_nn", "check_loaded_model", "obtain_effort_model", "build_seeders", "train_main", "training_references"]
+__all__ = ["PRESETS", "wide_training_references", "NNSpec", "parse_nn", "validate_nn", "check_loaded_model", "obtain_effort_model", "build_seeders", "train_main", "training_references"]
 
 _NN_SETTINGS = {"epochs", "batch_size", "learning_rate", "seed", "third_activation", "features", "hidden",
                 "v_smooth_mm_s", "num_threads", "activation", "trainer"}
 _TRAIN_KEYS = {"train_law", "train_frequencies_hz", "train_references", "train_amplitude_mm", "train_trials",
                "exclude_frequencies_hz", "exclude_width_hz"}
-_KEYS = {"model"} | _TRAIN_KEYS | _NN_SETTINGS
+_KEYS = {"model", "preset"} | _TRAIN_KEYS | _NN_SETTINGS
+
+#: Named training designs of a training ``[nn]`` table; keys the table gives override them.
+#: ``"paper"``: 30 sines 0.5-0.9 Hz at 20 mm (paper Sec. V). ``"default"``: the wide design of
+#: :func:`wide_training_references` (20 sines 0.4-1.0 Hz x 8-24 mm and 6 rounded triangles).
+#: Both use the paper's network and inputs (position, velocity): on the held-out references of
+#: ``studies/nn_generalization.py`` the wide design's default seed has a first-trial MSE of 0.19x
+#: the linear part's (geometric mean over 9 references; at most 0.91x) against 0.64x (at most
+#: 1.0x) for the paper's design; adding the acceleration made the wide design worse (0.28x).
+PRESETS = {
+    "paper": {"settings": {}, "references": "paper"},
+    "default": {"settings": {}, "references": "wide"},
+}
+WIDE_FREQUENCIES_HZ = (0.4, 0.55, 0.7, 0.85, 1.0)
+WIDE_AMPLITUDES_MM = (8.0, 13.0, 18.0, 24.0)
+WIDE_TRIANGLES = ((0.45, 10.0), (0.6, 22.0), (0.75, 15.0), (0.9, 9.0), (0.5, 18.0), (0.95, 24.0))
+
+
+def wide_training_references(duration_s: float, frequencies_hz=WIDE_FREQUENCIES_HZ,
+                             amplitudes_mm=WIDE_AMPLITUDES_MM, triangles=WIDE_TRIANGLES) -> tuple[Reference, ...]:
+    """The default training design: sines on a frequency x amplitude grid (phases 37 degrees
+    apart, so the trials do not all start at the same point) and rounded triangles."""
+    pairs = [(f, a) for f in frequencies_hz for a in amplitudes_mm]
+    refs = [Reference(frequency_hz=float(f), amplitude_mm=float(a), duration_s=duration_s, phase_deg=(37.0 * i) % 360)
+            for i, (f, a) in enumerate(pairs)]
+    refs += [Reference(kind="triangle", frequency_hz=float(f), amplitude_mm=float(a), duration_s=duration_s)
+             for f, a in triangles]
+    return tuple(refs)
 _SEED_KEYS = {"mode", "online", "online_epochs", "online_time_budget_s", "domain_policy", "min_coverage",
               "blend_window_s"}
 #: Most training references (sines) of one ``[nn]`` table.
@@ -106,13 +134,15 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
     :func:`obtain_effort_model`).
     """
     raw = _take(raw, where, _KEYS)
+    if "preset" in raw:
+        _as_str(raw["preset"], f"{where}.preset", tuple(PRESETS))
     if "model" in raw and "train_law" in raw:
         raise ConfigError(f"{where}: give either 'model' (load a saved effort model) or 'train_law' (train one), not both")
     if "model" not in raw and "train_law" not in raw:
         raise ConfigError(f"{where}: give either 'model' (a saved effort model) or 'train_law' (train one)")
     if "model" in raw:
         _as_str(raw["model"], f"{where}.model")
-        stray = sorted(set(raw) & (_TRAIN_KEYS - {"train_law"}))
+        stray = sorted(set(raw) & ((_TRAIN_KEYS | {"preset"}) - {"train_law"}))
         if stray:
             raise ConfigError(f"{where}.{stray[0]}: only used to train a network (with {where}.train_law); "
                               f"{where}.model loads a trained one")
@@ -158,8 +188,16 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
 
 
 def training_references(spec: dict, duration_s: float) -> tuple[Reference, ...]:
-    """The training references of an ``[nn]`` table (sines), optionally with excluded bands."""
+    """The training references of an ``[nn]`` table (sines), optionally with excluded bands.
+
+    Without ``train_references`` and ``train_frequencies_hz``: the preset's design
+    (``"default"``: :func:`wide_training_references`; ``"paper"``: 30 sines 0.5-0.9 Hz at 20 mm).
+    """
     amp = float(spec.get("train_amplitude_mm", 20.0))
+    preset = PRESETS[spec.get("preset", "default")]
+    if "train_references" not in spec and "train_frequencies_hz" not in spec and "train_amplitude_mm" not in spec \
+            and preset["references"] == "wide" and not spec.get("exclude_frequencies_hz"):
+        return wide_training_references(duration_s)
     if "train_references" in spec:
         refs = []
         for i, s in enumerate(spec["train_references"]):
@@ -190,6 +228,8 @@ def parse_nn(cfg: RunConfig) -> NNSpec | None:
     validate_nn(raw, cfg)
     dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
     settings = _settings(raw)
+    if "train_law" in raw:  # a network to train: the preset's settings unless the table gives them
+        settings = {**PRESETS[raw.get("preset", "default")]["settings"], **settings}
     refs = training_references(raw, dur) if "train_law" in raw else ()
     return NNSpec(raw.get("model"), raw.get("train_law"), refs, int(raw.get("train_trials", 15)), settings)
 
@@ -255,8 +295,12 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
     return m, info
 
 
-def build_seeders(cfg: RunConfig, effort_model) -> dict:
-    """A seeder per variant that has a ``seeding`` table (see the module docstring)."""
+def build_seeders(cfg: RunConfig, effort_model, announce: bool = False) -> dict:
+    """A seeder per variant that has a ``seeding`` table (see the module docstring).
+
+    ``announce``: every seeder prints its decision (source, coverage, range distance, predicted
+    MSEs) to stderr when it seeds a reference (``nnilc-opt run`` without ``--quiet``).
+    """
     from .augment import NNSeeder, OnlineNNSeeder
 
     out = {}
@@ -274,6 +318,7 @@ def build_seeders(cfg: RunConfig, effort_model) -> dict:
                                          time_budget_s=float(s.get("online_time_budget_s", 5.0)))
         else:
             out[v.name] = NNSeeder(cfg.model, effort_model, mode, **dom)
+        out[v.name].announce = f"[{v.name}]" if announce else None
     return out
 
 

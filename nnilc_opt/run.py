@@ -215,7 +215,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
                       file=sys.stderr)
             effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
             effort.save(model_file)
-        seeders = build_seeders(cfg, effort)
+        seeders = build_seeders(cfg, effort, announce=not quiet)
         if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
             raise ConfigError("--resume: online fine-tuning changes the network during the run; "
                               "such a run cannot be resumed (run it again without --resume)")
@@ -255,6 +255,8 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     doc["config"] = cfg.path
     if nn_info is not None:
         doc["nn"] = nn_info
+    if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
+        doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
     doc["reference_changes_after_trial"] = _changes(cfg)
     atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2), what="--out")
     folder.complete(files)

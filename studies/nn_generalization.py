@@ -6,7 +6,7 @@ training range (and below it), frequencies outside the training band, and shapes
 (a multi-sine, point-to-point moves with dwells). For four training designs — the paper's (30 sines
 0.5-0.9 Hz at 20 mm; position, velocity), the paper's references with the acceleration as an extra
 input, and a wide design (sines 0.4-1.0 Hz x 8-24 mm plus rounded triangles) with (position,
-velocity, acceleration) and with the smoothed sign of velocity added — compare the first-trial MSE
+velocity) and with (position, velocity, acceleration) — compare the first-trial MSE
 of: no seed, the linear part Q u_l, the paper's seed Q u_l + NN (``domain_policy="ignore"``) and
 the default seed (``"blend"``: the network only where the reference's inputs lie in its training
 domain, and only if the lifted prediction rule accepts it). Is the default seed never worse than
@@ -26,6 +26,7 @@ from nnilc_opt.augment import NNSeeder, converged_efforts, law_q, train_effort_m
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import PlantInversionILC
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
+from nnilc_opt.nn_workflow import wide_training_references
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
 
@@ -34,7 +35,6 @@ CLAIM = ("(design choice, issue: amplitude extrapolation) the default NN seeding
 
 POS_VEL = ("position", "velocity")
 POS_VEL_ACC = ("position", "velocity", "acceleration")
-POS_VEL_ACC_SIGN = ("position", "velocity", "acceleration", "sign_velocity")
 
 
 def training_sets(dur: float, quick: bool) -> dict:
@@ -42,13 +42,10 @@ def training_sets(dur: float, quick: bool) -> dict:
     n_paper = 6 if quick else 30
     paper = tuple(Reference(frequency_hz=float(round(f, 6)), amplitude_mm=20.0, duration_s=dur)
                   for f in np.linspace(0.5, 0.9, n_paper))
-    freqs = (0.4, 1.0) if quick else (0.4, 0.55, 0.7, 0.85, 1.0)
-    amps = (8.0, 24.0) if quick else (8.0, 13.0, 18.0, 24.0)
-    wide = [Reference(frequency_hz=f, amplitude_mm=a, duration_s=dur, phase_deg=(37.0 * i) % 360)
-            for i, (f, a) in enumerate((f, a) for f in freqs for a in amps)]
-    tri = ((0.5, 12.0), (0.8, 20.0)) if quick else ((0.45, 10.0), (0.6, 22.0), (0.75, 15.0), (0.9, 9.0),
-                                                    (0.5, 18.0), (0.95, 24.0))
-    wide += [Reference(kind="triangle", frequency_hz=f, amplitude_mm=a, duration_s=dur) for f, a in tri]
+    if quick:
+        wide = wide_training_references(dur, (0.4, 1.0), (8.0, 24.0), ((0.5, 12.0), (0.8, 20.0)))
+    else:  # the default design of an [nn] table (nnilc_opt.nn_workflow.PRESETS["default"])
+        wide = wide_training_references(dur)
     return {"paper": paper, "wide": tuple(wide)}
 
 
@@ -83,7 +80,7 @@ def main(out: Path, quick: bool = False) -> dict:
     trials = 6 if quick else 12
     sets = training_sets(dur, quick)
     designs = {"paper (pos, vel)": ("paper", POS_VEL), "paper refs, pos+vel+acc": ("paper", POS_VEL_ACC),
-               "wide, pos+vel+acc": ("wide", POS_VEL_ACC), "wide, pos+vel+acc+sign(v)": ("wide", POS_VEL_ACC_SIGN)}
+               "wide, pos+vel": ("wide", POS_VEL), "wide, pos+vel+acc": ("wide", POS_VEL_ACC)}
     if quick:
         designs = {k: designs[k] for k in ("paper (pos, vel)", "wide, pos+vel+acc")}
     eff = {name: converged_efforts(law, rig, SimulatedPlant(rig), refs, trials=trials, seed=7919)

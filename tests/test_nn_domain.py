@@ -248,3 +248,47 @@ def test_paper_preset_is_the_papers_network():
     p = nn.PAPER_SETTINGS
     assert (p.hidden, p.features, p.epochs, p.batch_size, p.activation) == ((8, 16, 8), ("position", "velocity"),
                                                                             100, 128, "relu")
+
+
+# --------------------------------------------------------------------------- the [nn] table: presets and seeding keys
+
+
+def _cfg(nn_table, seeding=None):
+    from nnilc_opt.config import parse_config
+
+    base = {"task": {"reference": "sine:0.5:20", "duration_s": 2.0},
+            "variants": {"a": {"law": {"type": "plant-inversion"}, "seeding": seeding or {"mode": "linear+nn"}}}}
+    if nn_table is not None:
+        base["nn"] = nn_table
+    return parse_config(base)
+
+
+def test_presets_choose_the_training_design():
+    from nnilc_opt.nn_workflow import WIDE_AMPLITUDES_MM, parse_nn
+
+    law = {"type": "plant-inversion"}
+    wide = parse_nn(_cfg({"train_law": law}))
+    paper = parse_nn(_cfg({"train_law": law, "preset": "paper"}))
+    assert len(wide.references) == 26 and {r.kind for r in wide.references} == {"sine", "triangle"}
+    assert {r.amplitude_mm for r in wide.references if r.kind == "sine"} == set(WIDE_AMPLITUDES_MM)
+    assert len(paper.references) == 30 and {r.amplitude_mm for r in paper.references} == {20.0}
+    assert min(r.frequency_hz for r in paper.references) == 0.5 and max(r.frequency_hz for r in paper.references) == 0.9
+    assert wide.settings == paper.settings == {}  # both: the paper's network and inputs
+    explicit = parse_nn(_cfg({"train_law": law, "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 3}}))
+    assert [r.frequency_hz for r in explicit.references] == [0.5, 0.7, 0.9]  # given keys override the preset
+    with pytest.raises(ConfigError, match="nn.preset"):
+        parse_nn(_cfg({"train_law": law, "preset": "wide"}))
+    with pytest.raises(ConfigError, match="nn.preset"):
+        parse_nn(_cfg({"model": "m.nnilc", "preset": "paper"}))
+
+
+def test_seeding_keys_reach_the_seeder(small):
+    from nnilc_opt.nn_workflow import build_seeders
+
+    rig, q, refs, R, m = small
+    s = build_seeders(_cfg(None, {"mode": "linear+nn", "domain_policy": "fallback", "min_coverage": 0.5}), m)["a"]
+    assert (s.domain_policy, s.min_coverage, s.announce) == ("fallback", 0.5, None)
+    with pytest.raises(ConfigError, match="seeding.domain_policy"):
+        build_seeders(_cfg(None, {"mode": "linear+nn", "domain_policy": "always"}), m)
+    loud = build_seeders(_cfg(None, {"mode": "linear+nn"}), m, announce=True)["a"]
+    assert loud.announce == "[a]"
