@@ -352,6 +352,7 @@ class ILCSession:
         self.last: tuple | None = None               # (r, u, v requested) of the last measured trial
         self.last_y: np.ndarray | None = None        # its measured output
         self.seed_info: dict = {}                    # projection of the signal a reference starts from
+        self.dist_prior: tuple | None = None         # (label, smoothed force) for the trial-to-trial filter
         self.project_seeds = project_seeds and getattr(law, "on_reference_change", None) is None
         self.seed_errors: list[float] = []           # command prediction errors of projected start trials
         self.pending_seed = False
@@ -458,7 +459,12 @@ class ILCSession:
                               seeded=self.seeded, info=info)
             self.records.append(rec)
             return rec
+        # the trial-to-trial filter knows the previous trial's smoothed force on the same reference
+        if self.dist_prior is not None and self.dist_prior[0] == self.label and isinstance(trial.meta, dict):
+            trial.meta.setdefault("disturbance_prior_N", self.dist_prior[1])
         y_f = _filter_output(self.filter, self.model, trial)
+        d_s = trial.meta.get("disturbance_smoothed_N") if isinstance(trial.meta, dict) else None
+        self.dist_prior = (self.label, np.asarray(d_s, float).copy()) if d_s is not None else None
         e = self.r - y_f
         mse_j, vmax_j = float(trial.mse_mm2), float(trial.max_abs_command_V)
         self.seg_mse.append(mse_j)
@@ -535,7 +541,7 @@ class ILCSession:
         return {"fingerprint": self.fingerprint, "seeder_identity": self.seeder_identity, "j": self.j,
                 "u": self.u, "r": self.r, "label": self.label, "seeded": self.seeded, "v_pred": self.v_pred,
                 "last": self.last, "last_y": self.last_y, "seed_info": self.seed_info, "seed_errors": list(self.seed_errors),
-                "pending_seed": self.pending_seed, "seg_mse": list(self.seg_mse), "seg_vmax": list(self.seg_vmax),
+                "pending_seed": self.pending_seed, "dist_prior": self.dist_prior, "seg_mse": list(self.seg_mse), "seg_vmax": list(self.seg_vmax),
                 "best": self.best, "holding": self.holding, "issued": self.issued,
                 "workspace": workspace_state(self.ws)}
 
@@ -548,7 +554,7 @@ class ILCSession:
             raise SessionFileError(f"{where}: the saved session was seeded by {state.get('seeder_identity')!r}, "
                                    f"this configuration by {self.seeder_identity!r} (effort network differs)")
         for k in ("j", "u", "r", "label", "seeded", "v_pred", "last", "last_y", "seed_info", "pending_seed", "best",
-                  "holding", "issued"):
+                  "holding", "issued", "dist_prior"):
             setattr(self, k, state[k])
         self.seg_mse, self.seg_vmax = list(state["seg_mse"]), list(state["seg_vmax"])
         self.seed_errors = list(state["seed_errors"])
