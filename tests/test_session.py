@@ -267,3 +267,23 @@ def test_start_signal_of_a_new_reference_is_projected_onto_the_limits_for_every_
     L = P.loop
     out, st, _ = P.project(u, L.T_vr @ r, L.T_yr @ r, 0.15)
     assert st == "within-limits" and np.array_equal(out, u)
+
+
+def test_trial_to_trial_filter_gets_the_previous_smoothed_force_through_the_session(tmp_path):
+    from nnilc_opt.loop import FilterSettings
+
+    rig = rig_preset("voice-coil", friction="default")
+    fs = FilterSettings(mode="kalman", model="trial-to-trial")
+    sched = Schedule.single(Reference(kind="smooth-sine", frequency_hz=1.0, amplitude_mm=15, duration_s=1.0), 3)
+    c = run_campaign(PlantInversionILC(beta=0.8), rig, SimulatedPlant(rig), sched, filter=fs)
+    assert "disturbance_prior_N" not in c.records[0].trial.meta
+    for j in (1, 2):
+        prior = c.records[j].trial.meta["disturbance_prior_N"]
+        assert np.array_equal(prior, c.records[j - 1].trial.meta["disturbance_smoothed_N"])
+    # and it survives a save/restore: the prior is part of the session state
+    s = ILCSession(PlantInversionILC(beta=0.8), rig, 1000, filter=fs)
+    r = sched.segments[0][0].samples(rig.ts)
+    s.end(SimulatedPlant(rig).run(r, s.begin(r, "a"), 0))
+    s.save(tmp_path / "s.state")
+    s2 = ILCSession(PlantInversionILC(beta=0.8), rig, 1000, filter=fs).load(tmp_path / "s.state")
+    assert np.array_equal(s2.dist_prior[1], s.dist_prior[1])
