@@ -67,7 +67,7 @@ def _first_trial(law, rig, ref, seeder=None):
     return float(c.records[0].mse_mm2)
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, nn_seed: int = 0, designs_only: tuple | None = None) -> dict:
     from matplotlib.figure import Figure
 
     from nnilc_opt.nn_workflow import plot_training_curve
@@ -82,7 +82,9 @@ def main(out: Path, quick: bool = False) -> dict:
     designs = {"paper (pos, vel)": ("paper", POS_VEL), "paper refs, pos+vel+acc": ("paper", POS_VEL_ACC),
                "wide, pos+vel": ("wide", POS_VEL), "wide, pos+vel+acc": ("wide", POS_VEL_ACC)}
     if quick:
-        designs = {k: designs[k] for k in ("paper (pos, vel)", "wide, pos+vel+acc")}
+        designs = {k: designs[k] for k in ("paper (pos, vel)", "wide, pos+vel")}
+    if designs_only:
+        designs = {k: designs[k] for k in designs_only}
     eff = {name: converged_efforts(law, rig, SimulatedPlant(rig), refs, trials=trials, seed=7919)
            for name, refs in sets.items()}
     tests = held_out(dur, quick)
@@ -94,7 +96,7 @@ def main(out: Path, quick: bool = False) -> dict:
     table, models = {}, {}
     for dname, (tset, feats) in designs.items():
         R = [r.samples(rig.ts) for r in sets[tset]]
-        settings = nn.NNSettings(features=feats, epochs=epochs, seed=0)
+        settings = nn.NNSettings(features=feats, epochs=epochs, seed=nn_seed)
         m = train_effort_model(rig, R, eff[tset], settings, q=q, labels=[r.label for r in sets[tset]])
         models[dname] = m
         rows = {}
@@ -107,6 +109,10 @@ def main(out: Path, quick: bool = False) -> dict:
                     row["seeding"] = {k: v for k, v in s.last_info.items()}
             rows[ref.label] = row
         ratios_lin = [r["nn_blend"] / r["linear"] for r in rows.values()]
+        # the lifted prediction rule against the simulator: predicted and simulated seed/linear ratios
+        pred = [r["seeding"]["seed_predicted_mse_mm2"] / r["seeding"]["seed_predicted_linear_mse_mm2"]
+                for r in rows.values() if not r["seeding"]["seed_source"].startswith("linear:")]
+        sim = [r["nn_blend"] / r["linear"] for r in rows.values() if not r["seeding"]["seed_source"].startswith("linear:")]
         ratios_zero = [r["nn_blend"] / r["zero"] for r in rows.values()]
         table[dname] = {
             "training_set": tset, "features": list(feats), "n_references": len(R),
@@ -116,6 +122,7 @@ def main(out: Path, quick: bool = False) -> dict:
             "geomean_ratio_default_over_linear": float(np.exp(np.mean(np.log(ratios_lin)))),
             "geomean_ratio_paper_seed_over_linear": float(np.exp(np.mean(np.log(
                 [r["nn_ignore"] / r["linear"] for r in rows.values()])))),
+            "rule_predicted_ratio": pred, "rule_simulated_ratio": sim,
             "never_worse": bool(max(ratios_lin) <= 1.0 + 1e-9 and max(ratios_zero) <= 1.0 + 1e-9)}
     best = min(table, key=lambda k: table[k]["geomean_ratio_default_over_linear"])
     verdict = all(t["never_worse"] for t in table.values())
@@ -144,12 +151,15 @@ def main(out: Path, quick: bool = False) -> dict:
     f2 = plot_training_curve(models[best], Path(out) / "nn_training_curve.png",
                              title=f"training curve: {best} ({epochs} epochs)")
 
-    lines = ["| design | max default/linear | max default/no seed | geo-mean default/linear | geo-mean paper seed/linear | κ |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| design | max default/linear | max default/no seed | geo-mean default/linear | geo-mean paper seed/linear | κ "
+             "| seeded refs: predicted / simulated seed/linear (geo-mean) |",
+             "|---|---|---|---|---|---|---|"]
     for d, t in table.items():
+        gm = (lambda v: float(np.exp(np.mean(np.log(v)))) if v else float("nan"))
         lines.append(f"| {d} | {t['max_ratio_default_over_linear']:.3g} | {t['max_ratio_default_over_zero']:.3g} | "
                      f"{t['geomean_ratio_default_over_linear']:.3g} | {t['geomean_ratio_paper_seed_over_linear']:.3g} | "
-                     f"{t['lifted_residual_ratio']:.3g} |")
+                     f"{t['lifted_residual_ratio']:.3g} | {gm(t['rule_predicted_ratio']):.3g} / "
+                     f"{gm(t['rule_simulated_ratio']):.3g} ({len(t['rule_simulated_ratio'])} refs) |")
     lines += ["", "| held-out reference | no seed | linear | " + " | ".join(f"{d}: paper / default" for d in table) + " |",
               "|---|---|---|" + "---|" * len(table)]
     for l in labels:
