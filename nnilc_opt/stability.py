@@ -1477,11 +1477,12 @@ def noilc_analysis(G: ToeplitzOperator, we: float, wdu: float, wu: float, *, con
 
 
 def _noilc_nominal_lifted(G: ToeplitzOperator, upd: LinearUpdate, nr: NormOptimalResult, spectrum_k: int,
-                          seed: int) -> LiftedResult:
+                          seed: int) -> LiftedResult | None:
     """Closed-form lifted result of NOILC on its own model: :math:`\\bar T = w_{\\Delta u}(w_e \\tilde G^T \\tilde G + \\rho I)^{-1}`.
 
     Verified against the law's own update on a random vector:
-    :math:`(w_e G^T G + \\rho I)\\,T x = w_{\\Delta u} x` on the head samples.
+    :math:`(w_e G^T G + \\rho I)\\,T x = w_{\\Delta u} x` on the head samples; ``None`` when the
+    identity misses by more than 1e-6 (the generic analysis of the law's update is then used).
     """
     t0 = time.perf_counter()
     N = G.N
@@ -1495,7 +1496,10 @@ def _noilc_nominal_lifted(G: ToeplitzOperator, upd: LinearUpdate, nr: NormOptima
     lhs = we * G.rmatvec(G.matvec(Tx)) + rho_w * Tx
     err = np.linalg.norm(lhs - wdu * x) / (wdu * np.linalg.norm(x))
     if err > 1e-6:
-        raise SolverError(f"NormOptimalILC: the law's update does not match T = wdu (we G'G + rho I)^-1 (mismatch {err:.2e})")
+        # the law's O(N) Riccati update is accurate to ~1e-5 on badly scaled loops (the voice coil's
+        # parallel loop, G in mm/V); the closed form would then describe another map than the one that
+        # runs: analyse the law's own update instead (caller's generic route)
+        return None
     # top singular values of T <-> smallest of G~: 1/sigma_i(G~^-1)
     hd = G.h[d:]
     c = _lt_inverse_column(hd)
@@ -2067,9 +2071,9 @@ def _assemble(*, name, N, ts, arch, upd, model_sys, G_true, G_freq, base_rig, un
         nr = noilc_analysis(G_true if noilc_nominal else ToeplitzOperator(markov_parameters(model_sys, N), ts),
                             we, wdu, wu, constrained=constrained, seed=seed)
     t1 = time.perf_counter()
-    if upd.noilc is not None and noilc_nominal:
-        lifted = _noilc_nominal_lifted(G_true, upd, nr, spectrum_k, seed)
-    else:
+    lifted = _noilc_nominal_lifted(G_true, upd, nr, spectrum_k, seed) if upd.noilc is not None and noilc_nominal \
+        else None
+    if lifted is None:
         lifted = lifted_analysis(G_true, upd, spectrum_k=spectrum_k, dense_max_n=dense_max_n, seed=seed,
                                  lanczos_m=lanczos_m)
     timings["lifted_s"] = time.perf_counter() - t1

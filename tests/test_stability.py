@@ -494,8 +494,6 @@ def test_default_laws_do_not_diverge_on_the_shipped_rigs():
         for arch in ("serial", "parallel"):
             r = rig_preset(name, architecture=arch)
             for L in (PlantInversionILC, NormOptimalILC, CN, PDTypeILC, GradientILC):
-                if L in (NormOptimalILC, CN) and name == "voice-coil" and arch == "parallel":
-                    continue  # the check's closed-form identity for NOILC fails to 1.8e-5 there (reported)
                 if L is PDTypeILC and arch == "parallel":
                     with pytest.raises(ParameterError, match="no default in the parallel"):
                         L().prepare(r, 600)  # refused with the reason: kp is in V/mm there
