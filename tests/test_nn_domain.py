@@ -292,3 +292,26 @@ def test_seeding_keys_reach_the_seeder(small):
         build_seeders(_cfg(None, {"mode": "linear+nn", "domain_policy": "always"}), m)
     loud = build_seeders(_cfg(None, {"mode": "linear+nn"}), m, announce=True)["a"]
     assert loud.announce == "[a]"
+
+
+def test_run_reports_each_seeding_decision(tmp_path, capsys, small):
+    """``nnilc-opt run``: one stderr line per seed (coverage, distance, predicted MSEs) and ``seeding`` in metrics."""
+    from nnilc_opt.cli import main
+
+    rig, q, refs, R, m = small
+    m.save(tmp_path / "m.nnilc")
+    (tmp_path / "c.toml").write_text(
+        '[rig]\npreset = "voice-coil"\nfriction = "default"\n[task]\nduration_s = 2.0\n'
+        '[[task.schedule]]\nreference = "sine:0.6:20"\ntrials = 1\n[[task.schedule]]\nreference = "sine:1.5:60"\ntrials = 1\n'
+        '[variants.pi.law]\ntype = "plant-inversion"\n[variants.pi.seeding]\nmode = "linear+nn"\n'
+        f'[nn]\nmodel = "{tmp_path / "m.nnilc"}"\n')
+    assert main(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "seed at trial" in ln]
+    assert len(lines) == 2 and "coverage 1.00" in lines[0] and "linear:fallback" in lines[1], lines
+    doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    src = [d["seed_source"] for d in doc["seeding"]["pi"]]
+    assert src[0] == "linear+nn" and src[1].startswith("linear:fallback")
+    assert doc["seeding"]["pi"][1]["seed_range_distance"] > 1.0
+    assert main(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out2"), "--quiet"]) == 0
+    assert "seed at trial" not in capsys.readouterr().err
