@@ -315,3 +315,19 @@ def test_run_reports_each_seeding_decision(tmp_path, capsys, small):
     assert doc["seeding"]["pi"][1]["seed_range_distance"] > 1.0
     assert main(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out2"), "--quiet"]) == 0
     assert "seed at trial" not in capsys.readouterr().err
+
+
+def test_train_nn_records_final_loss_curve_and_domain(tmp_path):
+    from nnilc_opt.nn_workflow import train_main
+
+    (tmp_path / "t.toml").write_text(
+        '[rig]\npreset = "voice-coil"\nfriction = "default"\n[task]\nreference = "sine:0.5:20"\nduration_s = 1.0\n'
+        '[law]\ntype = "plant-inversion"\n[nn]\ntrain_law = { type = "plant-inversion", beta = 0.8, q = { type = "butterworth", order = 4, cutoff_hz = 70.0 } }\n'
+        'train_references = ["sine:0.6:15", "triangle:0.8:10"]\ntrain_trials = 3\nepochs = 3\n')
+    doc = train_main(tmp_path / "t.toml", tmp_path / "out", quiet=True)
+    saved = json.loads((tmp_path / "out" / "training.json").read_text())
+    assert saved["final_loss"] is not None and saved["final_loss"] > 0 and len(saved["loss_curve"]) == 3
+    assert (tmp_path / "out" / "training_curve.png").stat().st_size > 5000
+    assert saved["domain"]["extra"]["lifted_residual_ratio"] > 0
+    m = nn.TrainedEffortModel.load(tmp_path / "out" / "effort_model.nnilc")
+    assert m.domain.references == ("sine:0.6:15", "triangle:0.8:10") and doc["final_loss"] == m.training.final_loss
