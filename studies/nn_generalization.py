@@ -13,8 +13,9 @@ domain, and only if the lifted prediction rule accepts it). Is the default seed 
 the linear part and never worse than no seed, on every held-out reference, for every design?
 Which design generalizes best?
 Expected answer: the paper's seed fails far outside its domain (the issue: 125 mm² at 25 mm,
-worse than no seed from 22 mm on); the default seed is never worse than the linear part; the wide
-design with the acceleration is the best.
+worse than no seed from 22 mm on); the default seed is never worse than the linear part; a design
+that spans amplitudes generalizes better than the paper's (measured: the wide design with position
+and velocity is the best, the acceleration adds nothing once amplitudes vary).
 """
 
 from pathlib import Path
