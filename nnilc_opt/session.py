@@ -401,6 +401,10 @@ class ILCSession:
                     self.u = np.asarray(hook(self.ws, r, self.u), float)
                 elif self.project_seeds:
                     self.u = self._project(r, self.u)
+                diag = getattr(self.seeder, "last_info", None) if self.seeded else None
+                if isinstance(diag, dict):  # the seeder's own decision (domain coverage, fallback), into the record
+                    plain = {k: v for k, v in diag.items() if k.startswith("seed_") and _is_plain(v)}
+                    self.seed_info = {**plain, **self.seed_info}
                 if self.label is not None:
                     self.seg_mse, self.seg_vmax, self.best = [], [], None
             self.label = label

@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, settings
 
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("dev", deadline=None)
+settings.register_profile("dev", deadline=None, derandomize=False)  # explicit: under CI Hypothesis derandomizes its own defaults
 
 
 def _profile_name() -> str:
