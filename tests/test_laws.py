@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from nnilc_opt.errors import ParameterError, SamplingTimeError
 from nnilc_opt.filters import QFilter
@@ -15,8 +15,12 @@ TS = 1e-3
 
 
 def linear_rig(M=1.0, C=60.0, Ks=200.0, gain=80.0, kp=0.12, ki=0.5e-3, arch="serial"):
+    # tests of the algebra on a linear plant that never saturates: an ideal sensor without a range of its
+    # own (stroke 1e5 mm) and an amplifier of +-100 V, so that the session's physical bounds on the learned
+    # signal (serial |u| <= stroke, parallel |u| <= v_max - v_min) never shorten an exact step
     return Rig(actuator=Actuator(M, C, Ks, gain), friction=rig_preset(friction="none").friction,
-               controller=Controller.pi(kp, ki), sensor=Sensor(0.0, 0), architecture=arch)
+               controller=Controller.pi(kp, ki), sensor=Sensor(0.0, 0, stroke_mm=1e5), architecture=arch,
+               v_min=-100.0, v_max=100.0)
 
 
 rigs = st.builds(
@@ -36,6 +40,8 @@ def _disturbed_plant(rig, N, seed=0):
 
 @HYP
 @given(rig=rigs)
+@example(rig=linear_rig(M=3.0, C=20.0, Ks=0.0, gain=40.0, kp=0.0625, ki=0.000864510953862113))  # needs u = 409 mm
+@example(rig=linear_rig(M=3.0, C=20.0, Ks=0.0, gain=40.0, kp=0.125, ki=0.001, arch="parallel"))  # needs u = 4.3 V
 def test_plant_inversion_exact_model_converges_in_one_trial(rig):
     N = 800
     sched = Schedule.single(Reference(frequency_hz=1.0, amplitude_mm=5.0, duration_s=N * TS), 2)
