@@ -189,6 +189,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:
+        # the reader of our output went away (``nnilc-opt session show | head``): not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
     except NnilcError as exc:
         print(f"nnilc-opt {args.cmd}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
