@@ -10,7 +10,7 @@ A run folder is a small transaction:
   leaves a valid log of every finished trial;
 * ``--resume`` continues a killed run from its journal (refused when the configuration
   changed); the metrics and logs equal those of an uninterrupted run (wall-clock timings
-  aside);
+  aside); on a complete run of the same configuration it does nothing;
 * a folder holding an incomplete run is never silently mixed with a new one: without
   ``--resume`` it is refused; a complete previous run is replaced (its files removed
   first, ``run.json`` marking the folder incomplete while the new run is written).
@@ -83,6 +83,16 @@ class RunFolder:
             return doc
         except (ValueError, OSError, UnicodeDecodeError):
             return {"complete": False, "corrupt": True}
+
+    def finished(self) -> dict | None:
+        """The metrics of a complete run of this very configuration in the folder, if there is one."""
+        prev = self.previous()
+        if prev is None or not prev.get("complete") or prev.get("config_sha256") != self.digest:
+            return None
+        try:
+            return json.loads((self.out / "metrics.json").read_text())
+        except (OSError, ValueError):
+            return None
 
     def open(self, resume: bool) -> bool:
         """Prepare the folder; return True when an earlier run is continued."""
@@ -185,6 +195,12 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
+    if resume:
+        done = folder.finished()
+        if done is not None:  # --resume of a finished run: nothing is left to do
+            if not quiet:
+                print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
+            return done
     resuming = folder.open(resume)
     if not quiet:
         seen = set()

@@ -287,3 +287,16 @@ def test_trial_to_trial_filter_gets_the_previous_smoothed_force_through_the_sess
     s.save(tmp_path / "s.state")
     s2 = ILCSession(PlantInversionILC(beta=0.8), rig, 1000, filter=fs).load(tmp_path / "s.state")
     assert np.array_equal(s2.dist_prior[1], s.dist_prior[1])
+
+
+def test_resume_of_a_finished_run_does_nothing(tmp_path, capsys):
+    from nnilc_opt.cli import main
+
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text(CFG.replace("trials = 8", "trials = 2"))
+    out = tmp_path / "o"
+    assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}
+    assert main(["run", str(cfg), "--out", str(out), "--quiet", "--resume"]) == 0
+    after = {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}
+    assert before == after
