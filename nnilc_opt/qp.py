@@ -1406,10 +1406,8 @@ class BandedPDASSolver:
         total = 0
         notes = []
 
-        def attempt(S: np.ndarray, cap: int, label: str, stall: int | None = _PDAS_STALL) -> QPResult | None:
-            nonlocal total
-            w, mu, it, reason = self._pdas(prep, data, S, cap, stall)
-            total += it
+        def certified(w, mu, it: int, reason: str, label: str, unit: str) -> QPResult | None:
+            # an answer is used only with its KKT certificate on the original problem
             if w is not None:
                 x = simulate_states(st, w)
                 res = kkt_residuals(st, data, w, mu, _x=x)
@@ -1417,10 +1415,16 @@ class BandedPDASSolver:
                     return _make_result(st, data, w, "optimal", iterations=total, setup_time_s=self.setup_time_s,
                                         solve_time_s=time.perf_counter() - t0, backend=self.backend,
                                         multipliers=mu, kkt=res.max, message="; ".join(notes + [label]), x=x)
-                reason = (f"KKT check failed after {it} iterations (primal {res.primal:.1e}, dual {res.dual_sign:.1e}, "
+                reason = (f"KKT check failed after {it} {unit} (primal {res.primal:.1e}, dual {res.dual_sign:.1e}, "
                           f"compl. {res.complementarity:.1e}, stat. {res.stationarity:.1e})")
             notes.append(f"{label}: {reason}")
             return None
+
+        def attempt(S: np.ndarray, cap: int, label: str, stall: int | None = _PDAS_STALL) -> QPResult | None:
+            nonlocal total
+            w, mu, it, reason = self._pdas(prep, data, S, cap, stall)
+            total += it
+            return certified(w, mu, it, reason, label, "iterations")
 
         def finish(S: np.ndarray, y: np.ndarray, label: str) -> QPResult | None:
             # the augmented-Lagrangian active-set loop from a primal-dual estimate: its
@@ -1428,17 +1432,7 @@ class BandedPDASSolver:
             nonlocal total
             w, mu, it, reason = self._alm(prep, data, S, y, self.max_iter)
             total += it
-            if w is not None:
-                x = simulate_states(st, w)
-                res = kkt_residuals(st, data, w, mu, _x=x)
-                if res.max <= self.kkt_tol:
-                    return _make_result(st, data, w, "optimal", iterations=total, setup_time_s=self.setup_time_s,
-                                        solve_time_s=time.perf_counter() - t0, backend=self.backend,
-                                        multipliers=mu, kkt=res.max, message="; ".join(notes + [label]), x=x)
-                reason = (f"KKT check failed after {it} factorizations (primal {res.primal:.1e}, dual "
-                          f"{res.dual_sign:.1e}, compl. {res.complementarity:.1e}, stat. {res.stationarity:.1e})")
-            notes.append(f"{label}: {reason}")
-            return None
+            return certified(w, mu, it, reason, label, "factorizations")
 
         # a warm start whose own warm PDAS failed (PDAS wanders on that problem family, e.g.
         # slew-limited commands, where consecutive trials' active sets differ in ~500 of 1000
