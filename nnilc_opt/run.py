@@ -6,8 +6,9 @@ A run folder is a small transaction:
   SHA-256, and rewritten with ``"complete": true`` (and the list of files) only at the end;
 * every trial is journaled durably as it ends (``journal/VARIANT/NNNN.trial``: the trial's
   record and the session state after it, checksummed, written atomically), and the
-  campaign log ``VARIANT.h5`` is rewritten atomically after every trial, so a killed run
-  leaves a valid log of every finished trial;
+  campaign log ``VARIANT.h5`` is rewritten atomically after every trial while it is under
+  :data:`LOG_REWRITE_BYTES` (then at trial counts that are powers of two), so a killed run
+  leaves a valid log of its finished trials and a journal of every one;
 * ``--resume`` continues a killed run from its journal (refused when the configuration
   changed); the metrics and logs equal those of an uninterrupted run (wall-clock timings
   aside); on a complete run of the same configuration it does nothing;
@@ -34,6 +35,8 @@ from .signals import Campaign
 __all__ = ["run_config", "run_variant", "RunFolder"]
 
 RUN_FORMAT = "nnilc-run v1"
+#: Size up to which the campaign log is rewritten after every trial (64 MiB).
+LOG_REWRITE_BYTES = 64 * 2 ** 20
 
 
 def run_variant(cfg: RunConfig, variant, seeder=None, progress=None, resume=None, checkpoint=None) -> Campaign:
@@ -247,8 +250,12 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
 
         def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
             folder.journal(name, j, rec, sess)
-            write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
-                                                     name=name))
+            # the log is rewritten whole: after every trial while it is small, then at trial counts that
+            # are powers of two, so that the rewriting stays O(trials) in all (the journal is per trial)
+            size = (j + 1) * rec.trial.N * 6 * 8
+            if size <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
+                                                         name=name))
 
         seeder = (seeders or {}).get(v.name)
         previous = folder.load_journal(v.name) if resuming else None
