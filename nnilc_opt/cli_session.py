@@ -48,11 +48,10 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from .rig.session_io import replay_once, session_next
+    from .rig.session_io import replay_once
 
-    if args.session:
-        return _print(session_next(args.log, args.session, args.out, config_path=args.config, variant=args.variant,
-                                   map_path=args.map, allow_violation=args.allow_violation, check=_check(args)))
+    if args.session:  # with a session, replay is `session next`
+        return _cmd_next(args)
     return _print(replay_once(args.log, args.config, args.out, variant=args.variant, map_path=args.map,
                               allow_violation=args.allow_violation, check=_check(args), trials=args.trials,
                               include_partial=args.include_partial))

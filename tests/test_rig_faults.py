@@ -370,3 +370,16 @@ def test_replay_trial_selection_and_mat_logs_with_a_map(base, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["from_trial"] == 0
     _expect_refusal(capsys, ["replay", str(d / "rig.h5"), "--config", str(d / "cfg.toml"), "--out", str(d / "o2.csv"),
                              "--trials", "7"], "7", written=d / "o2.csv")
+
+
+def test_replay_with_a_session_is_session_next(base, tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        d.mkdir()
+        _copy(base, d)
+    assert main(["session", "next", str(a / "rig.h5"), "--session", str(a / "s.state"), "--out", str(a / "o.csv")]) == 0
+    assert main(["replay", str(b / "rig.h5"), "--config", str(b / "cfg.toml"), "--session", str(b / "s.state"),
+                 "--out", str(b / "o.csv")]) == 0
+    ua, va, _ = read_next_signal(a / "o.csv")
+    ub, vb, _ = read_next_signal(b / "o.csv")
+    assert np.array_equal(ua, ub) and np.array_equal(va, vb)
