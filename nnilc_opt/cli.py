@@ -126,7 +126,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_benchmarks
+    from .benchmarks import run_benchmarks
 
     cases = run_benchmarks(quick=args.quick, only=args.only)
     if args.json:

@@ -1,44 +1,22 @@
-"""``nnilc-opt bench``: every benchmark prints its ratio against a baseline measured in the same run.
-
-Each case is ``{"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"}`` with
-``ratio = baseline_median_s / median_s`` (a speed-up: > 1 means faster than the baseline), plus
-case-specific extras (iterations, memory).
-"""
+"""Benchmarks of the simulator, the lifted operators and the laws (groups simulate, lifted, law, constrained,
+import, constrained-slew)."""
 
 from __future__ import annotations
 
-import statistics
 import time
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["run_benchmarks", "median_time", "case"]
+from . import case, median_time
 
-
-def median_time(fn: Callable[[], object], repeat: int = 7, warmup: int = 1) -> float:
-    """Median wall time of ``fn()`` over ``repeat`` runs after ``warmup`` runs."""
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(statistics.median(ts))
-
-
-def case(name: str, n: int, median_s: float, baseline: str, baseline_median_s: float, **extra) -> dict:
-    d = {"name": name, "n": int(n), "median_s": float(median_s), "baseline": baseline,
-         "baseline_median_s": float(baseline_median_s), "ratio": float(baseline_median_s / median_s)}
-    d.update(extra)
-    return d
+__all__ = ["GROUPS"]
 
 
 def _simulator_cases(quick: bool) -> list[dict]:
-    from .plant import rig_preset
-    from .signals import Reference
-    from .simulate import DEFAULT_SUBSTEPS, SimOptions, python_reference_trial, simulate_batch, simulate_trial
+    from ..plant import rig_preset
+    from ..signals import Reference
+    from ..simulate import DEFAULT_SUBSTEPS, SimOptions, python_reference_trial, simulate_batch, simulate_trial
 
     rig = rig_preset(friction="default")
     r = Reference().samples(rig.ts)
@@ -60,8 +38,8 @@ def _simulator_cases(quick: bool) -> list[dict]:
 
 
 def _lifted_cases(quick: bool) -> list[dict]:
-    from .lifted import LiftedLoop
-    from .plant import rig_preset
+    from ..lifted import LiftedLoop
+    from ..plant import rig_preset
 
     N = 6000
     L = LiftedLoop.from_rig(rig_preset(), N)
@@ -75,9 +53,9 @@ def _lifted_cases(quick: bool) -> list[dict]:
 
 
 def _law_cases(quick: bool) -> list[dict]:
-    from .laws import NormOptimalILC, PlantInversionILC
-    from .filters import QFilter
-    from .plant import rig_preset
+    from ..laws import NormOptimalILC, PlantInversionILC
+    from ..filters import QFilter
+    from ..plant import rig_preset
 
     rig = rig_preset()
     N = 6000
@@ -103,11 +81,11 @@ def _law_cases(quick: bool) -> list[dict]:
 def _constrained_cases(quick: bool) -> list[dict]:
     """The constrained-NOILC update as it runs in a campaign (warm-started, verified), against
     the unconstrained Riccati NOILC update (N = 6000) and the naive condensed cvxpy QP (N = 1000)."""
-    from .laws import ConstrainedNormOptimalILC, NormOptimalILC
-    from .loop import Schedule, SimulatedPlant, run_campaign
-    from .plant import rig_preset
-    from .qp import condensed_cvxpy_solve
-    from .signals import Reference
+    from ..laws import ConstrainedNormOptimalILC, NormOptimalILC
+    from ..loop import Schedule, SimulatedPlant, run_campaign
+    from ..plant import rig_preset
+    from ..qp import condensed_cvxpy_solve
+    from ..signals import Reference
 
     rig = rig_preset()
     law = ConstrainedNormOptimalILC()
@@ -168,8 +146,8 @@ def _slew_cases(quick: bool) -> list[dict]:
     (limit and slew rows active together), N = 6000, default backend, warm-started along a
     campaign on the nonlinear simulator, against the PIQP backend on the same QPs (measured in
     the same run). ``fallbacks`` counts the updates whose answer is not the default backend's."""
-    from .qp import DEFAULT_BACKEND, make_solver
-    from .qp_bench import slew_limited_problems
+    from ..qp import DEFAULT_BACKEND, make_solver
+    from ..qp_bench import slew_limited_problems
 
     N = 6000
     out = []
@@ -195,40 +173,6 @@ def _slew_cases(quick: bool) -> list[dict]:
     return out
 
 
-def run_benchmarks(quick: bool = False, only: str | None = None) -> list[dict]:
-    """Run every benchmark group and return the list of cases."""
-    groups = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases),
-              ("constrained", _constrained_cases), ("import", _import_cases),
-              ("constrained-slew", _slew_cases)]
-    extra = [("qp", "nnilc_opt.qp_bench", "benchmark_cases"),
-             ("stability", "nnilc_opt.stability", "bench_cases"),
-             ("nn", "nnilc_opt.nn", "bench_cases")]
-    out: list[dict] = []
-    for name, fn in groups:
-        if only and only not in name:
-            continue
-        out.extend(fn(quick))
-    import importlib
-
-    for name, mod, fn in extra:
-        if only and only not in name:
-            continue
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        cases = getattr(m, fn)()
-        for c in cases:
-            if c.get("baseline_median_s") is None:
-                # a memory record, not a timing: attach it to the timing case it belongs to
-                extra = {k: v for k, v in c.items() if k not in ("name", "n", "median_s", "baseline",
-                                                                   "baseline_median_s", "ratio")}
-                extra["memory_growth_ratio"] = c.get("ratio")
-                if out:
-                    out[-1].update(extra)
-                continue
-            # every ratio is reported as a speed-up: baseline_median_s / median_s
-            c = dict(c, name=f"{name}-{c['name']}" if not c["name"].startswith(name) else c["name"],
-                     ratio=c["baseline_median_s"] / c["median_s"])
-            out.append(c)
-    return out
+#: (group name, function(quick) -> cases) in the order they run
+GROUPS = [("simulate", _simulator_cases), ("lifted", _lifted_cases), ("law", _law_cases),
+          ("constrained", _constrained_cases), ("import", _import_cases), ("constrained-slew", _slew_cases)]
