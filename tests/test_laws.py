@@ -7,9 +7,11 @@ from hypothesis import HealthCheck, example, given, settings, strategies as st
 from nnilc_opt.errors import ParameterError, SamplingTimeError
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import (ConstrainedNormOptimalILC, GradientILC, NormOptimalILC, PDTypeILC, PlantInversionILC)
+from nnilc_opt.laws.base import Update
 from nnilc_opt.loop import LinearPlant, Schedule, SimulatedPlant, run_campaign
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor, rig_preset
 from nnilc_opt.signals import Reference, Trial
+from tests.limits import requested_violations
 
 TS = 1e-3
 
@@ -181,10 +183,41 @@ def test_nan_measurement_is_rejected_and_last_safe_signal_kept():
     c = run_campaign(law, rig, _CorruptingPlant(SimulatedPlant(rig), bad_trial=1), _short_task())
     assert c.records[1].status.startswith("rejected-nonfinite-measurement")
     assert np.array_equal(c.records[1].u_next, c.records[1].trial.u)
+    # the request (not the applied command, which the simulator clips itself) within the limits after the
+    # first trial; the NaN trial's signal is kept, so its successor's request is the same plan's
+    assert requested_violations(c, -1.5, 1.5, law.limit_tol_V) == []
     for rec in c.records:
-        assert np.all(np.abs(rec.trial.v_applied) <= 1.5)
         assert np.all(np.isfinite(rec.u_next))
     assert c.records[2].status == "optimal"
+
+
+class _Amplified:
+    """A deliberately broken law: a correct law's update, amplified (a mutant the checks must catch)."""
+
+    def __init__(self, inner, gain):
+        self.inner, self.gain = inner, gain
+        self.name = f"broken-{inner.name}"
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def update(self, ws, u, e, trial=None):
+        upd = self.inner.update(ws, u, e, trial)
+        return Update(self.gain * upd.u, upd.status, upd.info)
+
+
+def test_requested_command_check_catches_a_broken_law():
+    # the same campaign as above with the constrained law's signal tripled: the requested command leaves the
+    # limits (the applied command does not: the simulator clips it, which is why the tests check the request)
+    rig = rig_preset()
+    good = ConstrainedNormOptimalILC()
+    task = Schedule.single(Reference(frequency_hz=1.0, amplitude_mm=60.0, duration_s=1500 * TS), 3)
+    c_good = run_campaign(good, rig, SimulatedPlant(rig), task)
+    c_bad = run_campaign(_Amplified(good, 3.0), rig, SimulatedPlant(rig), task)
+    assert requested_violations(c_good, -1.5, 1.5, good.limit_tol_V) == []
+    bad = requested_violations(c_bad, -1.5, 1.5, good.limit_tol_V)
+    assert bad and all(excess > 0.1 for _, excess in bad)
+    assert all(np.max(np.abs(rec.trial.v_applied)) <= 1.5 for rec in c_bad.records)  # clipped: no evidence
 
 
 def test_forced_solver_failure_keeps_last_safe_signal(monkeypatch):
