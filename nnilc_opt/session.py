@@ -52,6 +52,7 @@ import numpy as np
 
 from .atomic import atomic_write_bytes, sha256_bytes
 from .errors import ConfigError, ParameterError, SignalError
+from .laws.base import reference_change_hook
 from .plant import Rig
 from .signals import Trial, TrialRecord, as_signal
 
@@ -353,7 +354,7 @@ class ILCSession:
         self.last_y: np.ndarray | None = None        # its measured output
         self.seed_info: dict = {}                    # projection of the signal a reference starts from
         self.dist_prior: tuple | None = None         # (label, smoothed force) for the trial-to-trial filter
-        self.project_seeds = project_seeds and getattr(law, "on_reference_change", None) is None
+        self.project_seeds = project_seeds and reference_change_hook(law) is None
         self.seed_errors: list[float] = []           # command prediction errors of projected start trials
         self.pending_seed = False
         self._projector = None
@@ -396,7 +397,7 @@ class ILCSession:
                     self.seeded = True
                 elif self.on_reference_change == "zero":
                     self.u = np.zeros(self.N)
-                hook = getattr(self.law, "on_reference_change", None)
+                hook = reference_change_hook(self.law)
                 if hook is not None:
                     self.u = np.asarray(hook(self.ws, r, self.u), float)
                 elif self.project_seeds:

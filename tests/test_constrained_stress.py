@@ -203,7 +203,11 @@ def test_workspace_state_is_plain_data():
     for j in range(3):
         tr = plant.run(r, u, j)
         u = law.update(ws, u, tr.e, tr).u
-    for k in law.initial_state(-1.5, 1.5, 0.05, 1.0):
-        if k != "last_result":
-            assert plain(getattr(ws, k)), k
+    import dataclasses
+
+    built = {"law", "model", "loop", "structure", "solver", "last_result"}  # rebuilt by prepare on restore
+    names = [f.name for f in dataclasses.fields(ws) if f.name not in built]
+    assert len(names) >= 20  # every per-trial field of the typed workspace
+    for k in names:
+        assert plain(getattr(ws, k)), k
     assert ws.v_pred is not None and ws.pred_errors

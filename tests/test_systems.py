@@ -148,6 +148,11 @@ def test_structural_siso_keeps_a_fully_coupled_loop_unchanged():
 
 
 # ----------------------------------------------------------------------------- a law defined here
+@dataclass(eq=False)
+class ScaledAdvanceWorkspace(Workspace):
+    d: int = 1  # relative degree, samples
+
+
 @dataclass(frozen=True, eq=False)
 class ScaledAdvanceILC:
     """A law the checker has never seen: u_{j+1} = u_j + g * e_j advanced by the relative degree, own linear form."""
@@ -157,7 +162,7 @@ class ScaledAdvanceILC:
 
     def prepare(self, model, N):
         loop = model_loop(model, N)
-        return Workspace(self, model, loop, d=loop.relative_degree(1e-12))
+        return ScaledAdvanceWorkspace(self, model, loop, d=loop.relative_degree(1e-12))
 
     def _L(self, ws, e):
         out = np.zeros_like(e)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -12,7 +13,25 @@ from ..plant import Rig
 from .base import Update, Workspace, check_weight, model_loop
 from .linear import LinearUpdate, advance_adjoint, filter_update, freqresp, pick_adjoint
 
-__all__ = ["PDTypeILC", "GradientILC"]
+__all__ = ["PDTypeILC", "GradientILC", "PDTypeWorkspace", "GradientWorkspace"]
+
+
+@dataclass(eq=False)
+class PDTypeWorkspace(Workspace):
+    """What :meth:`PDTypeILC.prepare` builds: the relative degree ``d`` (samples), the Q-filter at the model's
+    sampling time and the resolved proportional gain ``kp``."""
+
+    d: int = 1
+    q: Any = None
+    kp: float = 0.0
+
+
+@dataclass(eq=False)
+class GradientWorkspace(Workspace):
+    """What :meth:`GradientILC.prepare` builds: the step ``beta`` and :math:`\\|G\\|_2` (``g_norm``)."""
+
+    beta: float = 0.0
+    g_norm: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,7 +90,7 @@ class PDTypeILC:
             from ..errors import SamplingTimeError
 
             raise SamplingTimeError(f"PDTypeILC.q.ts: expected the model's ts = {model.ts}, got {q.ts}")
-        return Workspace(self, model, loop, d=loop.relative_degree(1e-12), q=q, kp=self.resolved_kp(model))
+        return PDTypeWorkspace(self, model, loop, d=loop.relative_degree(1e-12), q=q, kp=self.resolved_kp(model))
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
         d = ws.d
@@ -138,7 +157,7 @@ class GradientILC:
         loop = model_loop(model, N)
         s = svds(loop.G, k=1, return_singular_vectors=False, random_state=0)[0]
         beta = self.beta if self.beta is not None else self.gamma / s ** 2
-        return Workspace(self, model, loop, beta=beta, g_norm=float(s))
+        return GradientWorkspace(self, model, loop, beta=beta, g_norm=float(s))
 
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         return Update(u + ws.beta * (ws.loop.G.T @ e))

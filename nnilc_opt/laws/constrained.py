@@ -4,7 +4,8 @@ prediction-error model that shrinks the step where the linear prediction cannot 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from ..plant import Rig
 from .base import Update, Workspace, check_weight, model_loop
 from .linear import LinearUpdate
 
-__all__ = ["ConstrainedNormOptimalILC", "GUARANTEE"]
+__all__ = ["ConstrainedNormOptimalILC", "ConstrainedWorkspace", "GUARANTEE"]
 
 #: Smallest output change a ratio is divided by (mm): ten times the sensor's noise (0.01 mm),
 #: so that noise on a near-zero step does not pass for a large ratio.
@@ -32,6 +33,57 @@ GUARANTEE = (
     "trials in a row the law holds the last safe learned signal. The amplifier's saturation remains the hard "
     "bound: no applied command ever leaves the limits."
 )
+
+
+@dataclass(eq=False)
+class ConstrainedWorkspace(Workspace):
+    """What :meth:`ConstrainedNormOptimalILC.prepare` builds and what the law carries from trial to trial.
+
+    Built once: ``structure`` (the QP's state-space structure), ``solver`` (the backend's solver object),
+    ``setup_time_s``, the limits ``vmin``/``vmax`` (V) and the priors ``prior_margin`` (first-update margin,
+    V) and ``seed_prior`` (the friction the nominal model knows of, as a command, V). Per trial (plain data,
+    saved by the session after every trial): the rest.
+    """
+
+    structure: Any = None
+    solver: Any = None
+    setup_time_s: float = 0.0
+    vmin: float = -1.5
+    vmax: float = 1.5
+    prior_margin: float = 0.05
+    seed_prior: float = 0.0
+    #: margins reserved on the command limits and on the slew limit, V
+    margin: float = 0.05
+    slew_margin: float = 0.0
+    #: previous QP answer (warm start)
+    last_result: Any = None
+    #: predicted requested command of the next trial, V, and the margins reserved for it
+    v_pred: np.ndarray | None = None
+    reserved_margin: float | None = None
+    reserved_slew_margin: float | None = None
+    #: predicted output change ||G w||_inf of the step into the next trial, mm
+    step_mm: float | None = None
+    #: observed prediction errors (V) and their ratios to the step, per trial; the same for the slew row
+    #: and for seeded start signals
+    pred_errors: list = field(default_factory=list)
+    ratios: list = field(default_factory=list)
+    slew_errors: list = field(default_factory=list)
+    slew_ratios: list = field(default_factory=list)
+    seed_errors: list = field(default_factory=list)
+    #: a seeded start signal awaits its first measurement; what happened to it
+    pending_seed: bool = False
+    seed_status: str | None = None
+    #: consecutive marked (prediction-unreliable) trials; holding the last safe signal
+    marked_in_row: int = 0
+    holding: bool = False
+    #: last trial within the limits on this reference: its learned signal, error and command
+    safe_u: np.ndarray | None = None
+    safe_e: np.ndarray | None = None
+    safe_v: np.ndarray | None = None
+    #: the signal this reference started from
+    start_u: np.ndarray | None = None
+    last_trial: Any = None
+    last_u_applied: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,26 +296,10 @@ class ConstrainedNormOptimalILC:
         solver = qp.make_solver(structure, backend)
         vmin, vmax = self.limits(model)
         prior = self.prior_margin(model, vmin, vmax)
-        return Workspace(self, model, loop, structure=structure, solver=solver, setup_time_s=time.perf_counter() - t0,
-                         **self.initial_state(vmin, vmax, prior, self.friction_margin(model, vmin, vmax)))
-
-    def initial_state(self, vmin: float, vmax: float, prior: float, seed_prior: float) -> dict:
-        """The per-trial state of a fresh workspace (plain data only)."""
-        return dict(
-            vmin=float(vmin), vmax=float(vmax), prior_margin=float(prior), seed_prior=float(seed_prior),
-            margin=float(prior), slew_margin=0.0,
-            last_result=None,        # QP warm start
-            v_pred=None,             # predicted requested command of the next trial
-            reserved_margin=None,    # margin reserved for it (V)
-            reserved_slew_margin=None,
-            step_mm=None,            # predicted output change ||G w||_inf (mm) of the step into it
-            pred_errors=[], ratios=[], slew_errors=[], slew_ratios=[], seed_errors=[],
-            pending_seed=False, seed_status=None,
-            marked_in_row=0, holding=False,
-            safe_u=None, safe_e=None, safe_v=None,  # last trial within the limits on this reference
-            start_u=None,            # the signal this reference started from
-            last_trial=None, last_u_applied=None,
-        )
+        return ConstrainedWorkspace(self, model, loop, structure=structure, solver=solver,
+                                    setup_time_s=time.perf_counter() - t0, vmin=float(vmin), vmax=float(vmax),
+                                    prior_margin=float(prior), margin=float(prior),
+                                    seed_prior=float(self.friction_margin(model, vmin, vmax)))
 
     def friction_margin(self, model: Rig, vmin: float, vmax: float) -> float:
         r""":math:`\kappa (F_s + |F_{off}|)/K`: the friction the nominal model knows of, as a command

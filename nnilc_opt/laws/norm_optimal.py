@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
@@ -13,7 +13,17 @@ from ..plant import DiscreteSS, Rig
 from .base import Update, Workspace, check_weight, model_loop
 from .linear import LinearUpdate, freqresp, noilc_solver
 
-__all__ = ["NormOptimalILC", "RiccatiGains", "riccati_gains", "riccati_solve"]
+__all__ = ["NormOptimalILC", "NormOptimalWorkspace", "RiccatiGains", "riccati_gains", "riccati_solve"]
+
+
+@dataclass(eq=False)
+class NormOptimalWorkspace(Workspace):
+    """What :meth:`NormOptimalILC.prepare` builds: the time-varying Riccati gains (``method="riccati"``) or
+    the Cholesky factor of :math:`w_e G^T G + \\rho I` and the dense G (``method="lifted"``)."""
+
+    gains: Any = None
+    chol: Any = None
+    Gd: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,8 +142,8 @@ class NormOptimalILC:
                 raise ParameterError(f"NormOptimalILC.method: 'lifted' builds an N×N matrix; use 'riccati' for N = {N} > 3000")
             Gd = loop.G.dense()
             M = self.we * Gd.T @ Gd + rho * np.eye(N)
-            return Workspace(self, model, loop, chol=sla.cho_factor(M), Gd=Gd)
-        return Workspace(self, model, loop, gains=riccati_gains(sys, N, self.we, rho))
+            return NormOptimalWorkspace(self, model, loop, chol=sla.cho_factor(M), Gd=Gd)
+        return NormOptimalWorkspace(self, model, loop, gains=riccati_gains(sys, N, self.we, rho))
 
     def delta(self, ws: Workspace, u: np.ndarray, e: np.ndarray) -> np.ndarray:
         """The optimal change :math:`\\Delta = u_{j+1} - u_j`."""

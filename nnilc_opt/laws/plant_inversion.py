@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -13,7 +13,7 @@ from ..plant import DiscreteSS, Rig
 from .base import Update, Workspace, check_weight, model_loop
 from .linear import LinearUpdate, filter_update, pick_adjoint
 
-__all__ = ["PlantInversionILC", "StableInverse", "stable_inverse", "DEFAULT_Q_ORDER", "DEFAULT_Q_CUTOFF_HZ",
+__all__ = ["PlantInversionILC", "PlantInversionWorkspace", "StableInverse", "stable_inverse", "DEFAULT_Q_ORDER", "DEFAULT_Q_CUTOFF_HZ",
            "default_q"]
 
 #: Order of the default Q-filter of :class:`PlantInversionILC` (zero-phase Butterworth).
@@ -25,6 +25,15 @@ DEFAULT_Q_CUTOFF_HZ = 70.0
 def default_q(ts: float) -> QFilter:
     """The default Q of :class:`PlantInversionILC`: 4th-order 70 Hz zero-phase Butterworth at ``ts``."""
     return QFilter.butterworth(DEFAULT_Q_ORDER, DEFAULT_Q_CUTOFF_HZ, ts, zero_phase=True)
+
+
+@dataclass(eq=False)
+class PlantInversionWorkspace(Workspace):
+    """What :meth:`PlantInversionILC.prepare` builds: the stable inverse of the nominal G and the Q-filter
+    that runs at the model's sampling time (``None``: no filter). The law keeps no trial-to-trial state."""
+
+    inverse: Any = None
+    q: QFilter | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,7 +253,7 @@ class PlantInversionILC:
 
             raise SamplingTimeError(f"PlantInversionILC.q.ts: expected the model's ts = {model.ts}, got {q.ts}")
         inv = stable_inverse(loop.siso("y", "u"), self.inversion, self.zpetc_radius, edges=self.edges)
-        return Workspace(self, model, loop, inverse=inv, q=q)
+        return PlantInversionWorkspace(self, model, loop, inverse=inv, q=q)
 
     def learning_operator(self, ws: Workspace, e: np.ndarray) -> np.ndarray:
         """:math:`L e = \\beta \\hat G^{-1} e`."""
