@@ -1,0 +1,484 @@
+r"""The campaign runner on a serial rig (``nnilc-opt rig run CONFIG --port PORT --trials N --out DIR``).
+
+Between two trials the runner does what ``nnilc-opt session next`` does by hand, over the link
+of ``docs/rig-protocol.md``:
+
+.. code-block:: text
+
+    HELLO -> RIG_INFO              refuse a rig whose version, limits, ts, architecture, stroke
+                                   or controller differ from the configuration
+    for j in trials:
+        u_j <- session.begin(r_j)  the persistent ILCSession (nnilc_opt.session)
+        check u_j                  finite, within its physical bound, predicted command within limits
+        upload r_j (when new), u_j TABLE_BEGIN / TABLE_CHUNK (ACK per chunk) / TABLE_END
+        verify TABLE_CRC == CRC-32 of what was sent, then ARM(crc) -> ARMED
+        START -> SAMPLES ... -> TRIAL_END   sequence, sample index, flags, lag and stream CRC checked
+        session.end(trial_j)       journal + campaign log written (nnilc_opt.run.RunFolder)
+
+Any fault (timeout, CRC error, truncated/garbled frame, dropped or duplicated frame, out-of-order
+chunk acknowledgement, wrong table echo, firmware fault, the peer gone, a slow link, a table that
+fails its check) stops the campaign safely: ABORT, CLEAR, a zero learned signal uploaded and
+armed, a ``stop.json`` saying why, and a :class:`~nnilc_opt.rig.serial.errors.RigStoppedError`
+whose one-line message names the fault, what the rig was left with and the log of the completed
+trials (which stays valid: it is rewritten atomically after each trial).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import ConfigError, NnilcError, SafetyError
+from . import protocol as P
+from .errors import (BadFrameError, DroppedFrameError, DuplicateFrameError, FirmwareFaultError, OutOfOrderChunkError,
+                     PeerGoneError, ProtocolVersionError, RigLinkError, RigMismatchError, RigStoppedError,
+                     RigTimeoutError, SlowLinkError, TableEchoError)
+
+__all__ = ["LinkSettings", "HostLink", "check_rig_info", "check_table", "run_rig_campaign", "open_serial"]
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    """Timing of the host side of the link.
+
+    Parameters
+    ----------
+    timeout_s : float
+        Longest silence while an answer or the next SAMPLES frame is due (s).
+    handshake_s : float
+        Longest wait for RIG_INFO after HELLO (s; a rig may be booting).
+    stop_timeout_s : float
+        Longest wait for each answer during the safe stop (s).
+    max_lag_s : float
+        Largest lag of the sample stream behind the rig's clock (rig seconds) before the link is
+        declared too slow (only when the rig reports a time scale > 0).
+    chunk_samples : int
+        Learned-signal samples per TABLE_CHUNK (1..127).
+    """
+
+    timeout_s: float = 2.0
+    handshake_s: float = 5.0
+    stop_timeout_s: float = 5.0
+    max_lag_s: float = 0.25
+    chunk_samples: int = P.CHUNK_SAMPLES
+
+    def __post_init__(self):
+        for f in ("timeout_s", "handshake_s", "stop_timeout_s", "max_lag_s"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ConfigError(f"link.{f}: expected a finite number of seconds > 0, got {v!r}")
+        c = self.chunk_samples
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= (P.MAX_PAYLOAD - 5) // 8:
+            raise ConfigError(f"link.chunk_samples: expected an integer in [1, {(P.MAX_PAYLOAD - 5) // 8}], got {c!r}")
+
+
+def open_serial(port: str, timeout_s: float):
+    """Open ``port`` at 1,000,000 bit/s 8N1 (pyserial); a pty path works too."""
+    try:
+        import serial
+    except ImportError:
+        from ...errors import MissingExtraError
+
+        raise MissingExtraError("pyserial is not installed: pip install 'nnilc_opt[rig]'") from None
+    try:
+        return serial.Serial(port, baudrate=1_000_000, bytesize=8, parity="N", stopbits=1, timeout=0.02,
+                             write_timeout=timeout_s)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise PeerGoneError(f"--port: cannot open {port!r} ({exc})") from None
+
+
+class HostLink:
+    """The host side of the protocol over a byte port (``read(n)``, ``write(b)``, pyserial-like)."""
+
+    def __init__(self, port, settings: LinkSettings = LinkSettings()):
+        self.port, self.s = port, settings
+        self.parser = P.FrameParser()
+        self.queue: list = []
+        self.tx_seq = 0
+        self.rx_seq: int | None = None
+        self.strict = False     # after the handshake every bad or out-of-sequence frame is an error
+        self.info: P.RigInfo | None = None
+        self.tolerated = 0      # bad frames skipped before the handshake (a rig's boot text)
+        self.bytes_in = 0
+
+    # ---------------------------------------------------------------- bytes
+    def send(self, msg) -> None:
+        data = P.encode_message(msg, self.tx_seq)
+        self.tx_seq = (self.tx_seq + 1) & 0xFFFF
+        try:
+            self.port.write(data)
+        except Exception as exc:  # noqa: BLE001 - SerialException, OSError, write timeout: the peer is gone
+            raise PeerGoneError(f"the link failed while sending {type(msg).__name__} ({_short(exc)})") from None
+
+    def _read(self) -> bytes:
+        try:
+            n = getattr(self.port, "in_waiting", 0) or 1
+            data = self.port.read(n)
+        except Exception as exc:  # noqa: BLE001 - SerialException / OSError EIO: hang-up
+            raise PeerGoneError(f"the rig closed the link ({_short(exc)})") from None
+        self.bytes_in += len(data)
+        return data
+
+    def _pump(self, what: str) -> None:
+        for f in self.parser.feed(self._read()):
+            if isinstance(f, P.BadFrame):
+                if self.strict:
+                    raise BadFrameError(f"{what}: invalid frame on the line ({f.message})", f.reason)
+                self.tolerated += 1
+                continue
+            if self.strict and self.rx_seq is not None:
+                if f.seq == self.rx_seq:
+                    raise DuplicateFrameError(f"{what}: duplicated frame (sequence number {f.seq} twice)")
+                want = (self.rx_seq + 1) & 0xFFFF
+                if f.seq != want:
+                    raise DroppedFrameError(f"{what}: dropped frame(s): sequence number {f.seq}, expected {want} "
+                                            f"({(f.seq - want) & 0xFFFF} frame(s) lost)")
+            self.rx_seq = f.seq
+            try:
+                self.queue.append(P.decode_message(f))
+            except BadFrameError as exc:
+                if self.strict:
+                    raise BadFrameError(f"{what}: {exc}", exc.reason) from None
+                self.tolerated += 1
+
+    def recv(self, what: str, timeout_s: float | None = None, tick=None):
+        """The next message; FAULT raises :class:`FirmwareFaultError`, silence :class:`RigTimeoutError`."""
+        timeout_s = self.s.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout_s
+        while not self.queue:
+            if tick is not None:
+                tick()
+            if time.monotonic() > deadline:
+                raise RigTimeoutError(f"{what}: timeout, no frame from the rig for {timeout_s:g} s")
+            self._pump(what)
+        m = self.queue.pop(0)
+        if isinstance(m, P.Fault) and self.strict:
+            raise FirmwareFaultError(f"{what}: the rig reported a fault ({_code(m.code)}: {m.text})")
+        return m
+
+    def expect(self, cls, what: str, timeout_s: float | None = None, tick=None):
+        m = self.recv(what, timeout_s, tick)
+        if isinstance(m, cls):
+            return m
+        if isinstance(m, P.Nak):
+            raise FirmwareFaultError(f"{what}: the rig refused it (NAK {_code(m.reason)}, index {m.index})")
+        if isinstance(m, (P.Error, P.Fault)):
+            raise FirmwareFaultError(f"{what}: the rig refused it ({_code(m.code)}: {m.text})")
+        raise RigLinkError(f"{what}: expected {cls.__name__}, the rig sent {type(m).__name__}")
+
+    # ---------------------------------------------------------------- protocol steps
+    def hello(self) -> P.RigInfo:
+        """HELLO -> RIG_INFO (garbage before it is skipped: a rig's boot text)."""
+        try:
+            self.port.reset_input_buffer()
+        except Exception:  # noqa: BLE001 - not every port has it
+            pass
+        self.send(P.Hello(P.PROTOCOL_VERSION))
+        deadline = time.monotonic() + self.s.handshake_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RigTimeoutError(f"HELLO: timeout, no RIG_INFO from the rig within {self.s.handshake_s:g} s")
+            m = self.recv("HELLO", left)
+            if isinstance(m, P.RigInfo):
+                self.info, self.strict = m, True
+                return m
+
+    def upload(self, table: int, values: np.ndarray) -> int:
+        """Upload a table in chunks (stop-and-wait, one ACK per chunk); verify the echoed CRC-32."""
+        name = P.Table(table).name.lower()
+        values = np.ascontiguousarray(values, dtype="<f8")
+        k = self.s.chunk_samples
+        n_chunks = -(-values.size // k)
+        self.send(P.TableBegin(table, values.size, k, n_chunks))
+        self.expect(P.Ack, f"upload of the {name} table (TABLE_BEGIN)")
+        for i in range(n_chunks):
+            self.send(P.TableChunk(table, i, values[i * k:(i + 1) * k]))
+            a = self.expect(P.Ack, f"upload of the {name} table (chunk {i} of {n_chunks})")
+            if a.of != P.MsgType.TABLE_CHUNK or a.index != i:
+                raise OutOfOrderChunkError(f"upload of the {name} table: out-of-order chunk acknowledgement: chunk {i} "
+                                           f"sent, the rig acknowledged chunk {a.index}")
+        self.send(P.TableEnd(table))
+        echo = self.expect(P.TableCrc, f"upload of the {name} table (TABLE_END)")
+        want = P.table_crc(values)
+        if echo.table != table or echo.n != values.size or echo.crc != want:
+            raise TableEchoError(f"upload of the {name} table: CRC error: the rig stored {echo.n} values with CRC-32 "
+                                 f"0x{echo.crc:08X}, the table sent has {values.size} values with 0x{want:08X}; not armed")
+        return want
+
+    def arm(self, n: int, crc_u: int, crc_r: int) -> P.Armed:
+        self.send(P.Arm(n, crc_u, crc_r))
+        a = self.expect(P.Armed, "ARM")
+        if (a.n, a.crc_learned, a.crc_reference) != (n, crc_u, crc_r):
+            raise TableEchoError(f"ARM: the rig armed {a.n} samples with CRC 0x{a.crc_learned:08X}/0x{a.crc_reference:08X}, "
+                                 f"expected {n} with 0x{crc_u:08X}/0x{crc_r:08X}")
+        return a
+
+    def run_trial(self, j: int, N: int) -> np.ndarray:
+        """START trial ``j``; collect its ``N`` samples (a :data:`~.protocol.SAMPLE_DTYPE` array)."""
+        info = self.info
+        out = np.zeros(N, P.SAMPLE_DTYPE)
+        got = 0
+        crc = 0
+        import zlib
+
+        self.send(P.Start(j))
+        t0 = time.monotonic()
+        what = f"trial {j}"
+
+        def lag_check():
+            if info is None or info.time_scale <= 0:
+                return
+            behind = (time.monotonic() - t0) * info.time_scale - got * info.ts  # rig seconds
+            if behind > self.s.max_lag_s + P.SAMPLES_PER_FRAME * info.ts:
+                need = P.stream_bytes_per_second(info.ts) * info.time_scale
+                raise SlowLinkError(f"{what}: slow link: the sample stream is {behind:.3g} s behind the rig's clock "
+                                    f"({got} of {int((time.monotonic() - t0) * info.time_scale / info.ts)} samples "
+                                    f"received); the stream needs {need / 1e3:.1f} kB/s")
+
+        while got < N:
+            m = self.recv(f"{what} (sample {got} of {N})", tick=lag_check)
+            if isinstance(m, (P.Error, P.Nak)):
+                raise FirmwareFaultError(f"{what}: the rig refused START ({_code(getattr(m, 'code', getattr(m, 'reason', 0)))})")
+            if isinstance(m, P.TrialEnd):
+                raise DroppedFrameError(f"{what}: TRIAL_END after {got} of {N} samples ({m.n} streamed by the rig)")
+            if not isinstance(m, P.Samples):
+                raise RigLinkError(f"{what}: expected SAMPLES, the rig sent {type(m).__name__}")
+            if m.first != got:
+                raise DroppedFrameError(f"{what}: dropped samples: a frame starts at sample {m.first}, expected {got}")
+            if got + m.data.size > N:
+                raise RigLinkError(f"{what}: {got + m.data.size} samples streamed, the trial has {N}")
+            bad = np.flatnonzero(m.data["flags"] & P.Flag.FAULT)
+            if bad.size:
+                raise FirmwareFaultError(f"{what}: firmware fault flag set at sample {m.first + int(bad[0])}")
+            out[got:got + m.data.size] = m.data
+            crc = zlib.crc32(m.data.tobytes(), crc)
+            got += m.data.size
+            lag_check()
+        end = self.expect(P.TrialEnd, f"{what} (TRIAL_END)")
+        if end.trial != j or end.n != N or end.crc != (crc & 0xFFFFFFFF):
+            raise BadFrameError(f"{what}: TRIAL_END (trial {end.trial}, {end.n} samples, CRC 0x{end.crc:08X}) does not "
+                                f"match the stream received (trial {j}, {N} samples, CRC 0x{crc & 0xFFFFFFFF:08X})", "crc")
+        if end.flags & (P.Flag.FAULT | P.Flag.TX_OVERRUN | P.Flag.ABORTED):
+            raise FirmwareFaultError(f"{what}: TRIAL_END flags 0x{end.flags:04X} (fault, overrun or aborted)")
+        return out
+
+    def safe_stop(self, N: int, r_last: np.ndarray | None) -> str:
+        """ABORT, CLEAR, upload and arm a zero learned signal; return what the rig was left with."""
+        self.strict, self.queue = False, []
+        to = self.s.stop_timeout_s
+
+        def until(cls, what):
+            deadline = time.monotonic() + to
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RigTimeoutError(f"{what}: no answer within {to:g} s")
+                m = self.recv(what, left)
+                if isinstance(m, cls) and (not isinstance(m, P.Ack) or m.of in (P.MsgType.ABORT, P.MsgType.CLEAR)):
+                    return m
+
+        try:
+            self.send(P.Abort())
+            until(P.Ack, "ABORT")
+            self.send(P.Clear())
+            until(P.Ack, "CLEAR")
+            self.queue, self.strict, self.rx_seq = [], True, None
+            r = np.zeros(N) if r_last is None or r_last.size != N else np.asarray(r_last, float)
+            crc_r = self.upload(P.Table.REFERENCE, r)
+            crc_u = self.upload(P.Table.LEARNED, np.zeros(N))
+            a = self.arm(N, crc_u, crc_r)
+        except NnilcError as exc:
+            return (f"the rig did not confirm a zero learned signal ({_short(exc)}): reset it before any further trial "
+                    "(the firmware zeroes its tables at boot)")
+        return f"zero learned signal armed on the rig (CRC-32 0x{a.crc_learned:08X}, max |u| {a.u_max_abs:g})"
+
+
+def _short(exc) -> str:
+    return " ".join(str(exc).split())[:160]
+
+
+def _code(c: int) -> str:
+    try:
+        return P.ErrorCode(c).name
+    except ValueError:
+        return f"code {c}"
+
+
+# --------------------------------------------------------------------------- checks
+def check_rig_info(info: P.RigInfo, model, N: int) -> None:
+    """Refuse a rig whose RIG_INFO differs from the configuration's model (version, architecture,
+    ts, limits, stroke, controller, N max)."""
+    from .emulator import _controller_flat
+
+    if info.version != P.PROTOCOL_VERSION:
+        raise ProtocolVersionError(f"RIG_INFO: wrong version: the rig speaks protocol v{info.version}, this runner "
+                                   f"v{P.PROTOCOL_VERSION}")
+    arch = "serial" if info.architecture == 0 else "parallel" if info.architecture == 1 else f"#{info.architecture}"
+
+    def bad(field, rig, cfg, unit=""):
+        raise RigMismatchError(f"RIG_INFO.{field}: wrong limits/description: the rig reports {rig}{unit}, the "
+                               f"configuration {cfg}{unit}; refusing to start")
+
+    if arch != model.architecture:
+        bad("architecture", repr(arch), repr(model.architecture))
+    if not abs(info.ts - model.ts) <= 1e-9 * model.ts:
+        bad("ts", f"{info.ts:g}", f"{model.ts:g}", " s")
+    for f in ("v_min", "v_max"):
+        if not abs(getattr(info, f) - getattr(model, f)) <= 1e-9:
+            bad(f, f"{getattr(info, f):g}", f"{getattr(model, f):g}", " V")
+    if not abs(info.stroke_mm - model.sensor.stroke_mm) <= 1e-9 * model.sensor.stroke_mm:
+        bad("stroke_mm", f"{info.stroke_mm:g}", f"{model.sensor.stroke_mm:g}", " mm")
+    n_c, ctl = _controller_flat(model)
+    if info.n_c != n_c or not np.allclose(info.controller, ctl, rtol=1e-9, atol=1e-12):
+        bad("controller", f"{info.n_c} states {list(np.round(info.controller, 9))}",
+            f"{n_c} states {list(np.round(ctl, 9))}")
+    if info.n_max < N:
+        bad("n_max", info.n_max, f"a trial of {N} samples")
+
+
+def check_table(model, r, u, v_pred, allow_violation: bool = False, j: int = 0) -> None:
+    """The checks of every table before it is uploaded (as ``nnilc-opt session next``): finite, within
+    the learned signal's physical bound, predicted command within the limits (:class:`SafetyError`)."""
+    from ...session import learned_signal_bounds
+
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v_pred))):
+        raise SafetyError(f"learned_signal: trial {j}: non-finite values; not uploaded")
+    lo_u, hi_u = learned_signal_bounds(model, r)
+    ex = float(max(np.max(u - hi_u), np.max(lo_u - u), 0.0))
+    if ex > 0:
+        raise SafetyError(f"learned_signal: trial {j}: leaves its physical bound by {ex:.4g} {model.u_unit}; not uploaded")
+    lo, hi = model.v_min, model.v_max
+    viol = float(max(np.max(v_pred - hi), np.max(lo - v_pred), 0.0))
+    if viol > 1e-6 and not allow_violation:
+        k = int(np.argmax(np.maximum(v_pred - hi, lo - v_pred)))
+        raise SafetyError(f"predicted_command: trial {j}: leaves [{lo:g}, {hi:g}] V by {viol:.4g} V at sample {k}; "
+                          "not uploaded (use a constrained law, or --allow-violation)")
+
+
+# --------------------------------------------------------------------------- the campaign
+def _schedule(cfg, trials: int | None):
+    from ...loop import Schedule
+
+    if cfg.schedule is None:
+        raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
+    if trials is None:
+        return cfg
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise ConfigError(f"--trials: expected an integer >= 1, got {trials!r}")
+    segs, left = [], trials
+    for ref, n in cfg.schedule.segments:
+        if left == 0:
+            break
+        segs.append((ref, min(n, left)))
+        left -= segs[-1][1]
+    if left:
+        segs[-1] = (segs[-1][0], segs[-1][1] + left)
+    raw = dict(cfg.raw, rig_run={"trials": trials})
+    return cfg.with_(schedule=Schedule(tuple(segs)), raw=raw)
+
+
+def _session(cfg, v, N):
+    from ...session import ILCSession
+
+    seeder = None
+    if v.seeding:
+        from ...nn_workflow import build_seeders, obtain_effort_model, parse_nn
+
+        spec = parse_nn(cfg)
+        if spec is None:
+            raise ConfigError(f"{cfg.path}: variant {v.name!r} seeds but there is no [nn] table")
+        effort, _ = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+        seeder = build_seeders(cfg, effort).get(v.name)
+    return ILCSession(v.law, cfg.model, N, filter=v.filter, seeder=seeder, on_reference_change=v.on_reference_change)
+
+
+def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str | None = None,
+                     settings: LinkSettings = LinkSettings(), allow_violation: bool = False, quiet: bool = True) -> dict:
+    """Run a campaign of ``cfg``'s variant on the rig at ``port`` (a path, or an open pyserial-like port).
+
+    Returns the metrics (also in ``out/metrics.json``); raises :class:`RigStoppedError` after a safe stop.
+    """
+    import sys
+
+    from ...atomic import atomic_write_text
+    from ...run import LOG_REWRITE_BYTES, RunFolder
+    from ...signals import Campaign, Trial
+    from ..logformat import write_campaign
+    from ..next_trial import campaign_to_log
+
+    cfg = _schedule(cfg, trials)
+    v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
+    if v is None:
+        raise ConfigError(f"--variant: {variant!r} is not in the configuration ({[x.name for x in cfg.variants]})")
+    refs = cfg.schedule.expand()
+    N = cfg.N
+    folder = RunFolder(out, cfg)
+    folder.open(False)
+    log_path = folder.out / f"{v.name}.h5"
+    sess = _session(cfg, v, N)
+    own = isinstance(port, str)
+    ser = open_serial(port, settings.timeout_s) if own else port
+    link = HostLink(ser, settings)
+    j, r_last, crc_r = 0, None, None
+    try:
+        try:
+            info = link.hello()
+            check_rig_info(info, cfg.model, N)
+            for j in range(len(refs)):
+                u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
+                r = sess.r
+                check_table(cfg.model, r, u, sess.v_pred, allow_violation, j)
+                if r_last is None or not np.array_equal(r, r_last):
+                    crc_r = link.upload(P.Table.REFERENCE, r)
+                    r_last = r.copy()
+                crc_u = link.upload(P.Table.LEARNED, u)
+                link.arm(N, crc_u, crc_r)
+                s = link.run_trial(j, N)
+                for nm, issued in (("r", r), ("u", u)):
+                    if not np.array_equal(s[nm], issued):
+                        k = int(np.argmax(s[nm] != issued))
+                        raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
+                                          f"{s[nm][k]!r} vs {issued[k]!r})")
+                trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
+                              v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
+                              meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
+                rec = sess.end(trial)
+                folder.journal(v.name, j, rec, sess)
+                if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                    write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
+                                                             cfg.model, name=v.name))
+                if not quiet:
+                    print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
+                          f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+        except (NnilcError, KeyboardInterrupt) as exc:
+            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
+            if isinstance(exc, ProtocolVersionError):
+                left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
+            else:
+                left = link.safe_stop(N, r_last)
+            done = len(sess.records)
+            note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
+                    f"no trial completed; {folder.out} holds an incomplete run")
+            atomic_write_text(folder.out / "stop.json", json.dumps({"stopped_at_trial": j, "reason": why,
+                                                                     "rig_left_with": left, "completed_trials": done,
+                                                                     "log": str(log_path) if done else None}, indent=2))
+            raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
+    finally:
+        if own:
+            try:
+                ser.close()
+            except Exception:  # noqa: BLE001
+                pass
+    camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
+    write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
+    doc = dict(camp.metrics())
+    doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
+                "link_bytes_in": link.bytes_in})
+    atomic_write_text(folder.out / "metrics.json", json.dumps(doc, indent=2, default=float))
+    folder.complete(["run.json", "metrics.json", log_path.name])
+    return doc
