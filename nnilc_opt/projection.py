@@ -88,7 +88,7 @@ class LimitProjector:
         lo, hi = self._bounds(base_v, base_y, m)
         if np.any(lo > hi):
             return np.zeros(self.N), "no-room", info
-        res = self._solver.solve(qp.QPData(zref=np.zeros(self.N), Wz=0.0, r=2.0, q=-2.0 * u_c, lo=lo, hi=hi))
+        res = self._solver.solve(qp.QPData(zref=np.zeros(self.N), Wz=0.0, Ww=2.0, cw=-2.0 * u_c, lo=lo, hi=hi))
         info["qp_status"] = res.status
         if res.status != "optimal" or not np.all(np.isfinite(res.w)):
             return np.zeros(self.N), "projection-failed", info

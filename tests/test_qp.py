@@ -24,7 +24,7 @@ from nnilc_opt.qp import (
     simulate_states,
     verify_kkt,
 )
-from nnilc_opt.qp_bench import random_data, random_structure, realistic_data, realistic_structure
+from nnilc_opt.qp.examples import random_data, random_structure, realistic_data, realistic_structure
 
 N_REAL = 400
 
@@ -32,7 +32,7 @@ N_REAL = 400
 @pytest.fixture(scope="module")
 def real():
     st = realistic_structure(N_REAL)
-    data = realistic_data(N_REAL, amplitude=17.0, r=1e-3)
+    data = realistic_data(N_REAL, amplitude=17.0, Ww=1e-3)
     return st, data
 
 
@@ -76,15 +76,15 @@ def test_structure_validation_names_field():
 
 def test_data_validation_names_field():
     N = 5
-    ok = dict(zref=np.zeros((N, 1)), Wz=1.0, r=1e-3, q=0.0, lo=-np.ones((N, 1)), hi=np.ones((N, 1)))
+    ok = dict(zref=np.zeros((N, 1)), Wz=1.0, Ww=1e-3, cw=0.0, lo=-np.ones((N, 1)), hi=np.ones((N, 1)))
     d = QPData(**ok)
-    assert d.Wz.shape == (N, 1) and d.r.shape == (N,)
+    assert d.Wz.shape == (N, 1) and d.Ww.shape == (N,)
     with pytest.raises(SignalError, match="zref must be finite"):
         QPData(**{**ok, "zref": np.r_[np.zeros(N - 1), np.nan]})
     with pytest.raises(SignalError, match="Wz must be >= 0"):
         QPData(**{**ok, "Wz": -1.0})
-    with pytest.raises(SignalError, match="r must be > 0"):
-        QPData(**{**ok, "r": 0.0})
+    with pytest.raises(SignalError, match="Ww must be > 0"):
+        QPData(**{**ok, "Ww": 0.0})
     with pytest.raises(SignalError, match=r"lo must be <= hi; lo\[2, 0\]"):
         lo = -np.ones((N, 1))
         lo[2] = 2.0
@@ -207,7 +207,7 @@ def test_objective_is_recomputed(real, real_ref):
 def test_banded_warm_equals_cold(real, real_ref):
     st, _ = real
     solver = make_solver(st, "banded")
-    nxt = realistic_data(N_REAL, amplitude=17.0, r=1e-3, perturb=0.03, seed=1)
+    nxt = realistic_data(N_REAL, amplitude=17.0, Ww=1e-3, perturb=0.03, seed=1)
     cold = solver.solve(nxt)
     warm = solver.solve(nxt, warm_start=real_ref)
     assert cold.status == warm.status == "optimal"
@@ -221,7 +221,7 @@ def test_osqp_warm_equals_cold(real):
     opts = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)
     solver = make_solver(st, "osqp", **opts)
     first = solver.solve(data)
-    nxt = realistic_data(N_REAL, amplitude=17.0, r=1e-3, perturb=0.03, seed=1)
+    nxt = realistic_data(N_REAL, amplitude=17.0, Ww=1e-3, perturb=0.03, seed=1)
     warm = solver.solve(nxt, warm_start=first)
     cold = make_solver(st, "osqp", **opts).solve(nxt)
     assert warm.status == cold.status == "optimal"
@@ -268,7 +268,7 @@ def _contradictory(N=150):
     lo, hi = d.lo.copy(), d.hi.copy()
     lo[50:60, 0], hi[50:60, 0] = 1.0, 2.0  # the same value >= 1 ...
     lo[50:60, 1], hi[50:60, 1] = -1.0, 0.0  # ... and <= 0
-    return st, QPData(d.zref, d.Wz, d.r, d.q, lo, hi)
+    return st, QPData(d.zref, d.Wz, d.Ww, d.cw, lo, hi)
 
 
 @pytest.mark.parametrize("backend", ["banded", "osqp", "cvxpy", "casadi-piqp"])
@@ -286,7 +286,7 @@ def test_infeasible_row_fixed_by_x0():
     g0 = float(st.Cc[0] @ st.x0)
     lo, hi = d.lo.copy(), d.hi.copy()
     lo[0, 0], hi[0, 0] = g0 + 1.0, g0 + 2.0  # lo above anything achievable at k = 0
-    res = make_solver(st, "banded").solve(QPData(d.zref, d.Wz, d.r, d.q, lo, hi))
+    res = make_solver(st, "banded").solve(QPData(d.zref, d.Wz, d.Ww, d.cw, lo, hi))
     assert res.status == "infeasible"
     assert "fixed by x0" in res.message
 
@@ -296,7 +296,7 @@ def test_infeasible_row_fixed_by_x0():
 
 def test_unconstrained_active_set_matches_infinite_bounds(real):
     st, data = real
-    free = QPData(data.zref, data.Wz, data.r, data.q, -np.inf * np.ones_like(data.lo), np.inf * np.ones_like(data.hi))
+    free = QPData(data.zref, data.Wz, data.Ww, data.cw, -np.inf * np.ones_like(data.lo), np.inf * np.ones_like(data.hi))
     solver = make_solver(st, "banded")
     res = solver.solve(free)
     assert res.status == "optimal" and res.iterations == 1
@@ -323,7 +323,7 @@ def test_property_banded_equals_piqp(seed, n, c, N):
     """banded == piqp to 1e-6 on w; where piqp's own KKT certificate is poor (degenerate
     constraints: its residual reaches ~1e-5), the reference is polished OSQP instead."""
     st = random_structure(seed, N, n=n, p=1, c=c, rho=0.9)
-    data = random_data(st, seed + 1, r=0.05, bound=0.3)
+    data = random_data(st, seed + 1, Ww=0.05, bound=0.3)
     res = make_solver(st, "banded").solve(data)
     ref = make_solver(st, "casadi-piqp").solve(data)
     if ref.status != "optimal" or ref.kkt_residual > 1e-8:
@@ -359,8 +359,8 @@ def test_dependent_active_rows_are_solved_by_the_banded_backend():
     the dual-regularized solve handles them with no fallback and a tight certificate."""
     base = realistic_structure(N_REAL)
     st = QPStructure(base.A, base.B, base.Cz, base.Dz, np.vstack([base.Cc, base.Cc]), np.r_[base.Dc, base.Dc], N_REAL)
-    d1 = realistic_data(N_REAL, amplitude=17.0, r=1e-3)
-    data = QPData(d1.zref, d1.Wz, d1.r, d1.q, np.c_[d1.lo, d1.lo], np.c_[d1.hi, d1.hi])
+    d1 = realistic_data(N_REAL, amplitude=17.0, Ww=1e-3)
+    data = QPData(d1.zref, d1.Wz, d1.Ww, d1.cw, np.c_[d1.lo, d1.lo], np.c_[d1.hi, d1.hi])
     solver = make_solver(st, "banded")
     S = np.zeros((N_REAL, 2), dtype=np.int8)
     S[100:110] = 1
@@ -380,7 +380,7 @@ def test_dependent_active_rows_are_solved_by_the_banded_backend():
 def slew_15():
     """Slew-limited (0.01 V/sample) constrained-NOILC QPs on three trials of a campaign on the
     nonlinear simulator (voice coil, LuGre friction, 20 mm 0.5 Hz sine, N = 1000, +-1.5 V)."""
-    from nnilc_opt.qp_bench import slew_limited_problems
+    from nnilc_opt.qp.examples import slew_limited_problems
 
     return slew_limited_problems(1000, 1.5, 3)
 
@@ -426,7 +426,7 @@ def test_slew_limited_qp_agrees_with_clarabel(slew_15):
 
 @pytest.fixture(scope="module")
 def slew_08():
-    from nnilc_opt.qp_bench import slew_limited_problems
+    from nnilc_opt.qp.examples import slew_limited_problems
 
     return slew_limited_problems(1500, 0.8, 2)
 
@@ -446,7 +446,7 @@ def test_slew_limited_tight_limit_optimal_and_agrees(slew_08):
 
 @pytest.fixture(scope="module")
 def slew_06():
-    from nnilc_opt.qp_bench import slew_limited_problems
+    from nnilc_opt.qp.examples import slew_limited_problems
 
     return slew_limited_problems(1500, 0.6, 3)
 
@@ -483,7 +483,7 @@ def test_exact_line_search_finds_the_minimizer_of_the_piecewise_quadratic():
     phi(t) = a0 t + a1 t^2 / 2 + sum sigma/2 (max(eh + t dg, 0)^2 + min(el + t dg, 0)^2)."""
     from scipy.optimize import minimize_scalar
 
-    from nnilc_opt.qp import _exact_line_search
+    from nnilc_opt.qp.banded import exact_line_search
 
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -500,10 +500,10 @@ def test_exact_line_search_finds_the_minimizer_of_the_piecewise_quadratic():
             return (a0 * t + 0.5 * a1 * t**2
                     + 0.5 * np.sum(sigma * (np.maximum(eh + t * dg, 0) ** 2 + np.minimum(el + t * dg, 0) ** 2)))
 
-        t = _exact_line_search(a0, a1, sigma, dg, eh, el)
+        t = exact_line_search(a0, a1, sigma, dg, eh, el)
         ref = minimize_scalar(phi, bounds=(0.0, 1e3), method="bounded", options={"xatol": 1e-12})
         assert t > 0
         assert phi(t) <= ref.fun + 1e-9 * max(1.0, abs(ref.fun))
         assert abs(t - ref.x) <= 1e-6 * max(1.0, abs(ref.x))
     # no descent: zero step
-    assert _exact_line_search(1.0, 1.0, np.ones(3), np.ones(3), -np.ones(3), np.ones(3)) == 0.0
+    assert exact_line_search(1.0, 1.0, np.ones(3), np.ones(3), -np.ones(3), np.ones(3)) == 0.0

@@ -3,6 +3,7 @@ import, constrained-slew)."""
 
 from __future__ import annotations
 
+import statistics
 import time
 from typing import Callable
 
@@ -147,7 +148,7 @@ def _slew_cases(quick: bool) -> list[dict]:
     campaign on the nonlinear simulator, against the PIQP backend on the same QPs (measured in
     the same run). ``fallbacks`` counts the updates whose answer is not the default backend's."""
     from ..qp import DEFAULT_BACKEND, make_solver
-    from ..qp_bench import slew_limited_problems
+    from ..qp.examples import slew_limited_problems
 
     N = 6000
     out = []

@@ -383,7 +383,7 @@ class ConstrainedNormOptimalILC:
 
         lo, hi = self._bounds(ws, v, u, ws.margin if margin is None else margin, radius, slew_margin)
         rho = self.wdu + self.wu
-        return qp.QPData(zref=e, Wz=2.0 * self.we, r=2.0 * rho, q=2.0 * self.wu * u, lo=lo, hi=hi)
+        return qp.QPData(zref=e, Wz=2.0 * self.we, Ww=2.0 * rho, cw=2.0 * self.wu * u, lo=lo, hi=hi)
 
     def _slew_bound(self, slew_margin: float) -> float:
         """Tightened slew limit; never below a quarter of the limit."""
@@ -641,7 +641,7 @@ class ConstrainedNormOptimalILC:
             ws.start_u = np.zeros(N)
             return np.zeros(N)
         lo, hi = self._bounds(ws, base, u_prev, ws.margin)
-        data = qp.QPData(zref=np.zeros(N), Wz=0.0, r=2.0, q=-2.0 * (u_c - u_prev), lo=lo, hi=hi)
+        data = qp.QPData(zref=np.zeros(N), Wz=0.0, Ww=2.0, cw=-2.0 * (u_c - u_prev), lo=lo, hi=hi)
         res = ws.solver.solve(data)
         if res.status != "optimal" or not np.all(np.isfinite(res.w)):
             ws.seed_status = f"seed-fallback-{res.status}"
