@@ -111,15 +111,28 @@ def _cmd_check(args) -> int:
     return 0
 
 
+def _jobs(text: str) -> int:
+    """Argument type of ``--jobs``: an integer in [1, 64]."""
+    import argparse
+
+    try:
+        v = int(text, 10)
+    except ValueError:
+        v = 0
+    if not 1 <= v <= 64:
+        raise argparse.ArgumentTypeError(f"expected an integer in [1, 64], got {text!r}")
+    return v
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
-    reproduce(args.out, quick=args.quick, only=args.only)
+    reproduce(args.out, quick=args.quick, only=args.only, jobs=args.jobs)
     return 0
 
 
 def _cmd_train_nn(args) -> int:
-    from .nn_workflow import train_main
+    from .nn.workflow import train_main
 
     doc = train_main(args.config, args.out, quiet=args.quiet)
     print(json.dumps(doc, indent=2, default=float))
@@ -150,6 +163,9 @@ def register(sub) -> None:
     p.add_argument("--out", default="results")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--only", default=None, help="run only studies whose name contains this text")
+    p.add_argument("--jobs", type=_jobs, default=None,
+                   help="processes to run the studies in (default: the CPUs available, at most 4; 1: in order, in "
+                        "this process); the numbers are the same for any value")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("train-nn", help="train the effort network on converged ILC efforts (TOML config)")
