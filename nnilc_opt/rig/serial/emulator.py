@@ -142,10 +142,12 @@ class RigEmulator:
     state_file : path, optional
     n_max : int
         Largest table the rig accepts (default :data:`nnilc_opt.config.N_MAX`).
+    keep_tables : bool
+        Keep a copy of every armed ``(u, r)`` in :attr:`armed_history` (for tests).
     """
 
     def __init__(self, rig: Rig, *, seed: int = 0, speed: float = 0.0, fault: FaultPlan = FaultPlan(),
-                 state_file: str | Path | None = None, n_max: int | None = None):
+                 state_file: str | Path | None = None, n_max: int | None = None, keep_tables: bool = False):
         from ...config import N_MAX
 
         if not isinstance(rig, Rig):
@@ -170,6 +172,9 @@ class RigEmulator:
         self._parser = P.FrameParser()
         self._rng = np.random.default_rng(self.seed + 7919)
         self._throttle: tuple[float, int] | None = None  # (t0, bytes) of the slow link
+        self._fired = False
+        self.keep_tables = bool(keep_tables)
+        self.armed_history: list[tuple[np.ndarray, np.ndarray]] = []
 
     # ---------------------------------------------------------------- description
     def _info(self) -> P.RigInfo:
@@ -294,7 +299,14 @@ class RigEmulator:
             return f"link closed ({exc})"
 
     def _fault_here(self, *kinds) -> bool:
-        return self.fault.kind in kinds and self.trials_run == self.fault.trial
+        """Is this the place of the (one-shot) fault? A fault fires once: the safe stop that follows
+        it talks to a healthy rig."""
+        hit = self.fault.kind in kinds and self.trials_run == self.fault.trial and not self._fired
+        return hit
+
+    def _fire(self, text: str) -> None:
+        self._fired = True
+        self._event(f"fault: {text}")
 
     def _refuse(self, code: int, text: str, of: int | None = None, index: int = 0) -> None:
         self.last_error = text
@@ -364,13 +376,14 @@ class RigEmulator:
             return self._refuse(P.ErrorCode.BAD_LENGTH, f"chunk {m.index}: {m.values.size} values, expected {want}",
                                 T.TABLE_CHUNK, m.index)
         if m.table == P.Table.LEARNED and self._fault_here("die-mid-upload") and m.index == self.fault.frame:
+            self._fired = True
             self._die(f"mid-upload (chunk {m.index})")
         up["buf"][b:b + want] = m.values
         up["next"] += 1
         idx = m.index
         if m.table == P.Table.LEARNED and self._fault_here("reorder-acks") and m.index == self.fault.frame:
             idx = m.index + 1
-            self._event(f"fault: chunk {m.index} acknowledged as {idx}")
+            self._fire(f"chunk {m.index} acknowledged as {idx}")
         self._send(P.Ack(T.TABLE_CHUNK, idx))
 
     def _table_end(self, m: P.TableEnd) -> None:
@@ -383,9 +396,9 @@ class RigEmulator:
         tab = up["buf"].copy()
         if m.table == P.Table.LEARNED and self._fault_here("table-crc"):
             tab[tab.size // 2] = np.nextafter(tab[tab.size // 2], np.inf)  # a bit flipped in the table memory
-            self._event("fault: one stored value altered")
+            self._fire("one stored value altered")
         if m.table == P.Table.LEARNED and self._fault_here("timeout"):
-            self._event(f"fault: silent for {self.fault.delay_s} s")
+            self._fire(f"silent for {self.fault.delay_s} s")
             time.sleep(self.fault.delay_s)
         self.tables[m.table] = tab
         self.upload, self.state = None, "IDLE"
@@ -420,6 +433,8 @@ class RigEmulator:
             self.tables.pop(P.Table.LEARNED, None)
             return self._refuse(P.ErrorCode.OUT_OF_LIMITS, f"ARM refused: {why}; learned zeroed")
         self.armed = (u.copy(), r.copy())
+        if self.keep_tables:
+            self.armed_history.append(self.armed)
         self.state = "ARMED"
         self._send(P.Armed(m.n, m.crc_learned, m.crc_reference, float(np.max(np.abs(u), initial=0.0))))
         self._event(f"armed (max |u| {float(np.max(np.abs(u), initial=0.0)):.6g})")
@@ -444,8 +459,9 @@ class RigEmulator:
 
     def _stream(self, trial: int, rec: np.ndarray) -> None:
         K = P.SAMPLES_PER_FRAME
-        here = self.trials_run == self.fault.trial
-        kind = self.fault.kind if here else "none"
+        kind = self.fault.kind if self._fault_here(self.fault.kind) else "none"
+        if kind in ("drop", "corrupt", "truncate", "delay", "duplicate", "garbage", "fault-flag", "die-mid-trial"):
+            self._fire(f"{kind} at SAMPLES frame {self.fault.frame} of trial {trial}")
         if self.fault.kind == "slow-link" and self.trials_run >= self.fault.trial and self._throttle is None:
             self._throttle = (time.monotonic(), 0)
         t0 = time.monotonic()
@@ -465,7 +481,7 @@ class RigEmulator:
             part = rec[i * K:(i + 1) * K].copy()
             hit = i == self.fault.frame
             if kind == "fault-flag" and hit:
-                part["flags"] |= P.Flag.FAULT
+                part["flags"] = part["flags"] | np.uint16(P.Flag.FAULT)
                 self._send(P.Samples(i * K, part))
                 self.tables.pop(P.Table.LEARNED, None)
                 self.armed, self.state = None, "FAULT"

@@ -1,0 +1,97 @@
+"""``nnilc-opt rig run`` and ``nnilc-opt rig emulate``: a campaign on a serial rig, and an emulated rig on a
+pseudo-terminal (see :mod:`nnilc_opt.rig.serial` and ``docs/rig-protocol.md``)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def _cmd_run(args) -> int:
+    from .config import load_config
+    from .rig.serial.runner import LinkSettings, run_rig_campaign
+
+    cfg = load_config(args.config)
+    st = LinkSettings(timeout_s=args.timeout, max_lag_s=args.max_lag)
+    doc = run_rig_campaign(cfg, args.port, args.out, trials=args.trials, variant=args.variant, settings=st,
+                           allow_violation=args.allow_violation, quiet=args.quiet)
+    print(json.dumps({"final_mse_mm2": doc["mse_mm2"][-1], "trials": doc["trials"], "out": str(args.out)}))
+    return 0
+
+
+def _cmd_emulate(args) -> int:
+    import os
+    import signal
+    import threading
+
+    from .atomic import atomic_write_text
+    from .errors import ConfigError
+    from .plant import rig_preset
+    from .rig.serial.emulator import FaultPlan, RigEmulator, open_pty
+
+    if args.config is not None:
+        from .config import load_config
+
+        cfg = load_config(args.config)
+        rig, seed = cfg.plant, cfg.seed if args.seed is None else args.seed
+    else:
+        rig, seed = rig_preset(), 0 if args.seed is None else args.seed
+    if args.speed < 0:
+        raise ConfigError(f"--speed: expected a number >= 0, got {args.speed!r}")
+    fault = FaultPlan(kind=args.fault, trial=args.fault_trial, frame=args.fault_frame, delay_s=args.delay_s,
+                      link_bytes_per_s=args.link_bytes_per_s)
+    emu = RigEmulator(rig, seed=seed, speed=args.speed, fault=fault, state_file=args.state_file)
+    master, slave, path = open_pty()
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    atomic_write_text(args.port_file, path + "\n", what="--port-file")
+    print(f"[rig emulate] serving protocol v1 on {path} (speed {args.speed:g}, fault {args.fault})", file=sys.stderr)
+    why = emu.serve(master, stop)
+    for fd in (master, slave):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    print(f"[rig emulate] {why}", file=sys.stderr)
+    return 3 if why.startswith("died") else 0
+
+
+def register(sub) -> None:
+    """Add ``rig run`` and ``rig emulate`` to the ``nnilc-opt`` parser."""
+    from .cli import output_dir, seed
+    from .rig.serial.emulator import FAULT_KINDS
+
+    p = sub.add_parser("rig", help="drive a rig over the serial protocol (run), or emulate one on a pty (emulate)")
+    rs = p.add_subparsers(dest="rig_cmd", required=True)
+
+    r = rs.add_parser("run", help="run a campaign on a serial rig: session, uploads, checks, log trial by trial")
+    r.add_argument("config", help="TOML run configuration (`docs/config.md`); the rig must match its [rig] table")
+    r.add_argument("--port", required=True, help="serial port of the rig (e.g. /dev/ttyACM0, or the emulator's pty)")
+    r.add_argument("--trials", type=int, default=None, help="number of trials (default: the [task] schedule's)")
+    r.add_argument("--out", required=True, type=output_dir,
+                   help="run folder: run.json, journal/, the campaign log VARIANT.h5, metrics.json (stop.json on a stop)")
+    r.add_argument("--variant", default=None, help="variant of the configuration to run (default: the first)")
+    r.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                   help="longest silence of the rig while an answer or a sample frame is due (s)")
+    r.add_argument("--max-lag", type=float, default=0.25, metavar="S",
+                   help="largest lag of the sample stream behind the rig's clock before the link counts as too slow (s)")
+    r.add_argument("--allow-violation", action="store_true",
+                   help="upload a table whose predicted command leaves the limits (never a non-finite one)")
+    r.add_argument("--quiet", action="store_true", help="do not print one line per trial")
+    r.set_defaults(func=_cmd_run)
+
+    e = rs.add_parser("emulate", help="serve the rig protocol on a pseudo-terminal, running the nonlinear simulator")
+    e.add_argument("--port-file", required=True, help="file the pty's path is written to once the rig is ready")
+    e.add_argument("--config", default=None, help="TOML configuration whose plant is emulated (default: the voice coil)")
+    e.add_argument("--speed", type=float, default=1.0,
+                   help="pace of the sample stream against real time (0: as fast as possible)")
+    e.add_argument("--seed", type=seed, default=None, help="noise seed of trial 0 (default: the configuration's seed)")
+    e.add_argument("--state-file", default=None, help="JSON file rewritten on every state change (what the rig holds)")
+    e.add_argument("--fault", default="none", choices=FAULT_KINDS, help="fault to inject (once)")
+    e.add_argument("--fault-trial", type=int, default=1, help="trial (or the upload before it) the fault hits")
+    e.add_argument("--fault-frame", type=int, default=3, help="SAMPLES frame or table chunk the fault hits")
+    e.add_argument("--delay-s", type=float, default=1.0, help="delay of the delayed frame / silence of the timeout (s)")
+    e.add_argument("--link-bytes-per-s", type=float, default=20000.0,
+                   help="throughput of the slow link (bytes per real second)")
+    e.set_defaults(func=_cmd_emulate)
