@@ -32,6 +32,7 @@ import numpy as np
 from .errors import ParameterError
 
 __all__ = [
+    "stribeck",
     "NoFriction",
     "LuGreFriction",
     "StaticFriction",
@@ -51,6 +52,31 @@ def _check_pos(obj, names, allow_zero=False):
             raise ParameterError(
                 f"{type(obj).__name__}.{n}: expected a finite number {'>= 0' if allow_zero else '> 0'}, got {v!r}"
             )
+
+
+def stribeck(v, Fc: float, Fs: float, vs: float, exponent: float = 2.0) -> np.ndarray:
+    """The Stribeck curve :math:`g(v) = F_c + (F_s - F_c)\\, e^{-(|v| / v_s)^\\delta}`, N.
+
+    The one implementation of the curve: the magnitude of :class:`LuGreFriction` and
+    :class:`StaticFriction` (:math:`\\delta = 2`) and of each side of
+    :class:`nnilc_opt.sim.stickslip.RigidBodyFriction` (Olsson et al., "Friction models and
+    friction compensation", Eur. J. Control 4, 1998, eq. (4)). The integrators evaluate the
+    same expression inline on floats or symbols (:mod:`nnilc_opt.sim`).
+
+    Parameters
+    ----------
+    v : array_like
+        Velocity, m/s.
+    Fc, Fs : float
+        Coulomb and static level, N.
+    vs : float
+        Stribeck velocity, m/s (> 0).
+    exponent : float
+        Shape exponent :math:`\\delta` (> 0), 2 for the Gaussian curve.
+    """
+    w = np.asarray(v, dtype=float) / vs
+    shape = w ** 2 if exponent == 2.0 else np.abs(w) ** exponent
+    return Fc + (Fs - Fc) * np.exp(-shape)
 
 
 @dataclass(frozen=True)
@@ -96,9 +122,8 @@ class LuGreFriction:
             raise ParameterError(f"LuGreFriction.Fs: expected Fs >= Fc = {self.Fc}, got {self.Fs}")
 
     def g(self, v):
-        """Stribeck function :math:`g(v)` in N."""
-        v = np.asarray(v, dtype=float)
-        return self.Fc + (self.Fs - self.Fc) * np.exp(-((v / self.vs) ** 2))
+        """Stribeck function :math:`g(v)` in N (:func:`stribeck`)."""
+        return stribeck(v, self.Fc, self.Fs, self.vs)
 
     def steady_state_force(self, v):
         """Force at constant velocity: :math:`g(v)\\,\\mathrm{sign}(v) + \\sigma_2 v`."""
@@ -126,7 +151,7 @@ class StaticFriction:
     ``v_eps`` (a documented regularization). ``Fs = Fc`` removes the Stribeck
     hump. ``offset`` is a constant force (e.g. the EMPS offset).
 
-    The simulator (:mod:`nnilc_opt.simulate`) takes the smooth sign at the new
+    The simulator (:mod:`nnilc_opt.sim.static`) takes the smooth sign at the new
     velocity of each sub-step and the Stribeck magnitude at the old one, and
     solves the resulting monotone scalar equation to 1e-12, at any step size and
     ``v_eps`` (the solver's iteration count grows like
@@ -165,8 +190,8 @@ class StaticFriction:
             raise ParameterError(f"StaticFriction.Fs: expected Fs >= Fc = {self.Fc}, got {self.Fs}")
 
     def g(self, v):
-        v = np.asarray(v, dtype=float)
-        return self.Fc + (self.Fs - self.Fc) * np.exp(-((v / self.vs) ** 2))
+        """Stribeck function :math:`g(v)` in N (:func:`stribeck`)."""
+        return stribeck(v, self.Fc, self.Fs, self.vs)
 
     def steady_state_force(self, v):
         v = np.asarray(v, dtype=float)

@@ -31,7 +31,7 @@ from .errors import ConfigError, ParameterError, SignalError
 from .lifted import LiftedLoop
 from .plant import Rig
 from .signals import Campaign, Reference, SampledReference, Trial, TrialRecord, as_signal
-from .simulate import SimOptions, simulate_trial
+from .sim import SimOptions, simulate_trial
 
 __all__ = [
     "Plant",
@@ -54,7 +54,7 @@ class Plant(Protocol):
 
 @dataclass(frozen=True, eq=False)
 class SimulatedPlant:
-    """The nonlinear simulator of :mod:`nnilc_opt.simulate` as a plant."""
+    """The nonlinear simulator of :mod:`nnilc_opt.sim` as a plant."""
 
     rig: Rig
     options: SimOptions = SimOptions()

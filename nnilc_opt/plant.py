@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
-import scipy.linalg as sla
 
 from .errors import ParameterError, SamplingTimeError
 from .friction import FrictionModel, LuGreFriction, NoFriction, StaticFriction, diagnose, friction_preset
@@ -205,15 +205,13 @@ class Actuator:
         return A, B, C, np.zeros((1, 1))
 
     def discretize(self, ts: float) -> DiscreteSS:
-        """Zero-order-hold discretization (exact, by the matrix exponential of the augmented system)."""
+        """Zero-order-hold discretization (exact), by :func:`nnilc_opt.systems.zoh`."""
+        from .systems import zoh  # systems imports this module
+
         _finite("ts", ts, positive=True)
         A, B, C, D = self.continuous_ss()
-        n = A.shape[0]
-        Maug = np.zeros((n + 1, n + 1))
-        Maug[:n, :n] = A
-        Maug[:n, n:] = B
-        E = sla.expm(Maug * ts)
-        return DiscreteSS(E[:n, :n], E[:n, n:], C, D, ts)
+        Ad, Bd = zoh(A, B, ts)
+        return DiscreteSS(Ad, Bd, C, D, ts)
 
 
 @dataclass(frozen=True)
@@ -285,39 +283,88 @@ class Controller:
         return cls(Ac, Br, By, Cc, kpv, -kpv - kd, ts, integrator=None, name="emps",
                    description=f"v = kp*kv*(qg-qm) - kv*dq, kp={kp:g} 1/s, kv={kv:g} V/(m/s) (EMPS benchmark)")
 
-    def requested_command(self, r_c: np.ndarray, y: np.ndarray, v_min: float, v_max: float,
-                          v_add: np.ndarray | None = None) -> np.ndarray:
-        r"""The command this controller requests for a logged trial (zero initial state).
+    @cached_property
+    def _coefficients(self) -> tuple:
+        """``(Ac, Br, By, Cc)`` as tuples of Python floats (the per-sample step runs on floats)."""
+        Ac = np.atleast_2d(np.asarray(self.Ac, float))
+        return (tuple(tuple(float(a) for a in row) for row in Ac),
+                tuple(float(b) for b in np.asarray(self.Br, float).reshape(-1)),
+                tuple(float(b) for b in np.asarray(self.By, float).reshape(-1)),
+                tuple(float(c) for c in np.asarray(self.Cc, float).reshape(-1)))
+
+    def initial_state(self) -> list:
+        """The controller state at rest (zeros), as :meth:`step` takes it."""
+        return [0.0] * len(self._coefficients[3])
+
+    def step(self, x, r_c: float, y: float, v_min: float, v_max: float, v_add: float = 0.0) -> tuple:
+        r"""One sample of the controller: the requested command and the next state.
 
         .. math::
 
             v_k = C_c x_k + D_r r_{c,k} + D_y y_k + v_{add,k},\qquad
-            x_{k+1} = A_c x_k + B_r r_{c,k} + B_y y_k
+            x_{k+1} = A_c x_k + B_r r_{c,k} + B_y y_k,
 
-        with the conditional-integration anti-windup of the simulator (the integrator
-        state is held on a sample whose request exceeds a limit when the update would
-        drive it further out). ``r_c`` is the controller's reference (``r + u`` in the
-        serial architecture), ``v_add`` the learned signal added to the command in the
-        parallel one. Used to check that a rig log is consistent with the configured
-        controller, independently of the plant and its friction.
+        with conditional-integration anti-windup: the integrator state (``integrator``) is
+        held on a sample whose request exceeds ``[v_min, v_max]`` when its update would drive
+        the request further out. The one implementation of the controller in Python: the
+        reference simulator (:func:`nnilc_opt.sim.python_reference_trial`), the stick-slip
+        simulator (:func:`nnilc_opt.sim.simulate_stickslip`) and :meth:`requested_command`
+        step it; the compiled kernel (:mod:`nnilc_opt.sim.step`) has the same equations in
+        CasADi symbols.
+
+        Parameters
+        ----------
+        x : sequence of float, length ``nc``
+            Controller state :math:`x_k` (from :meth:`initial_state` or the previous step).
+        r_c : float
+            The controller's reference, mm (``r + u`` in the serial architecture).
+        y : float
+            The position reading, mm.
+        v_min, v_max : float
+            Command limits, V (used by the anti-windup only: the request is not clipped).
+        v_add : float
+            Added to the command, V (the parallel learned signal).
+
+        Returns
+        -------
+        (float, list of float)
+            The requested command :math:`v_k` in V and the state :math:`x_{k+1}`.
         """
-        Ac = np.atleast_2d(np.asarray(self.Ac, float))
-        Br, By = np.asarray(self.Br, float).reshape(-1), np.asarray(self.By, float).reshape(-1)
-        Cc = np.asarray(self.Cc, float).reshape(-1)
+        Ac, Br, By, Cc = self._coefficients
+        n = len(Cc)
+        v = 0.0
+        for i in range(n):
+            v += Cc[i] * x[i]
+        v = v + self.Dr * r_c + self.Dy * y + v_add
+        xn = [0.0] * n
+        for i in range(n):
+            row, acc = Ac[i], 0.0
+            for j in range(n):
+                acc += row[j] * x[j]
+            xn[i] = acc + Br[i] * r_c + By[i] * y
+        i = self.integrator
+        if i is not None:
+            inc = xn[i] - x[i]
+            if (v > v_max and inc > 0) or (v < v_min and inc < 0):
+                xn[i] = x[i]
+        return v, xn
+
+    def requested_command(self, r_c: np.ndarray, y: np.ndarray, v_min: float, v_max: float,
+                          v_add: np.ndarray | None = None) -> np.ndarray:
+        r"""The command this controller requests for a logged trial (zero initial state).
+
+        :meth:`step` over the samples of ``r_c`` and ``y``: ``r_c`` is the controller's
+        reference (``r + u`` in the serial architecture), ``v_add`` the learned signal added
+        to the command in the parallel one. Used to check that a rig log is consistent with
+        the configured controller, independently of the plant and its friction.
+        """
         r_c, y = np.asarray(r_c, float), np.asarray(y, float)
         add = np.zeros_like(r_c) if v_add is None else np.asarray(v_add, float)
-        x = np.zeros(Ac.shape[0])
+        rl, yl, al = r_c.tolist(), y.tolist(), add.tolist()
+        x = self.initial_state()
         v = np.empty_like(r_c)
-        i = self.integrator
         for k in range(r_c.size):
-            vk = float(Cc @ x) + self.Dr * r_c[k] + self.Dy * y[k] + add[k]
-            v[k] = vk
-            xn = Ac @ x + Br * r_c[k] + By * y[k]
-            if i is not None:
-                inc = xn[i] - x[i]
-                if (vk > v_max and inc > 0) or (vk < v_min and inc < 0):
-                    xn[i] = x[i]
-            x = xn
+            v[k], x = self.step(x, rl[k], yl[k], v_min, v_max, al[k])
         return v
 
     def ss(self) -> DiscreteSS:

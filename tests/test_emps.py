@@ -10,7 +10,7 @@ from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
 from nnilc_opt.plant import EMPS_IDENTIFIED, rig_preset
 from nnilc_opt.signals import SampledReference
-from nnilc_opt.simulate import simulate_trial
+from nnilc_opt.sim import simulate_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "emps" / "DATA_EMPS.mat"

@@ -23,7 +23,8 @@ from nnilc_opt.rig.identify import (
     simulate_campaign,
 )
 from nnilc_opt.rig.logformat import CampaignLog, TrialLog, import_mat, read_campaign, write_campaign
-from nnilc_opt.rig.replay import CascadeController, RigidBodyFriction, simulate_loop
+from nnilc_opt.rig.replay import CascadeController, simulate_loop
+from nnilc_opt.sim import RigidBodyFriction
 
 EMPS_DIR = Path(__file__).parents[2] / "shared" / "data" / "emps"
 EMPS_MAT = EMPS_DIR / "DATA_EMPS.mat"

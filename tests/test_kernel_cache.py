@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import nnilc_opt.simulate as sim
+import nnilc_opt.sim as sim
+import nnilc_opt.sim.kernel as kernel
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
 
@@ -24,7 +25,7 @@ pytestmark = pytest.mark.skipif(shutil.which(os.environ.get("CC", "gcc")) is Non
 
 def _fresh():
     """Forget the kernels loaded in this process, so the next trial goes through the cache again."""
-    sim._kernel.cache_clear()
+    kernel.clear_loaded_kernels()
 
 
 def _trial(rig, r):
@@ -36,7 +37,7 @@ def _trial(rig, r):
 def cache(tmp_path, monkeypatch):
     d = tmp_path / "kernels"
     monkeypatch.setenv("NNILC_OPT_CACHE_DIR", str(d))
-    monkeypatch.setattr(sim, "_WARNED", set())
+    monkeypatch.setattr(kernel, "REPORTED", set())
     _fresh()
     yield d
     _fresh()
@@ -124,7 +125,7 @@ _CHILD = textwrap.dedent("""
     import numpy as np
     from nnilc_opt.plant import rig_preset
     from nnilc_opt.signals import Reference
-    from nnilc_opt.simulate import simulate_trial
+    from nnilc_opt.sim import simulate_trial
     barrier, me = Path(sys.argv[1]), sys.argv[2]
     (barrier / me).touch()
     t0 = time.time()

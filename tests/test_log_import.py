@@ -23,7 +23,8 @@ from nnilc_opt.rig.identify import IdentificationOptions, identify
 from nnilc_opt.rig.load import load_log, log_kind, parse_trial_spec, requires_map
 from nnilc_opt.rig.logformat import export_csv, read_campaign, write_campaign
 from nnilc_opt.rig.mapfile import parse_map
-from nnilc_opt.rig.replay import CascadeController, RigidBodyFriction, simulate_loop
+from nnilc_opt.rig.replay import CascadeController, simulate_loop
+from nnilc_opt.sim import RigidBodyFriction
 
 REPO = Path(__file__).parents[1]
 DATA_DIR = Path(os.environ.get("NNILC_OPT_DATA_DIR", REPO.parent / "shared" / "data"))

@@ -10,7 +10,7 @@ from nnilc_opt.errors import ConfigError, NnilcError, ParameterError
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import SimOptions, python_reference_trial, simulate_trial
+from nnilc_opt.sim import SimOptions, python_reference_trial, simulate_trial
 
 TS = 1e-3
 

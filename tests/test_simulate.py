@@ -13,8 +13,8 @@ from nnilc_opt.friction import LuGreFriction, NoFriction, friction_preset
 from nnilc_opt.lifted import LiftedLoop
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor, rig_preset
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import (SimOptions, _solver_steps_for, _static_solver_steps, _static_velocity,
-                                python_reference_trial, simulate_batch, simulate_trial)
+from nnilc_opt.sim import SimOptions, python_reference_trial, simulate_batch, simulate_trial
+from nnilc_opt.sim.static import solver_steps_for, static_solver_steps, static_velocity
 
 TS = 1e-3
 QUIET = Sensor(noise_std_mm=0.0, bits=0)
@@ -279,15 +279,15 @@ def _brentq_root(beta, kappa):
 def test_implicit_static_velocity_solves_its_equation(kappa):
     """Safeguarded Halley from the lower bound with the measured step count, against brentq (independent)."""
     rng = np.random.default_rng(11)
-    steps = _solver_steps_for(kappa, kappa)
+    steps = solver_steps_for(kappa, kappa)
     betas = np.r_[0.0, kappa, -kappa, kappa * (1 + 1e-9), kappa + rng.normal(0, 5, 30), rng.normal(0, 3 * kappa + 3, 30)]
     for beta in betas:
-        s = _static_velocity(float(beta), kappa, steps)
+        s = static_velocity(float(beta), kappa, steps)
         ref = _brentq_root(float(beta), kappa)
         assert abs(s - ref) <= 1e-12 * abs(ref) + 32 * np.finfo(float).eps * (1 + kappa)
     # one step fewer than chosen misses the tolerance somewhere near the knee (the count is not padded blindly)
     if kappa >= 1.0:
-        worst = max(abs(_static_velocity(float(b), kappa, steps - 2) - _brentq_root(float(b), kappa))
+        worst = max(abs(static_velocity(float(b), kappa, steps - 2) - _brentq_root(float(b), kappa))
                     - 1e-12 * abs(_brentq_root(float(b), kappa)) for b in kappa + np.linspace(-30, 30, 601))
         assert worst > 16 * np.finfo(float).eps * (1 + kappa)
 
@@ -297,13 +297,13 @@ def test_solver_count_covers_the_rig_range():
     a, fr = rig.actuator, rig.friction
     h = rig.ts / 8
     am = a.M + h * (a.C + fr.Fv) + 0.5 * h * h * a.Ks
-    steps = _static_solver_steps(rig, 8)
+    steps = static_solver_steps(rig, 8)
     assert 3 <= steps <= 8
     for g in np.linspace(fr.Fc, fr.Fs, 5):
         kappa = h * g / (am * fr.v_eps)
         for beta in kappa + np.linspace(-30, 30, 121):
             ref = _brentq_root(float(beta), kappa)
-            assert abs(_static_velocity(float(beta), kappa, steps) - ref) <= 1e-12 * abs(ref) + 32 * np.finfo(float).eps * (1 + kappa)
+            assert abs(static_velocity(float(beta), kappa, steps) - ref) <= 1e-12 * abs(ref) + 32 * np.finfo(float).eps * (1 + kappa)
 
 
 def test_simulator_options_refused_by_name():

@@ -17,7 +17,7 @@ __all__ = ["GROUPS"]
 def _simulator_cases(quick: bool) -> list[dict]:
     from ..plant import rig_preset
     from ..signals import Reference
-    from ..simulate import DEFAULT_SUBSTEPS, SimOptions, python_reference_trial, simulate_batch, simulate_trial
+    from ..sim import DEFAULT_SUBSTEPS, SimOptions, python_reference_trial, simulate_batch, simulate_trial
 
     rig = rig_preset(friction="default")
     r = Reference().samples(rig.ts)

@@ -60,12 +60,8 @@ import scipy.signal
 from nnilc_opt.errors import ConfigError, SignalError
 from nnilc_opt.rig import logformat as _lf
 from nnilc_opt.rig.mapfile import unit_scale
-from nnilc_opt.rig.replay import (
-    CascadeController,
-    RigidBodyFriction,
-    controller_from_log,
-    simulate_loop,
-)
+from nnilc_opt.rig.replay import CascadeController, controller_from_log, simulate_loop
+from nnilc_opt.sim.stickslip import RigidBodyFriction
 
 __all__ = [
     "IdentificationOptions",
@@ -254,7 +250,7 @@ class IdentificationResult:
     warnings: tuple[str, ...] = ()
 
     def body(self) -> RigidBodyFriction:
-        """The identified plant as a :class:`~nnilc_opt.rig.replay.RigidBodyFriction`."""
+        """The identified plant as a :class:`~nnilc_opt.sim.stickslip.RigidBodyFriction`."""
         if self.friction == "asymmetric":
             return RigidBodyFriction(
                 M_kg=self.M_kg, Fv_pos=self.Fv_pos_Ns_per_m, Fv_neg=self.Fv_neg_Ns_per_m,
