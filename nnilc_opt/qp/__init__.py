@@ -11,9 +11,9 @@ One trial of constrained norm-optimal ILC reduces to the QP
     z_k = C_z x_k + D_z w_k,\;
     \ell_k \le C_c x_k + D_c w_k \le h_k,
 
-with a scalar input ``w`` (the change of the learned signal), an ``n``-dimensional state,
-``p`` cost outputs and ``c`` constraint rows per sample.  The system matrices are time
-invariant (:class:`QPStructure`); the signals change from trial to trial (:class:`QPData`:
+with a scalar input ``w`` (in constrained NOILC, the change of the learned signal), an
+``n``-dimensional state, ``p`` cost outputs and ``c`` constraint rows per sample.  The system
+matrices are time invariant (:class:`QPStructure`); the signals change from trial to trial (:class:`QPData`:
 ``zref``, ``Wz``, ``Ww``, ``cw``, ``lo``, ``hi``).
 
 Every backend keeps the states as variables, so its matrices are banded or sparse with

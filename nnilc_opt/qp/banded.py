@@ -35,7 +35,7 @@ _SKIP_NOTE = "warm PDAS failed on the warm start's own solve: crossover directly
 
 
 def pdas_update(S: np.ndarray, mu: np.ndarray, g: np.ndarray, data: QPData, eq: np.ndarray,
-                 tol_p: np.ndarray) -> np.ndarray:
+                tol_p: np.ndarray) -> np.ndarray:
     r"""Hintermüller-Ito-Kunisch active-set update (with the constant :math:`c \to \infty`).
 
     Upper bound active where :math:`\mu + c (g - h) > 0`, lower where
@@ -53,7 +53,7 @@ def pdas_update(S: np.ndarray, mu: np.ndarray, g: np.ndarray, data: QPData, eq: 
 
 
 def exact_line_search(a0: float, a1: float, sigma: np.ndarray, dg: np.ndarray, eh: np.ndarray,
-                       el: np.ndarray) -> float:
+                      el: np.ndarray) -> float:
     r"""Minimizer ``t > 0`` of the convex piecewise quadratic :math:`\varphi(u + t d)` of :meth:`BandedPDASSolver._alm`.
 
     .. math::
@@ -233,9 +233,9 @@ class BandedPDASSolver:
             if np.any(bad):
                 k, i = np.argwhere(bad)[0]
                 return make_result(st, data, None, "infeasible", iterations=0, setup_time_s=self.setup_time_s,
-                                    solve_time_s=time.perf_counter() - t0, backend=self.backend,
-                                    message=f"row {i} at sample {k} is fixed by x0 at {g_fixed[k, i]:.6g}, "
-                                            f"outside [{data.lo[k, i]:.6g}, {data.hi[k, i]:.6g}]")
+                                   solve_time_s=time.perf_counter() - t0, backend=self.backend,
+                                   message=f"row {i} at sample {k} is fixed by x0 at {g_fixed[k, i]:.6g}, "
+                                           f"outside [{data.lo[k, i]:.6g}, {data.hi[k, i]:.6g}]")
         prep = self.kkt.prepare(data)
         S0 = self.initial_active_set(data, warm_start)
         cap = self.max_iter
@@ -252,8 +252,8 @@ class BandedPDASSolver:
                 res = kkt_residuals(st, data, w, mu, x=x)
                 if res.max <= self.kkt_tol:
                     return make_result(st, data, w, "optimal", iterations=total, setup_time_s=self.setup_time_s,
-                                        solve_time_s=time.perf_counter() - t0, backend=self.backend,
-                                        multipliers=mu, kkt=res.max, message="; ".join(notes + [label]), x=x)
+                                       solve_time_s=time.perf_counter() - t0, backend=self.backend,
+                                       multipliers=mu, kkt=res.max, message="; ".join(notes + [label]), x=x)
                 reason = (f"KKT check failed after {it} {unit} (primal {res.primal:.1e}, dual {res.dual_sign:.1e}, "
                           f"compl. {res.complementarity:.1e}, stat. {res.stationarity:.1e})")
             notes.append(f"{label}: {reason}")
@@ -288,8 +288,8 @@ class BandedPDASSolver:
             return out
         if not self.fallback:
             return make_result(st, data, None, "max_iter" if "max_iter" in notes[-1] else "failed",
-                                iterations=total, setup_time_s=self.setup_time_s,
-                                solve_time_s=time.perf_counter() - t0, backend=self.backend, message="; ".join(notes))
+                               iterations=total, setup_time_s=self.setup_time_s,
+                               solve_time_s=time.perf_counter() - t0, backend=self.backend, message="; ".join(notes))
         ref = self._piqp_solver().solve(data)
         if ref.status == "infeasible":
             return self._wrap(ref, total, t0, notes)

@@ -81,8 +81,8 @@ class CasadiSolver:
             stats = self.solver.stats()
         except Exception as err:  # noqa: BLE001
             return make_result(st, data, None, "failed", iterations=0, setup_time_s=self.setup_time_s,
-                                solve_time_s=time.perf_counter() - t0, backend=self.backend,
-                                message=f"{self.backend}: {err}")
+                               solve_time_s=time.perf_counter() - t0, backend=self.backend,
+                               message=f"{self.backend}: {err}")
         elapsed = time.perf_counter() - t0
         rs = str(stats.get("return_status", ""))
         iters = max(int(stats.get("iter_count", 0) or 0), 0)  # casadi's piqp reports -1
@@ -90,11 +90,11 @@ class CasadiSolver:
         v = np.asarray(sol["x"]).ravel()
         if status == "infeasible" or not np.all(np.isfinite(v)):
             return make_result(st, data, None, status if status != "optimal" else "failed", iterations=iters,
-                                setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
-                                message=f"{self.backend}: {rs}")
+                               setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
+                               message=f"{self.backend}: {rs}")
         mu = np.asarray(sol["lam_a"]).ravel()[ocp.con_rows].reshape(st.N, st.c)
         return make_result(st, data, ocp.split(v), status, iterations=iters, setup_time_s=self.setup_time_s,
-                            solve_time_s=elapsed, backend=self.backend, multipliers=mu, message=f"{self.backend}: {rs}")
+                           solve_time_s=elapsed, backend=self.backend, multipliers=mu, message=f"{self.backend}: {rs}")
 
 
 def casadi_status(plugin: str, rs: str, success: bool) -> Status:

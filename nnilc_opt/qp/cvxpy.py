@@ -110,28 +110,28 @@ class CvxpySolver:
                        tol_ktratio=1e-8, max_iter=self.max_iter)
         except Exception as err:  # noqa: BLE001 - cvxpy.SolverError and friends
             return make_result(st, data, None, "failed", iterations=0, setup_time_s=self.setup_time_s,
-                                solve_time_s=time.perf_counter() - t0, backend=self.backend, message=f"cvxpy: {err}")
+                               solve_time_s=time.perf_counter() - t0, backend=self.backend, message=f"cvxpy: {err}")
         elapsed = time.perf_counter() - t0
         stt = prob.status
         iters = int(getattr(prob.solver_stats, "num_iters", 0) or 0)
         if stt in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             return make_result(st, data, None, "infeasible", iterations=iters, setup_time_s=self.setup_time_s,
-                                solve_time_s=elapsed, backend=self.backend, message=f"cvxpy/clarabel: {stt}")
+                               solve_time_s=elapsed, backend=self.backend, message=f"cvxpy/clarabel: {stt}")
         if stt == cp.OPTIMAL:
             status: Status = "optimal"
         elif stt == cp.OPTIMAL_INACCURATE:
             status = "max_iter"
         else:
             return make_result(st, data, None, "failed", iterations=iters, setup_time_s=self.setup_time_s,
-                                solve_time_s=elapsed, backend=self.backend, message=f"cvxpy/clarabel: {stt}")
+                               solve_time_s=elapsed, backend=self.backend, message=f"cvxpy/clarabel: {stt}")
         mu = np.zeros((st.N, st.c))
         if c_hi is not None:
             mu[hi_fin] += np.asarray(c_hi.dual_value).ravel()
         if c_lo is not None:
             mu[lo_fin] -= np.asarray(c_lo.dual_value).ravel()
         return make_result(st, data, np.asarray(w.value).ravel(), status, iterations=iters,
-                            setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
-                            multipliers=mu, message=f"cvxpy/clarabel: {stt}")
+                           setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
+                           multipliers=mu, message=f"cvxpy/clarabel: {stt}")
 
 
 def condensed_cvxpy_solve(structure: QPStructure, data: QPData) -> QPResult:
@@ -182,11 +182,11 @@ def condensed_cvxpy_solve(structure: QPStructure, data: QPData) -> QPResult:
         prob.solve()
     except Exception as err:  # noqa: BLE001
         return make_result(st, data, None, "failed", iterations=0, setup_time_s=setup,
-                            solve_time_s=time.perf_counter() - t1, backend="condensed-cvxpy", message=str(err))
+                           solve_time_s=time.perf_counter() - t1, backend="condensed-cvxpy", message=str(err))
     stt = prob.status
     status: Status = ("optimal" if stt == cp.OPTIMAL else "infeasible" if stt in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
                       else "max_iter" if stt == cp.OPTIMAL_INACCURATE else "failed")
     wv = None if w.value is None or status == "infeasible" else np.asarray(w.value).ravel()
     return make_result(st, data, wv, status, iterations=int(getattr(prob.solver_stats, "num_iters", 0) or 0),
-                        setup_time_s=setup, solve_time_s=time.perf_counter() - t1, backend="condensed-cvxpy",
-                        message=f"cvxpy default solver {getattr(prob.solver_stats, 'solver_name', '')}: {stt}")
+                       setup_time_s=setup, solve_time_s=time.perf_counter() - t1, backend="condensed-cvxpy",
+                       message=f"cvxpy default solver {getattr(prob.solver_stats, 'solver_name', '')}: {stt}")

@@ -99,7 +99,7 @@ class OSQPSolver:
             res = self.solver.solve(raise_error=False)
         except Exception as err:  # noqa: BLE001
             return make_result(st, data, None, "failed", iterations=0, setup_time_s=self.setup_time_s,
-                                solve_time_s=time.perf_counter() - t0, backend=self.backend, message=f"osqp: {err}")
+                               solve_time_s=time.perf_counter() - t0, backend=self.backend, message=f"osqp: {err}")
         S = self._osqp.SolverStatus
         sv = res.info.status_val
         if sv == S.OSQP_SOLVED:
@@ -113,11 +113,11 @@ class OSQPSolver:
         elapsed = time.perf_counter() - t0
         if status == "infeasible" or res.x is None or not np.all(np.isfinite(res.x)):
             return make_result(st, data, None, status if status != "optimal" else "failed",
-                                iterations=res.info.iter, setup_time_s=self.setup_time_s, solve_time_s=elapsed,
-                                backend=self.backend, message=f"osqp: {res.info.status}")
+                               iterations=res.info.iter, setup_time_s=self.setup_time_s, solve_time_s=elapsed,
+                               backend=self.backend, message=f"osqp: {res.info.status}")
         mu = np.asarray(res.y)[st.n + ocp.con_rows].reshape(st.N, st.c)
         out = make_result(st, data, ocp.split(res.x), status, iterations=res.info.iter,
-                           setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
-                           multipliers=mu, message=f"osqp: {res.info.status}")
+                          setup_time_s=self.setup_time_s, solve_time_s=elapsed, backend=self.backend,
+                          multipliers=mu, message=f"osqp: {res.info.status}")
         self._last = (out, np.array(res.x), np.array(res.y))
         return out

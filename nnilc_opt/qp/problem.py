@@ -1,13 +1,5 @@
-r"""The QP of one constrained norm-optimal ILC trial: its structure, its data, its answer.
-
-.. math::
-
-    \min_{w, x}\; \sum_{k=0}^{N-1} \tfrac12 \lVert z_k - z^\mathrm{ref}_k \rVert^2_{W^z_k}
-        + \tfrac12 W^w_k w_k^2 + c^w_k w_k
-    \quad\text{s.t.}\quad
-    x_{k+1} = A x_k + B w_k,\; x_0 = \bar x_0,\;
-    z_k = C_z x_k + D_z w_k,\;
-    \ell_k \le C_c x_k + D_c w_k \le h_k .
+r"""The QP of one constrained norm-optimal ILC trial (stated in :mod:`nnilc_opt.qp`): its structure, its data,
+its answer.
 
 :class:`QPStructure` holds the time-invariant matrices, :class:`QPData` the signals of one
 trial (``zref``, ``Wz``, ``Ww``, ``cw``, ``lo``, ``hi``), :class:`QPResult` the answer of a
@@ -96,6 +88,33 @@ def as_vector(name: str, value: Any, length: int, exc: type[Exception], *, colum
     return arr
 
 
+def _output_rows(cname: str, C: Any, dname: str, D: Any, n: int, *, empty: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``(C, D)`` of outputs ``C x + D w`` of an ``n``-state system, shapes ``(m, n)`` and ``(m,)``.
+
+    A 1-D ``C`` is one row (with ``empty``, only if it has ``n`` entries; ``empty`` allows ``m = 0``).
+    """
+    C = as_float_array(cname, C, ConfigError)
+    if C.ndim == 1 and (not empty or C.shape[0] == n):
+        C = C.reshape(1, -1)
+    if C.ndim != 2 or C.shape[1] != n or (C.shape[0] < 1 and not empty):
+        rows = "(c, {n}) (c = 0 allowed)" if empty else "(p, {n}) with p >= 1"
+        raise ConfigError(f"{cname} must have shape {rows.format(n=n)}, got {C.shape}")
+    require_finite(cname, C, ConfigError)
+    D = as_vector(dname, D, C.shape[0], ConfigError)
+    require_finite(dname, D, ConfigError)
+    return C, D
+
+
+def _per_sample(name: str, value: Any, N: int) -> np.ndarray:
+    """A finite ``(N,)`` signal; a scalar is broadcast (:class:`SignalError` naming ``name``)."""
+    arr = as_float_array(name, value, SignalError)
+    if arr.ndim == 0:
+        arr = np.full(N, float(arr))
+    arr = as_vector(name, arr, N, SignalError)
+    require_finite(name, arr, SignalError)
+    return arr
+
+
 # ----------------------------------------------------------------------------------
 # problem description
 # ----------------------------------------------------------------------------------
@@ -152,30 +171,8 @@ class QPStructure:
         n = A.shape[0]
         B = as_vector("B", self.B, n, ConfigError)
         require_finite("B", B, ConfigError)
-        Cz = as_float_array("Cz", self.Cz, ConfigError)
-        if Cz.ndim == 1:
-            Cz = Cz.reshape(1, -1)
-        if Cz.ndim != 2 or Cz.shape[1] != n or Cz.shape[0] < 1:
-            raise ConfigError(f"Cz must have shape (p, {n}) with p >= 1, got {Cz.shape}")
-        require_finite("Cz", Cz, ConfigError)
-        p = Cz.shape[0]
-        Dz = as_vector("Dz", self.Dz, p, ConfigError)
-        require_finite("Dz", Dz, ConfigError)
-        Cc = as_float_array("Cc", self.Cc, ConfigError)
-        if Cc.ndim == 1 and Cc.shape[0] == n:
-            Cc = Cc.reshape(1, -1)
-        if Cc.ndim != 2 or Cc.shape[1] != n:
-            raise ConfigError(f"Cc must have shape (c, {n}) (c = 0 allowed), got {Cc.shape}")
-        require_finite("Cc", Cc, ConfigError)
-        c = Cc.shape[0]
-        Dc = as_float_array("Dc", self.Dc, ConfigError)
-        if Dc.ndim == 0 and c == 1:
-            Dc = Dc.reshape(1)
-        if Dc.ndim == 2 and Dc.shape[1] == 1:
-            Dc = Dc[:, 0]
-        if Dc.ndim != 1 or Dc.shape[0] != c:
-            raise ConfigError(f"Dc must have shape ({c},), got {Dc.shape}")
-        require_finite("Dc", Dc, ConfigError)
+        Cz, Dz = _output_rows("Cz", self.Cz, "Dz", self.Dz, n, empty=False)
+        Cc, Dc = _output_rows("Cc", self.Cc, "Dc", self.Dc, n, empty=True)
         N = self.N
         if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
             raise ConfigError(f"N must be an integer >= 2, got {N!r}")
@@ -282,18 +279,9 @@ class QPData:
         require_finite("Wz", Wz, SignalError)
         if np.any(Wz < 0):
             raise SignalError(f"Wz must be >= 0, got min {Wz.min():.3g}")
-        Ww = as_float_array("Ww", self.Ww, SignalError)
-        if Ww.ndim == 0:
-            Ww = np.full(N, float(Ww))
-        Ww = as_vector("Ww", Ww, N, SignalError)
-        require_finite("Ww", Ww, SignalError)
+        Ww, cw = (_per_sample(name, getattr(self, name), N) for name in ("Ww", "cw"))
         if np.any(Ww <= 0):
             raise SignalError(f"Ww must be > 0 at every sample, got min {Ww.min():.3g}")
-        cw = as_float_array("cw", self.cw, SignalError)
-        if cw.ndim == 0:
-            cw = np.full(N, float(cw))
-        cw = as_vector("cw", cw, N, SignalError)
-        require_finite("cw", cw, SignalError)
         bounds = []
         for name in ("lo", "hi"):
             b = as_float_array(name, getattr(self, name), SignalError)
