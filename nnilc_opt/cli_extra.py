@@ -9,7 +9,7 @@ import sys
 def _cmd_identify(args) -> int:
     from .errors import ConfigError
     from .rig.identify import IdentificationOptions, identify_main
-    from .rig.load import requires_map
+    from .io.load import requires_map
 
     for log, flag, given in ((args.log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
         if log is not None and given is None and requires_map(log):

@@ -2,8 +2,8 @@
 
 ``nnilc-opt log convert IN --map MAP --out LOG.h5 [--trials SPEC] [--include-partial]``
     Reads ``IN`` (``.mat`` or CSV with a MAP file, or an HDF5 log) with
-    :func:`nnilc_opt.rig.load.load_log` and writes the selected trials with
-    :func:`nnilc_opt.rig.logformat.write_campaign` (temporary file in the
+    :func:`nnilc_opt.io.load.load_log` and writes the selected trials with
+    :func:`nnilc_opt.io.write_campaign` (temporary file in the
     output's folder, ``fsync``, ``os.replace``: a file already at ``--out`` is
     never left half-written). ``--out`` may not be the input.
 ``nnilc-opt log validate LOG [--map MAP]``
@@ -39,8 +39,8 @@ def _warn(campaign) -> None:
 
 def _cmd_convert(args) -> int:
     from .errors import ConfigError
-    from .rig.load import load_log, select_trials, summary_line
-    from .rig.logformat import write_campaign
+    from .io.load import load_log, select_trials, summary_line
+    from .io import write_campaign
 
     src, out = Path(args.input), Path(args.out)
     if _same_file(src, out):
@@ -61,7 +61,7 @@ def _cmd_convert(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .rig.load import load_log, summary_line
+    from .io.load import load_log, summary_line
 
     campaign = load_log(args.log, args.map, include_partial=True)
     _warn(campaign)

@@ -27,8 +27,8 @@ def emps_reference():
 
 def test_preset_matches_identification_of_the_data():
     from nnilc_opt.rig.identify import identify
-    from nnilc_opt.rig.logformat import import_mat
-    from nnilc_opt.rig.mapfile import load_map
+    from nnilc_opt.io import import_mat
+    from nnilc_opt.io.mapfile import load_map
 
     res = identify(import_mat(DATA, load_map(ROOT / "examples" / "emps_map.toml")))
     assert res.M_kg == pytest.approx(EMPS_IDENTIFIED["M_kg"], rel=1e-4)
@@ -60,8 +60,8 @@ def test_ilc_cuts_emps_tracking_error_10x_within_10_trials(emps_reference, varia
 
 def test_replay_of_the_emps_log_gives_a_safe_next_trial(tmp_path):
     from nnilc_opt.cli import main
-    from nnilc_opt.rig.logformat import import_mat, write_campaign
-    from nnilc_opt.rig.mapfile import load_map
+    from nnilc_opt.io import import_mat, write_campaign
+    from nnilc_opt.io.mapfile import load_map
 
     camp = import_mat(DATA, load_map(ROOT / "examples" / "emps_map.toml"))
     full = camp.select([t.index for t in camp.trials if t.complete])

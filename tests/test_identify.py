@@ -22,7 +22,7 @@ from nnilc_opt.rig.identify import (
     identify_main,
     simulate_campaign,
 )
-from nnilc_opt.rig.logformat import CampaignLog, TrialLog, import_mat, read_campaign, write_campaign
+from nnilc_opt.io import CampaignLog, TrialLog, import_mat, read_campaign, write_campaign
 from nnilc_opt.rig.replay import CascadeController, simulate_loop
 from nnilc_opt.sim import RigidBodyFriction
 

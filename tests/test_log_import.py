@@ -18,11 +18,12 @@ import scipy.io
 
 from nnilc_opt import cli
 from nnilc_opt.errors import LogFormatError, SignalError
-from nnilc_opt.rig import logformat
+from nnilc_opt import io as logformat
+from nnilc_opt.io import hdf5 as _hdf5
 from nnilc_opt.rig.identify import IdentificationOptions, identify
-from nnilc_opt.rig.load import load_log, log_kind, parse_trial_spec, requires_map
-from nnilc_opt.rig.logformat import export_csv, read_campaign, write_campaign
-from nnilc_opt.rig.mapfile import parse_map
+from nnilc_opt.io.load import load_log, log_kind, parse_trial_spec, requires_map
+from nnilc_opt.io import export_csv, read_campaign, write_campaign
+from nnilc_opt.io.mapfile import parse_map
 from nnilc_opt.rig.replay import CascadeController, simulate_loop
 from nnilc_opt.sim import RigidBodyFriction
 
@@ -375,8 +376,8 @@ def test_cli_convert_is_atomic(tmp_path: Path, mat: Path, role_map: Path, monkey
 def test_write_fsyncs_before_replace(tmp_path: Path, mat: Path, role_map: Path, monkeypatch) -> None:
     events: list[str] = []
     real_fsync, real_replace = os.fsync, os.replace
-    monkeypatch.setattr(logformat.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
-    monkeypatch.setattr(logformat.os, "replace", lambda a, b: (events.append("replace"), real_replace(a, b))[1])
+    monkeypatch.setattr(_hdf5.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(_hdf5.os, "replace", lambda a, b: (events.append("replace"), real_replace(a, b))[1])
     write_campaign(tmp_path / "x.h5", load_log(mat, role_map))
     assert events[:2] == ["fsync", "replace"]
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from nnilc_opt.cli import main
-from nnilc_opt.rig.logformat import read_campaign, write_campaign
+from nnilc_opt.io import read_campaign, write_campaign
 from nnilc_opt.rig.session_io import read_next_signal
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ import pytest
 import scipy.io
 
 from nnilc_opt.errors import LogFormatError
-from nnilc_opt.rig.logformat import (
+from nnilc_opt.io import (
     FORMAT_VERSION,
     CampaignLog,
     TrialLog,
@@ -29,7 +29,7 @@ from nnilc_opt.rig.logformat import (
     read_campaign,
     write_campaign,
 )
-from nnilc_opt.rig.mapfile import detect_period, parse_expression, parse_map
+from nnilc_opt.io.mapfile import detect_period, parse_expression, parse_map
 
 TS = 1e-3
 UNITS = {"time": "s", "reference": "mm", "measured_output": "mm", "command": "V",

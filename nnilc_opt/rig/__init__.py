@@ -1,13 +1,15 @@
-"""Rig tooling: campaign logs, their validation, identification and replay.
+"""The real rig: what the toolkit does with measured trials (the log formats themselves are :mod:`nnilc_opt.io`).
 
-* :mod:`nnilc_opt.rig.logformat` — the HDF5 campaign log, CSV/MAT import and export.
-* :mod:`nnilc_opt.rig.mapfile` — MAP files, safe channel expressions, period detection.
+* :mod:`nnilc_opt.rig.session_io` — the real-rig session path: log checks against the configuration and
+  the issued signal, the next learned signal as CSV + sidecar (``nnilc-opt session`` / ``replay``).
+* :mod:`nnilc_opt.rig.next_trial` — a simulated campaign as a campaign log.
+* :mod:`nnilc_opt.rig.serial` — the serial protocol, the firmware emulator and the campaign runner.
 * :mod:`nnilc_opt.rig.replay` — closed-loop replay of the EMPS-type cascaded controller
   on a rigid body with friction.
 * :mod:`nnilc_opt.rig.identify` — IDIM-LS identification and closed-loop validation.
 """
 
-from nnilc_opt.rig.logformat import (
+from nnilc_opt.io import (
     FORMAT_VERSION,
     CampaignLog,
     TrialLog,

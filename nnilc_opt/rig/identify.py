@@ -58,8 +58,8 @@ import scipy.optimize
 import scipy.signal
 
 from nnilc_opt.errors import ConfigError, SignalError
-from nnilc_opt.rig import logformat as _lf
-from nnilc_opt.rig.mapfile import unit_scale
+from nnilc_opt import io as _lf
+from nnilc_opt.io.mapfile import unit_scale
 from nnilc_opt.rig.replay import CascadeController, controller_from_log, simulate_loop
 from nnilc_opt.sim.stickslip import RigidBodyFriction
 
@@ -735,8 +735,8 @@ def emps_rig_parameters(result: IdentificationResult) -> dict[str, Any]:
 
 
 def load_log(path: str | Path, map_path: str | Path | None = None) -> _lf.CampaignLog:
-    """Every trial of a log (partial ones included): :func:`nnilc_opt.rig.load.load_log`."""
-    from nnilc_opt.rig.load import load_log as _load
+    """Every trial of a log (partial ones included): :func:`nnilc_opt.io.load.load_log`."""
+    from nnilc_opt.io.load import load_log as _load
 
     return _load(path, map_path, include_partial=True)
 
@@ -751,8 +751,8 @@ def identify_main(
 ) -> dict[str, Any]:
     """CLI body of ``nnilc-opt identify``: load, identify, print, return the JSON dict.
 
-    ``.mat`` and foreign CSV logs go through :func:`~nnilc_opt.rig.logformat.import_mat`
-    / :func:`~nnilc_opt.rig.logformat.import_csv` with the MAP file, so the
+    ``.mat`` and foreign CSV logs go through :func:`~nnilc_opt.io.import_mat`
+    / :func:`~nnilc_opt.io.import_csv` with the MAP file, so the
     same validation applies as for HDF5 logs. Prints JSON (``json_out``) or
     a short text summary to stdout.
     """

@@ -9,7 +9,7 @@ from __future__ import annotations
 import datetime as _dt
 
 from ..signals import Campaign
-from .logformat import CampaignLog, TrialLog
+from ..io import CampaignLog, TrialLog
 
 __all__ = ["campaign_to_log"]
 

@@ -3,15 +3,15 @@
 :func:`load_log` reads any of
 
 * an HDF5 campaign log (``nnilc-rig-log``, recognised by the HDF5 signature,
-  whatever its suffix), via :func:`~nnilc_opt.rig.logformat.read_campaign`;
+  whatever its suffix), via :func:`~nnilc_opt.io.hdf5.read_campaign`;
 * a MATLAB ``.mat`` file through a MAP file, via
-  :func:`~nnilc_opt.rig.logformat.import_mat`;
+  :func:`~nnilc_opt.io.mapped.import_mat`;
 * a CSV file or folder: the toolkit's own CSV export without a map, a foreign
-  CSV with one, via :func:`~nnilc_opt.rig.logformat.import_csv`;
+  CSV with one, via :func:`~nnilc_opt.io.csvlog.import_csv`;
 
 and keeps the trials asked for. No parsing is duplicated here: the readers
-and their validation live in :mod:`~nnilc_opt.rig.logformat` and
-:mod:`~nnilc_opt.rig.mapfile`. Every error is a
+and their validation live in :mod:`~nnilc_opt.io` and
+:mod:`~nnilc_opt.io.mapfile`. Every error is a
 :class:`~nnilc_opt.errors.LogFormatError` naming the file, the trial and the
 field. The formats are specified in ``docs/log-format.md``.
 """
@@ -23,8 +23,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from nnilc_opt.errors import LogFormatError
-from nnilc_opt.rig import logformat as _lf
-from nnilc_opt.rig import mapfile as _mapfile
+from . import mapfile as _mapfile
+from . import campaign as _campaign
+from .csvlog import import_csv
+from .hdf5 import read_campaign
+from .mapped import import_mat
 
 __all__ = ["load_log", "select_trials", "parse_trial_spec", "log_kind", "requires_map", "summary_line"]
 
@@ -35,8 +38,7 @@ TrialSpec = str | int | Sequence[int] | None
 
 
 def _fail(file: str, trial: object, fld: str, msg: str) -> LogFormatError:
-    t = "n/a" if trial is None else trial
-    return LogFormatError(f"file {file!r}, trial {t}, field {fld!r}: {msg}")
+    return _campaign._fail(trial, fld, msg, file)
 
 
 def log_kind(path: str | Path) -> str:
@@ -44,7 +46,7 @@ def log_kind(path: str | Path) -> str:
 
     HDF5 is recognised by its 8-byte signature at the start of the file (a
     MATLAB v7.3 file is HDF5 too; its ``.mat`` suffix wins, and
-    :func:`~nnilc_opt.rig.logformat.import_mat` refuses it with a clear
+    :func:`~nnilc_opt.io.mapped.import_mat` refuses it with a clear
     message).
 
     Raises
@@ -85,7 +87,7 @@ def requires_map(path: str | Path) -> bool:
                 first = fh.readline()
         except OSError:
             return False
-        return not first.startswith(_lf.CSV_MAGIC)
+        return not first.startswith(_campaign.CSV_MAGIC)
     return False
 
 
@@ -148,7 +150,7 @@ def load_log(
     map: str | Path | _mapfile.MapSpec | None = None,  # noqa: A002
     trials: TrialSpec = None,
     include_partial: bool = False,
-) -> _lf.CampaignLog:
+) -> _campaign.CampaignLog:
     """Read a rig log (HDF5, ``.mat`` + MAP, CSV [+ MAP]) and keep the selected trials.
 
     Parameters
@@ -188,23 +190,23 @@ def load_log(
         if map is not None:
             raise _fail(file, None, "map", "a MAP file was given for an HDF5 campaign log; HDF5 logs describe "
                         "themselves and need no map")
-        campaign = _lf.read_campaign(p)
+        campaign = read_campaign(p)
     elif kind == "mat":
         if map is None:
             raise _fail(file, None, "map", "a .mat file needs a MAP file saying which variables are which "
                         "channels (CLI: --map MAP; e.g. examples/emps_map.toml)")
-        campaign = _lf.import_mat(p, map=map)
+        campaign = import_mat(p, map=map)
     else:
         if map is None and requires_map(p):
-            raise _fail(file, None, "map", f"a CSV file not written by export_csv (no '{_lf.CSV_MAGIC}' first "
+            raise _fail(file, None, "map", f"a CSV file not written by export_csv (no '{_campaign.CSV_MAGIC}' first "
                         "line) needs a MAP file saying which columns are which channels (CLI: --map MAP)")
-        campaign = _lf.import_csv(p, map=map)
+        campaign = import_csv(p, map=map)
     return select_trials(campaign, trials, include_partial, file=file)
 
 
 def select_trials(
-    campaign: _lf.CampaignLog, trials: TrialSpec = None, include_partial: bool = False, *, file: str = "<in-memory>"
-) -> _lf.CampaignLog:
+    campaign: _campaign.CampaignLog, trials: TrialSpec = None, include_partial: bool = False, *, file: str = "<in-memory>"
+) -> _campaign.CampaignLog:
     """The trial selection of :func:`load_log` applied to a campaign already read (``file`` names it in errors)."""
     if trials is None:
         keep = [tr.index for tr in campaign.trials if tr.complete or include_partial]
@@ -228,7 +230,7 @@ def select_trials(
     return campaign.select(keep)
 
 
-def summary_line(campaign: _lf.CampaignLog, path: str | Path) -> str:
+def summary_line(campaign: _campaign.CampaignLog, path: str | Path) -> str:
     """One line: file, trials (complete/partial), samples, sample time, channels with units and roles."""
     complete = [tr.index for tr in campaign.trials if tr.complete]
     partial = [tr.index for tr in campaign.trials if not tr.complete]
