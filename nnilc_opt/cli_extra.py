@@ -111,6 +111,21 @@ def _cmd_check(args) -> int:
     return 0
 
 
+def _horizon(text: str) -> int:
+    """Argument type of ``check --N``: an integer in [2, N_MAX]."""
+    import argparse
+
+    from .config import N_MAX
+
+    try:
+        v = int(text, 10)
+    except ValueError:
+        v = 0
+    if not 2 <= v <= N_MAX:
+        raise argparse.ArgumentTypeError(f"expected an integer number of samples in [2, {N_MAX}], got {text!r}")
+    return v
+
+
 def _jobs(text: str) -> int:
     """Argument type of ``--jobs``: an integer in [1, 64]."""
     import argparse
@@ -155,7 +170,8 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", default=None, metavar="DIR")
     p.add_argument("--variant", default=None)
-    p.add_argument("--N", type=int, default=None)
+    p.add_argument("--N", type=_horizon, default=None,
+                   help="horizon of the lifted check, samples (default: the task's trial length, or stability.N, or 6000)")
     p.add_argument("--no-robust", action="store_true")
     p.set_defaults(func=_cmd_check)
 
