@@ -131,3 +131,19 @@ def test_literal_block_and_code_block_become_fences(rst):
     out = rst.rewrite("Run this::\n\n    nnilc-opt run x\n\nand\n\n.. code-block:: toml\n\n    [law]\n")
     assert "Run this:\n\n```text\nnnilc-opt run x\n```" in out
     assert "```toml\n[law]\n```" in out
+
+
+def test_multi_name_parameter_entries_are_split(rst):
+    text = "Summary.\n\nParameters\n----------\nwe, wdu : float\n    Weights.\nmethod : str\n    How.\n\nNotes\n-----\na, b : not a parameter\n"
+    out = rst.rewrite(text)
+    assert "we : float\n    Weights.\nwdu : float\n    Weights.\nmethod : str" in out
+    assert "a, b : not a parameter" in out
+
+
+def test_each_name_shows_its_own_default(site):
+    """ConstrainedNormOptimalILC documents ``we, wdu, wu : float``; their defaults differ (1, 1e-4, 0)."""
+    page = (site / "api" / "nnilc_opt" / "laws" / "constrained" / "index.html").read_text()
+    section = page[page.index('id="nnilc_opt.laws.constrained.ConstrainedNormOptimalILC"'):]
+    rows = re.findall(r"<td>\s*<code>(we|wdu|wu)</code>\s*</td>.*?<td>\s*<code>([^<]+)</code>\s*</td>\s*</tr>",
+                      section, flags=re.DOTALL)
+    assert dict(rows[:3]) == {"we": "1.0", "wdu": "0.0001", "wu": "0.0"}, rows[:3]

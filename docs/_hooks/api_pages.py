@@ -14,6 +14,7 @@ to where each name is documented), so an object is documented once, on its home 
 
 from __future__ import annotations
 
+import json
 import pkgutil
 import re
 from dataclasses import dataclass
@@ -79,9 +80,10 @@ def _page(entry: ModuleEntry) -> str:
     """Markdown of one API page."""
     lines = [f"::: {entry.name}"]
     if entry.is_package:
-        lines += ["    options:", "      show_submodules: false", "      filters: [\"!^_\", \"!^__all__$\"]",
-                  "      members_order: source"]
         exports = _reexports(entry.name)
+        own = _own_members.get(entry.name, [])
+        lines += ["    options:", "      show_submodules: false",
+                  "      members: " + (json.dumps(own) if own else "false")]
         if exports:
             lines += ["", "## Re-exported names", "",
                       f"`from {entry.name} import NAME` also works for the names below; each is documented "
@@ -93,6 +95,7 @@ def _page(entry: ModuleEntry) -> str:
 
 _exports_cache: dict[str, list[tuple[str, str]]] = {}
 _entries: list[ModuleEntry] = []
+_own_members: dict[str, list[str]] = {}
 
 
 def _reexports(package: str) -> list[tuple[str, str]]:
@@ -113,12 +116,14 @@ def _reexports(package: str) -> list[tuple[str, str]]:
                 target = member.target_path
                 if not target.startswith(PACKAGE + ".") or any(p.startswith("_") for p in target.split(".")):
                     continue
-                if member.is_module if _resolvable(member) else False:
-                    continue
+                if _resolvable(member) and member.is_module:
+                    continue  # a sub-module: it has its own page and nav entry
                 rows.append((name, target))
             _exports_cache[mod.path] = sorted(rows)
+            _own_members[mod.path] = [n for n, m in mod.members.items()
+                                      if not n.startswith("_") and not m.is_alias and not m.is_module]
             for sub in mod.modules.values():
-                if sub.is_package and not sub.name.startswith("_"):
+                if (sub.is_package or sub.is_subpackage) and not sub.name.startswith("_"):
                     walk(sub)
 
         walk(pkg)
@@ -135,6 +140,7 @@ def _resolvable(alias) -> bool:
 
 def on_config(config: MkDocsConfig) -> MkDocsConfig:
     _exports_cache.clear()
+    _own_members.clear()
     entries = public_modules()
     _entries[:] = entries
     section = _find_section(config["nav"] or [], NAV_SECTION)

@@ -14,7 +14,9 @@ Rewrites (on the docstring text, before griffe parses its sections):
   ``:obj:`` (``~`` shortens the title, ``title <target>`` names it) become *optional* autorefs:
   a link when the target has an API page, plain code otherwise, never a ``--strict`` warning;
 * ``.. code-block:: lang`` and a paragraph ending in ``::`` (reST literal block) become fenced code;
-* ```` `text <url>`_ ```` links become Markdown links.
+* ```` `text <url>`_ ```` links become Markdown links;
+* a ``a, b : type`` entry of a Parameters or Attributes section becomes one entry per name (each
+  then shows its own default; see :func:`split_multi_name_entries`).
 
 Nothing else is changed; the source files are not touched (the rewrite is in memory, per build).
 """
@@ -180,9 +182,45 @@ def rewrite_inline(text: str, resolve) -> str:
     return "".join(p if k % 2 else prose(p) for k, p in enumerate(pieces))
 
 
+_MULTI_PARAM = re.compile(r"^(?P<indent>[ \t]*)(?P<names>\w+(?:,[ \t]*\w+)+)[ \t]*:[ \t]*(?P<type>.*)$")
+_PARAM_SECTIONS = {"parameters", "other parameters", "attributes"}
+
+
+def split_multi_name_entries(text: str) -> str:
+    """``a, b : float`` entries of a Parameters / Attributes section become one entry per name.
+
+    Griffe's numpydoc parser gives every name of such an entry the default of the first name that
+    has one (``we, wdu, wu : float`` showed ``1.0`` for all three, though ``wdu`` is ``1e-4``); one
+    entry per name, each with the shared description, shows each its own default.
+    """
+    lines = text.split("\n")
+    out: list[str] = []
+    section = ""
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if i + 1 < len(lines) and line.strip() and re.fullmatch(r"[ \t]*-{3,}[ \t]*", lines[i + 1]):
+            section = line.strip().lower()
+            out += [line, lines[i + 1]]
+            i += 2
+            continue
+        m = _MULTI_PARAM.match(line) if section in _PARAM_SECTIONS else None
+        if m:
+            base = _indent_of(line)
+            body, end = _block(lines, i + 1, base)
+            for name in re.split(r",[ \t]*", m.group("names")):
+                out.append(f"{m.group('indent')}{name} : {m.group('type')}".rstrip().removesuffix(" :"))
+                out += body
+            i = end
+            continue
+        out.append(line)
+        i += 1
+    return "\n".join(out)
+
+
 def rewrite(text: str, resolve=lambda target: target) -> str:
-    """Both rewrites; ``resolve(target) -> full path`` names the cross-reference targets."""
-    return rewrite_inline(rewrite_blocks(text), resolve)
+    """All rewrites; ``resolve(target) -> full path`` names the cross-reference targets."""
+    return rewrite_inline(rewrite_blocks(split_multi_name_entries(text)), resolve)
 
 
 class RstToMarkdown(griffe.Extension):
