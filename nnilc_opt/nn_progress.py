@@ -1,22 +1,5 @@
-"""Progress bars for training and campaigns: tqdm on a terminal, nothing otherwise (no torch here)."""
+"""Moved to :mod:`nnilc_opt.nn.progress` (issue 14); this name only re-exports ``progress_bar``."""
 
-from __future__ import annotations
-
-import sys
-from typing import Any
+from .nn.progress import progress_bar
 
 __all__ = ["progress_bar"]
-
-
-def progress_bar(total: int, desc: str, enabled: bool, unit: str = "it") -> Any:
-    """A tqdm bar on stderr when ``enabled`` and stderr is a terminal, else None.
-
-    tqdm is optional (installed with the ``nn`` extra); without it there is no bar.
-    """
-    if not enabled or not sys.stderr.isatty():
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True)

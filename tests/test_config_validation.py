@@ -348,7 +348,7 @@ def test_unknown_feature_refused_before_training(tmp_path, capsys):
 
 
 def test_loaded_model_trained_at_another_ts_is_refused(tmp_path, capsys, tiny_model):
-    from nnilc_opt.nn_workflow import check_loaded_model, parse_nn
+    from nnilc_opt.nn.workflow import check_loaded_model, parse_nn
     from nnilc_opt.errors import ModelFileError
     from nnilc_opt import nn
 

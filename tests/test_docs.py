@@ -386,7 +386,7 @@ def _config_keys() -> set[str]:
     import ast
 
     import nnilc_opt.config as cfg
-    import nnilc_opt.nn_workflow as nnw
+    import nnilc_opt.nn.workflow as nnw
 
     keys: set[str] = set()
     for mod in (cfg, nnw):

@@ -9,13 +9,13 @@ import json
 import numpy as np
 import pytest
 
-from nnilc_opt.augment import LinearPart
+from nnilc_opt.nn import LinearPart
 from nnilc_opt.config import load_config
 from nnilc_opt.loop import LinearPlant
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.resources import data_file, example_path
 from nnilc_opt.rig.identify import identify
-from nnilc_opt.rig.load import load_log
+from nnilc_opt.io.load import load_log
 from nnilc_opt.rig.replay import controller_from_log, simulate_loop
 from studies import emps_nn
 

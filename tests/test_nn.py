@@ -14,6 +14,10 @@ import pytest
 import torch
 
 from nnilc_opt import nn
+from nnilc_opt.benchmarks.nn import bench_cases
+from nnilc_opt.nn import io as nn_io
+from nnilc_opt.nn import manual as nn_manual
+from nnilc_opt.nn import train as nn_train
 from nnilc_opt.errors import ConfigError, ModelFileError, ParameterError, SignalError
 
 TS = 1e-3
@@ -173,18 +177,18 @@ def test_manual_gradient_equals_autograd(third: str) -> None:
     s = nn.NNSettings(third_activation=third, features=("position", "velocity", "acceleration"))
     sizes, relu = s.layer_sizes(), tuple(a == "relu" for a in s.activations)
     gen = torch.Generator().manual_seed(3)
-    flat = nn._init_params(sizes, gen)
+    flat = nn_train.init_params(sizes, gen)
     flat[torch.arange(flat.numel()) % 3 == 0] += 0.05  # non-zero biases too
     x = torch.randn(37, 3, dtype=torch.float64, generator=gen)
     y = torch.randn(37, 1, dtype=torch.float64, generator=gen)
     grad = torch.zeros_like(flat)
-    w, b = nn._layer_views(flat, sizes)
-    gw, gb = nn._layer_views(grad, sizes)
+    w, b = nn_train.layer_views(flat, sizes)
+    gw, gb = nn_train.layer_views(grad, sizes)
     sse = torch.zeros((), dtype=torch.float64)
-    nn._loss_gradient(w, b, gw, gb, relu, x, y, nn._Buffers(37, sizes), sse)
+    nn_manual.loss_gradient(w, b, gw, gb, relu, x, y, nn_manual.Buffers(37, sizes), sse)
 
     p = flat.clone().requires_grad_(True)
-    loss = torch.mean((nn._forward(p, sizes, relu, x) - y) ** 2)
+    loss = torch.mean((nn_train.forward(p, sizes, relu, x) - y) ** 2)
     loss.backward()
     np.testing.assert_allclose(grad.numpy(), p.grad.numpy(), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(float(sse) / 37, float(loss.detach()), rtol=1e-13)
@@ -200,8 +204,47 @@ def test_adam_step_bitwise_equal_to_torch_optim() -> None:
     for k, g in enumerate(grads, start=1):
         ref.grad = g.clone()
         optim.step()
-        nn._adam_step(p, g, m, v, den, k, 3e-3)
+        nn_manual.adam_step(p, g, m, v, den, k, 3e-3)
         assert torch.equal(p, ref.detach())
+
+
+def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
+    """The default trainer (one flat leaf whose storage the layers share, gradients accumulated into one
+    buffer, one fused Adam) is an implementation detail: it gives bit for bit the weights of the loop
+    a user would write with separate leaves, ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)``
+    on the same permutations; a wrong gradient view or a skipped zeroing would not."""
+    refs, tgts = small_data(2, 300)
+    s = nn.NNSettings(epochs=2, batch_size=64)
+    model = nn.fit(refs, tgts, TS, s)
+    x = torch.from_numpy(model.normalizer.normalize_features(model.train_features))
+    y = torch.from_numpy(model.normalizer.normalize_targets(model.train_targets)).reshape(-1, 1)
+    sizes, n = s.layer_sizes(), x.shape[0]
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        gen = torch.Generator().manual_seed(s.seed)
+        w0, b0 = nn_train.layer_views(nn_train.init_params(sizes, gen), sizes)
+        leaves = [t.clone().requires_grad_(True) for pair in zip(w0, b0) for t in pair]
+        adam = torch.optim.Adam(leaves, lr=s.learning_rate, fused=True)
+        for _ in range(s.epochs):
+            perm = torch.randperm(n, generator=gen)
+            xs, ys = x[perm], y[perm]
+            for i in range(0, n, s.batch_size):
+                h = xs[i : i + s.batch_size]
+                for l in range(len(sizes) - 1):
+                    h = torch.nn.functional.linear(h, leaves[2 * l], leaves[2 * l + 1])
+                    if l < len(sizes) - 2:
+                        h = torch.relu(h)
+                loss = torch.nn.functional.mse_loss(h, ys[i : i + s.batch_size])
+                adam.zero_grad(set_to_none=True)
+                loss.backward()
+                adam.step()
+    finally:
+        torch.set_num_threads(prev)
+    expected = torch.cat([p.detach().reshape(-1) for p in leaves])
+    assert torch.equal(model.state.params, expected)
+    m_plain = torch.cat([adam.state[p]["exp_avg"].reshape(-1) for p in leaves])
+    assert torch.equal(model.state.m, m_plain)
 
 
 def test_minibatch_semantics_partial_batch_kept() -> None:
@@ -246,7 +289,7 @@ def test_torch_global_state_restored() -> None:
 def test_state_restored_when_training_raises() -> None:
     prev = torch.get_num_threads()
     with pytest.raises(RuntimeError, match="boom"):
-        with nn._torch_session(prev + 1):
+        with nn_train.torch_session(prev + 1):
             assert torch.get_num_threads() == prev + 1 and torch.are_deterministic_algorithms_enabled()
             raise RuntimeError("boom")
     assert torch.get_num_threads() == prev and not torch.are_deterministic_algorithms_enabled()
@@ -262,6 +305,25 @@ def test_import_has_no_global_side_effects() -> None:
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, PYTHONPATH=root)
     subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=root, timeout=60)
+
+
+def test_import_and_linear_seeding_do_not_import_torch_until_a_network_is_used() -> None:
+    """``import nnilc_opt.nn``, the workflow, the settings and a linear-part seed run without torch;
+    the first training imports it."""
+    code = (
+        "import sys, numpy as np\n"
+        "import nnilc_opt.nn as nn, nnilc_opt.nn.workflow\n"
+        "from nnilc_opt.plant import rig_preset\n"
+        "s = nn.NNSettings(epochs=1); rig = rig_preset(friction='none')\n"
+        "r = 10.0 * np.sin(2 * np.pi * 0.7 * np.arange(500) * rig.ts)\n"
+        "u = nn.NNSeeder(rig, None, mode='linear')(r, rig.ts, {})\n"
+        "assert u.shape == r.shape and 'torch' not in sys.modules, sorted(m for m in sys.modules if 'torch' in m)\n"
+        "nn.fit([r], [np.tanh(np.gradient(r))], rig.ts, s)\n"
+        "assert 'torch' in sys.modules\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root)
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=root, timeout=120)
 
 
 # --------------------------------------------------------------------------- fine-tuning
@@ -336,7 +398,7 @@ def _rewrite(src, dst, edit_meta=None, drop=None) -> None:
         edit_meta(meta)
     if drop:
         members.pop(drop)
-    nn._write_container(dst, meta, members)
+    nn_io.write_container(dst, meta, members)
 
 
 def test_bad_files_raise_model_file_error(small_model, tmp_path) -> None:
@@ -496,7 +558,7 @@ def test_fits_static_friction_map_within_5_percent() -> None:
 
 
 def test_bench_cases_smoke() -> None:
-    cases = nn.bench_cases(n_refs=2, n_samples=300, epochs=2, repeats=1)
+    cases = bench_cases(n_refs=2, n_samples=300, epochs=2, repeats=1)
     assert [c["name"] for c in cases] == ["train_epoch", "train_epoch_manual", "train_2_epochs", "predict_300"]
     for c in cases:
         assert {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"} <= set(c)

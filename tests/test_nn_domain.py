@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from nnilc_opt import nn  # noqa: E402
-from nnilc_opt.augment import LinearPart, NNSeeder, law_q, train_effort_model  # noqa: E402
+from nnilc_opt.nn import LinearPart, NNSeeder, law_q, train_effort_model  # noqa: E402
 from nnilc_opt.errors import ConfigError  # noqa: E402
 from nnilc_opt.filters import QFilter  # noqa: E402
 from nnilc_opt.laws import NormOptimalILC, PlantInversionILC  # noqa: E402
@@ -231,7 +231,7 @@ def test_other_activation_trains_and_module_agrees():
 
 
 def test_training_curve_and_final_loss_recorded(tmp_path):
-    from nnilc_opt.nn_workflow import plot_training_curve
+    from nnilc_opt.nn.workflow import plot_training_curve
 
     refs = [15.0 * np.sin(2 * np.pi * 0.9 * np.arange(500) * TS)]
     m = nn.fit(refs, [friction_map(refs[0])], TS, nn.NNSettings(epochs=4, seed=0))
@@ -264,7 +264,7 @@ def _cfg(nn_table, seeding=None):
 
 
 def test_presets_choose_the_training_design():
-    from nnilc_opt.nn_workflow import WIDE_AMPLITUDES_MM, parse_nn
+    from nnilc_opt.nn.workflow import WIDE_AMPLITUDES_MM, parse_nn
 
     law = {"type": "plant-inversion"}
     wide = parse_nn(_cfg({"train_law": law}))
@@ -283,7 +283,7 @@ def test_presets_choose_the_training_design():
 
 
 def test_seeding_keys_reach_the_seeder(small):
-    from nnilc_opt.nn_workflow import build_seeders
+    from nnilc_opt.nn.workflow import build_seeders
 
     rig, q, refs, R, m = small
     s = build_seeders(_cfg(None, {"mode": "linear+nn", "domain_policy": "fallback", "min_coverage": 0.5}), m)["a"]
@@ -318,7 +318,7 @@ def test_run_reports_each_seeding_decision(tmp_path, capsys, small):
 
 
 def test_train_nn_records_final_loss_curve_and_domain(tmp_path):
-    from nnilc_opt.nn_workflow import train_main
+    from nnilc_opt.nn.workflow import train_main
 
     (tmp_path / "t.toml").write_text(
         '[rig]\npreset = "voice-coil"\nfriction = "default"\n[task]\nreference = "sine:0.5:20"\nduration_s = 1.0\n'

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from nnilc_opt import nn
-from nnilc_opt.augment import LinearPart, NNSeeder, OnlineNNSeeder, converged_efforts, train_effort_model
+from nnilc_opt.nn import LinearPart, NNSeeder, OnlineNNSeeder, converged_efforts, train_effort_model
 from nnilc_opt.config import parse_config
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import ConstrainedNormOptimalILC, PlantInversionILC
@@ -93,7 +93,7 @@ def test_seeding_config_errors():
                                                                       "seeding": {"mode": "linear+nn"}}}}
     cfg = parse_config(base)
     from nnilc_opt.errors import ConfigError
-    from nnilc_opt.nn_workflow import build_seeders, parse_nn
+    from nnilc_opt.nn.workflow import build_seeders, parse_nn
 
     assert parse_nn(cfg) is None
     with pytest.raises(ConfigError, match="needs a trained effort model"):

@@ -241,8 +241,11 @@ def test_nn_seeding_without_torch_fails_with_one_line_naming_the_extra(no_torch_
     assert p.returncode == 2, (p.returncode, p.stderr)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install nnilc_opt[nn]" in lines[0], p.stderr
-    code = ("from nnilc_opt.errors import MissingExtraError\n"
-            "try:\n    import nnilc_opt.nn\nexcept MissingExtraError as e:\n    print('one-line' if '\\n' not in str(e) else 'multi')\n")
+    # importing nnilc_opt.nn needs no torch (seeding without a network's prediction works); training,
+    # loading or evaluating a network raises the one-line error
+    code = ("import sys\nfrom nnilc_opt.errors import MissingExtraError\nimport nnilc_opt.nn\n"
+            "assert 'torch' not in sys.modules\n"
+            "try:\n    nnilc_opt.nn.require_torch()\nexcept MissingExtraError as e:\n    print('one-line' if '\\n' not in str(e) else 'multi')\n")
     assert _run([sys.executable, "-c", code], cwd=tmp_path, env=no_torch_env).stdout.strip() == "one-line"
     # the reproduction skips the NN study with that reason instead of stopping
     p = _run([sys.executable, "-m", "nnilc_opt.cli", "reproduce", "--quick", "--only", "fig10", "--out", "r"],

@@ -1,12 +1,174 @@
-"""Benchmarks of ``nnilc_opt.nn`` (group ``nn``)."""
+"""Benchmarks of the effort network (group ``nn``): training and prediction speed, on one thread.
+
+Every case runs on one intra-op thread against a baseline on one thread in the same run:
+
+1. ``train_epoch``: one epoch of :func:`nnilc_opt.nn.fit` on the default path (autograd +
+   ``torch.optim.Adam``, median of ``repeats``) against one epoch of the loop a user would write:
+   ``DataLoader(TensorDataset(x, y), batch_size=128, shuffle=True, num_workers=0)`` +
+   ``nn.Sequential`` + autograd + ``torch.optim.Adam`` (float64, ``zero_grad()``, ``loss.backward()``,
+   ``step()``), same data, batch size and seed;
+2. ``train_epoch_manual``: one epoch of the hand-written path (``trainer="manual"``) against the default
+   path's epoch, measured alternately with it (``ratio`` = how much faster the hand-written path is; it
+   is kept in the package only while this is >= 2);
+3. ``train_{epochs}_epochs``: the full default :func:`~nnilc_opt.nn.fit` (measured, target 20 s for the
+   paper's 100 epochs on 180,000 rows) against ``epochs`` x the baseline epoch (extrapolated);
+4. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
+   of 200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
+
+The training set is the paper's size (Sec. V: the first reference and 29 more, 6 s at 1 kHz each):
+30 references x 6000 samples = 180,000 rows, 1407 mini-batches of 128 per epoch.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["GROUPS", "bench_cases", "synthetic_campaign"]
+
+
+def synthetic_campaign(n_refs: int, n_samples: int, ts: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Sines of several frequencies (0.3-1.0 Hz) and amplitudes (10, 20, 30 mm) and a static friction
+    map target ``0.3 tanh(v / 0.5) + 0.002 v`` (V, v in mm/s)."""
+    t = np.arange(n_samples) * ts
+    refs, tgts = [], []
+    for j in range(n_refs):
+        f = 0.3 + 0.7 * (j % 10) / 9.0
+        a = 10.0 + 10.0 * (j // 10)
+        r = a * np.sin(2 * np.pi * f * t)
+        v = 2 * np.pi * f * a * np.cos(2 * np.pi * f * t)
+        refs.append(r)
+        tgts.append(0.3 * np.tanh(v / 0.5) + 0.002 * v)
+    return refs, tgts
+
+
+def _baseline_epoch(x: Any, y: Any, settings: Any, cap_s: float = 60.0) -> tuple[float, int, int]:
+    """One epoch of the plain loop (see the module docstring), on the calling thread's settings.
+
+    Returns ``(epoch_seconds, batches_run, batches_per_epoch)``; past ``cap_s`` (a heavily loaded
+    machine) it stops and extrapolates the epoch from the batches run.
+    """
+    import torch
+    from torch.utils.data import DataLoader, TensorDataset
+
+    gen = torch.Generator().manual_seed(settings.seed)
+    torch.manual_seed(settings.seed)  # nn.Linear's own initialization, as a user's script would seed it
+    layers: list[torch.nn.Module] = []
+    sizes = settings.layer_sizes()
+    for l, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(torch.nn.Linear(n_in, n_out, dtype=torch.float64))
+        if settings.activations[l] == "relu":
+            layers.append(torch.nn.ReLU())
+    net = torch.nn.Sequential(*layers)
+    optim = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
+    loader = DataLoader(TensorDataset(x, y), batch_size=settings.batch_size, shuffle=True, generator=gen,
+                        num_workers=0)
+    n_batches, done = len(loader), 0
+    t0 = time.perf_counter()
+    for xb, yb in loader:
+        optim.zero_grad()
+        loss = torch.nn.functional.mse_loss(net(xb), yb)
+        loss.backward()
+        optim.step()
+        done += 1
+        if time.perf_counter() - t0 > cap_s:
+            break
+    return (time.perf_counter() - t0) * n_batches / done, done, n_batches
+
+
+def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repeats: int = 3) -> list[dict[str, Any]]:
+    """The cases of the module docstring; each ``{"name", "n", "median_s", "baseline", "baseline_median_s",
+    "ratio", "path"}`` with ``ratio = baseline_median_s / median_s`` (a speed-up)."""
+    import torch
+
+    from ..nn import NNSettings, Normalizer, fit, reference_features
+    from ..nn.features import training_rows
+
+    ts = 1e-3
+    refs, tgts = synthetic_campaign(n_refs, n_samples, ts)
+    paper = NNSettings(epochs=epochs, num_threads=1)
+    one = dataclasses.replace(paper, epochs=1)
+    manual = dataclasses.replace(one, trainer="manual")
+    fit(refs[:1], tgts[:1], ts, one)  # warm-up: torch's first-call initialization
+    fit(refs[:1], tgts[:1], ts, manual)
+
+    times: dict[str, list[float]] = {"autograd": [], "manual": []}
+    for _ in range(repeats):  # alternately, so that a change of load hits both paths alike
+        for name, s in (("autograd", one), ("manual", manual)):
+            t0 = time.perf_counter()
+            fit(refs, tgts, ts, s)
+            times[name].append(time.perf_counter() - t0)
+    ours_epoch, manual_epoch = statistics.median(times["autograd"]), statistics.median(times["manual"])
+
+    x_raw, y_raw, _ = training_rows(refs, tgts, ts, paper, allow_empty=False)
+    norm = Normalizer.from_data(x_raw, y_raw)
+    x = torch.from_numpy(np.ascontiguousarray(norm.normalize_features(x_raw)))
+    y = torch.from_numpy(np.ascontiguousarray(norm.normalize_targets(y_raw)).reshape(-1, 1))
+    prev = torch.get_num_threads()
+    rng = torch.random.get_rng_state()
+    try:
+        torch.set_num_threads(1)
+        base_epoch, base_done, base_total = _baseline_epoch(x, y, paper)
+    finally:
+        torch.set_num_threads(prev)
+        torch.random.set_rng_state(rng)
+    base_note = "" if base_done == base_total else f", extrapolated from {base_done}/{base_total} batches"
+
+    t0 = time.perf_counter()
+    model = fit(refs, tgts, ts, paper)
+    ours_full = time.perf_counter() - t0
+
+    r = refs[min(7, n_refs - 1)]
+    module = model.to_module()
+
+    def baseline_predict() -> np.ndarray:
+        xf = reference_features(r, ts, model.features, model.settings.v_smooth_mm_s)
+        z = torch.from_numpy(np.ascontiguousarray(model.normalizer.normalize_features(xf)))
+        out = module(z)
+        return model.normalizer.denormalize_targets(out.detach().numpy()[:, 0])
+
+    def median_time(fn: Any, n: int = 200) -> float:
+        fn()
+        ts_ = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            ts_.append(time.perf_counter() - t0)
+        return statistics.median(ts_)
+
+    ours_pred = median_time(lambda: model.predict(r, ts))
+    prev = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        base_pred = median_time(baseline_predict)
+    finally:
+        torch.set_num_threads(prev)
+    n_rows = x_raw.shape[0]
+    path = "autograd + torch.optim.Adam (fused, one flat leaf), 1 thread"
+    baseline = f"DataLoader(TensorDataset, num_workers=0) + nn.Sequential + autograd + torch.optim.Adam, 1 thread{base_note}"
+    return [
+        {"name": "train_epoch", "n": n_rows, "median_s": ours_epoch, "baseline": baseline + ", 1 epoch",
+         "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch, "path": path},
+        {"name": "train_epoch_manual", "n": n_rows, "median_s": manual_epoch,
+         "baseline": "the default path's epoch (autograd + torch.optim.Adam, 1 thread)",
+         "baseline_median_s": ours_epoch, "ratio": ours_epoch / manual_epoch,
+         "path": "hand-written backward + Adam on preallocated buffers, 1 thread"},
+        {"name": f"train_{epochs}_epochs", "n": n_rows, "median_s": ours_full,
+         "baseline": f"{epochs} x the DataLoader baseline epoch (1 thread, extrapolated)",
+         "baseline_median_s": epochs * base_epoch, "ratio": epochs * base_epoch / ours_full, "path": path,
+         "target_s": 20.0, "final_loss": model.training.final_loss},
+        {"name": f"predict_{r.shape[0]}", "n": r.shape[0], "median_s": ours_pred,
+         "baseline": "features + nn.Sequential forward with autograd, 1 thread",
+         "baseline_median_s": base_pred, "ratio": base_pred / ours_pred},
+    ]
+
 
 def _cases(quick: bool) -> list[dict]:
-    from ..nn import bench_cases
-
-    return bench_cases()
+    return bench_cases(repeats=1 if quick else 3)
 
 
 GROUPS = [("nn", _cases)]
