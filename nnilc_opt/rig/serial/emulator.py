@@ -357,7 +357,8 @@ class RigEmulator:
             and m.n_chunks == -(-m.n // m.chunk_samples)
         if not ok:
             return self._refuse(P.ErrorCode.BAD_LENGTH, f"bad table {m}", T.TABLE_BEGIN)
-        self.armed = None  # a new upload disarms
+        self.armed = None  # a new upload disarms and drops the stored table (the firmware writes in place)
+        self.tables.pop(m.table, None)
         self.upload = {"m": m, "buf": np.zeros(m.n), "next": 0}
         self.state = "TABLE"
         self._send(P.Ack(T.TABLE_BEGIN, 0))
