@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from . import median_time
+
 __all__ = ["GROUPS", "bench_cases", "synthetic_campaign"]
 
 
@@ -131,20 +133,11 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
         out = module(z)
         return model.normalizer.denormalize_targets(out.detach().numpy()[:, 0])
 
-    def median_time(fn: Any, n: int = 200) -> float:
-        fn()
-        ts_ = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            fn()
-            ts_.append(time.perf_counter() - t0)
-        return statistics.median(ts_)
-
-    ours_pred = median_time(lambda: model.predict(r, ts))
+    ours_pred = median_time(lambda: model.predict(r, ts), repeat=200)
     prev = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
-        base_pred = median_time(baseline_predict)
+        base_pred = median_time(baseline_predict, repeat=200)
     finally:
         torch.set_num_threads(prev)
     n_rows = x_raw.shape[0]

@@ -8,13 +8,12 @@ both give the same training curve to rounding (tested). ReLU/linear layers only.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 
 import torch
 
 from .settings import ADAM_BETAS, ADAM_EPS
-from .train import DTYPE, RunResult, TrainState, layer_views, progress_bar
+from .train import DTYPE, RunResult, TrainState, layer_views, run_epochs
 
 __all__ = ["Buffers", "loss_gradient", "adam_step", "train_manual"]
 
@@ -97,49 +96,21 @@ def train_manual(
     deadline: float | None,
     progress: bool = False,
 ) -> RunResult:
-    """Mini-batch Adam for ``epochs`` epochs (shuffled each epoch, partial batch kept).
-
-    Stops before the first mini-batch that starts at or after ``deadline``
-    (a ``time.perf_counter`` value), if given.
-    """
+    """Mini-batch Adam for ``epochs`` epochs with the hand-written gradient and update
+    (epochs, shuffling and time budget: :func:`nnilc_opt.nn.train.run_epochs`)."""
     n = x.shape[0]
     weights, biases = layer_views(opt.params, sizes)
     grad = torch.zeros_like(opt.params)
     gweights, gbiases = layer_views(grad, sizes)
     den = torch.empty_like(opt.params)
-    xs, ys = torch.empty_like(x), torch.empty_like(y)
-    sse = torch.zeros((), dtype=DTYPE)
     bufs: dict[int, Buffers] = {}
     for b in {min(batch_size, n), n % batch_size}:
         if b > 0:
             bufs[b] = Buffers(b, sizes)
-    starts = range(0, n, batch_size)
-    epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
-    bar = progress_bar(epochs, "training (manual)", progress)
-    for _ in range(epochs):
-        perm = torch.randperm(n, generator=opt.gen)
-        torch.index_select(x, 0, perm, out=xs)
-        torch.index_select(y, 0, perm, out=ys)
-        sse.zero_()
-        rows = 0
-        for i in starts:
-            if deadline is not None and time.perf_counter() >= deadline:
-                stopped = True
-                break
-            xb, yb = xs[i : i + batch_size], ys[i : i + batch_size]
-            loss_gradient(weights, biases, gweights, gbiases, relu, xb, yb, bufs[xb.shape[0]], sse)
-            opt.step += 1
-            adam_step(opt.params, grad, opt.m, opt.v, den, opt.step, lr)
-            batches += 1
-            rows += xb.shape[0]
-        if rows:
-            epoch_loss = float(sse) / rows
-        if stopped:
-            break
-        epochs_done += 1
-        curve.append(epoch_loss)
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    return RunResult(epochs_done, batches, stopped, epoch_loss, tuple(curve))
+
+    def step(xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
+        loss_gradient(weights, biases, gweights, gbiases, relu, xb, yb, bufs[xb.shape[0]], sse)
+        opt.step += 1
+        adam_step(opt.params, grad, opt.m, opt.v, den, opt.step, lr)
+
+    return run_epochs(opt, x, y, batch_size, epochs, deadline, step, "training (manual)", progress)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +31,8 @@ except ImportError as _exc:  # torch is the optional extra ``nn``
                             "pip install nnilc_opt[nn]") from _exc
 
 __all__ = ["DTYPE", "CHUNK", "activation_function", "torch_session", "param_shapes", "n_params", "layer_views",
-           "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "train_autograd",
+           "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "run_epochs",
+           "train_autograd",
            "run", "predict_rows", "to_module", "torch_version"]
 
 DTYPE = torch.float64
@@ -198,6 +199,62 @@ def progress_bar(total: int, desc: str, enabled: bool) -> Any:
     return bar(total, desc, enabled, unit="epoch")
 
 
+def run_epochs(
+    state: TrainState,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    batch_size: int,
+    epochs: int,
+    deadline: float | None,
+    step: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], None],
+    desc: str,
+    progress: bool = False,
+) -> RunResult:
+    """The epoch loop both trainers share; ``step(xb, yb, sse)`` takes one Adam step on a mini-batch
+    and adds its sum of squared errors to the tensor ``sse`` (before the step, as Keras reports it).
+
+    Every epoch draws one permutation from ``state.gen`` (``torch.randperm``), gathers the shuffled
+    rows once into preallocated buffers (``index_select(out=)``) and takes mini-batches as
+    contiguous slices, the last partial batch kept. Stops before the first mini-batch that starts at
+    or after ``deadline`` (a ``time.perf_counter`` value), if given; the loss is read from its tensor
+    once per epoch (no ``.item()`` per step).
+    """
+    n = x.shape[0]
+    xs, ys = torch.empty_like(x), torch.empty_like(y)
+    sse = torch.zeros((), dtype=DTYPE)
+    starts = range(0, n, batch_size)
+    epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
+    bar = progress_bar(epochs, desc, progress)
+    try:
+        for _ in range(epochs):
+            perm = torch.randperm(n, generator=state.gen)
+            torch.index_select(x, 0, perm, out=xs)
+            torch.index_select(y, 0, perm, out=ys)
+            sse.zero_()
+            rows = 0
+            for i in starts:
+                if deadline is not None and time.perf_counter() >= deadline:
+                    stopped = True
+                    break
+                xb, yb = xs[i : i + batch_size], ys[i : i + batch_size]
+                step(xb, yb, sse)
+                batches += 1
+                rows += xb.shape[0]
+            if rows:
+                epoch_loss = float(sse) / rows
+            if stopped:
+                break
+            epochs_done += 1
+            curve.append(epoch_loss)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{epoch_loss:.4g}")
+    finally:
+        if bar is not None:
+            bar.close()
+    return RunResult(epochs_done, batches, stopped, epoch_loss, tuple(curve))
+
+
 def _fused_adam(param: torch.Tensor, state: TrainState, lr: float) -> torch.optim.Adam:
     """``torch.optim.Adam`` on one flat leaf, fused CPU kernel where this torch has it, its state
     (step, moments) set from ``state``: the moments are ``state.m``/``state.v`` themselves, updated in place."""
@@ -224,24 +281,19 @@ def train_autograd(
 ) -> RunResult:
     """Mini-batch training with torch autograd and ``torch.optim.Adam`` (the default path).
 
-    Every epoch draws one permutation from ``state.gen`` (``torch.randperm``), gathers the
-    shuffled rows once into preallocated buffers (``index_select(out=)``), and takes mini-batches
-    as contiguous slices, the last partial batch kept. Loss of a batch ``B``:
+    Epochs, shuffling and the time budget as in :func:`run_epochs`. Loss of a batch ``B``:
     :math:`J = \\frac{1}{|B|} \\sum_{k \\in B} (f_\\theta(\\tilde x_k) - \\tilde u_k)^2`, Adam
-    (Kingma & Ba 2015) with torch's defaults. Stops before the first mini-batch that starts at or
-    after ``deadline`` (a ``time.perf_counter`` value), if given.
+    (Kingma & Ba 2015) with torch's defaults.
 
     Few operations per step, because at 128 rows a step costs dispatch overhead, not arithmetic:
     all parameters are one leaf tensor ``theta`` updated by one fused Adam kernel; the layers'
     weights and biases are *leaves sharing its storage* (``W_l^T`` as a transposed view, so the
     forward is one ``addmm`` per layer and no transpose node), whose ``.grad`` are views into one
     flat gradient buffer, so autograd accumulates straight into the gradient Adam reads, and
-    zeroing it is one ``zero_``; the epoch loss is accumulated on a tensor (no ``.item()`` per
-    step). Same arithmetic, operation for operation, as separate leaves with
+    zeroing it is one ``zero_``. Same arithmetic, operation for operation, as separate leaves with
     ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)``; the Adam moments and step count
     continue from ``state`` and are left there, so a later fine-tune continues exactly.
     """
-    n = x.shape[0]
     theta = state.params.clone().requires_grad_(True)
     grad = torch.zeros_like(theta)
     theta.grad = grad
@@ -256,51 +308,24 @@ def train_autograd(
         layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
     adam = _fused_adam(theta, state, lr)
     mse = torch.nn.functional.mse_loss
-    xs, ys = torch.empty_like(x), torch.empty_like(y)
-    sse = torch.zeros((), dtype=DTYPE)
-    starts = range(0, n, batch_size)
-    epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
-    bar = progress_bar(epochs, "training", progress)
-    try:
-        with torch.enable_grad():
-            for _ in range(epochs):
-                perm = torch.randperm(n, generator=state.gen)
-                torch.index_select(x, 0, perm, out=xs)
-                torch.index_select(y, 0, perm, out=ys)
-                sse.zero_()
-                rows = 0
-                for i in starts:
-                    if deadline is not None and time.perf_counter() >= deadline:
-                        stopped = True
-                        break
-                    xb, yb = xs[i : i + batch_size], ys[i : i + batch_size]
-                    h = xb
-                    for wt, b, f in layers:
-                        h = torch.addmm(b, h, wt)
-                        if f is not None:
-                            h = f(h)
-                    loss = mse(h, yb)
-                    grad.zero_()
-                    loss.backward()
-                    adam.step()
-                    sse.add_(loss.detach(), alpha=xb.shape[0])
-                    batches += 1
-                    rows += xb.shape[0]
-                if rows:
-                    epoch_loss = float(sse) / rows
-                if stopped:
-                    break
-                epochs_done += 1
-                curve.append(epoch_loss)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{epoch_loss:.4g}")
-    finally:
-        if bar is not None:
-            bar.close()
+
+    def step(xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
+        h = xb
+        for wt, b, f in layers:
+            h = torch.addmm(b, h, wt)
+            if f is not None:
+                h = f(h)
+        loss = mse(h, yb)
+        grad.zero_()
+        loss.backward()
+        adam.step()
+        sse.add_(loss.detach(), alpha=xb.shape[0])
+
+    with torch.enable_grad():
+        res = run_epochs(state, x, y, batch_size, epochs, deadline, step, "training", progress)
     state.params.copy_(theta.detach())
-    state.step += batches
-    return RunResult(epochs_done, batches, stopped, epoch_loss, tuple(curve))
+    state.step += res.batches
+    return res
 
 
 def run(state: TrainState, x: np.ndarray, y: np.ndarray, settings: NNSettings, epochs: int, deadline: float | None,
