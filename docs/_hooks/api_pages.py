@@ -8,6 +8,9 @@ whose dotted name has no component starting with ``_`` is kept, and the nav sect
 then adds the pages, each a single mkdocstrings directive ``::: nnilc_opt.X``. Nothing is written
 to ``docs/``.
 
+A top-level page of ``docs/`` that ``mkdocs.yml``'s nav does not name is added under ``Reference``
+(:func:`unlisted_pages`), so a new page never breaks the strict build.
+
 A package page documents what its ``__init__`` defines and lists what it re-exports (with a link
 to where each name is documented), so an object is documented once, on its home module's page.
 """
@@ -138,11 +141,51 @@ def _resolvable(alias) -> bool:
     return True
 
 
+UNLISTED_SECTION = "Reference"
+
+
+def _nav_paths(nav: list) -> set[str]:
+    out: set[str] = set()
+    for item in nav:
+        value = next(iter(item.values())) if isinstance(item, dict) else item
+        if isinstance(value, list):
+            out |= _nav_paths(value)
+        elif isinstance(value, str):
+            out.add(value)
+    return out
+
+
+def unlisted_pages(docs_dir: Path, nav: list) -> list[dict[str, str]]:
+    """Top-level pages of ``docs/`` the nav does not name, as ``{title: path}`` (title: first heading).
+
+    A page another engineer adds appears in the site (under ``Reference``) instead of failing the
+    strict build; ``mkdocs.yml`` gives it its proper place.
+    """
+    listed = _nav_paths(nav)
+    out = []
+    for page in sorted(docs_dir.glob("*.md")):
+        if page.name in listed:
+            continue
+        heading = next((ln[2:].strip() for ln in page.read_text(encoding="utf-8").splitlines()
+                        if ln.startswith("# ")), page.stem)
+        out.append({heading.replace("`", ""): page.name})
+    return out
+
+
 def on_config(config: MkDocsConfig) -> MkDocsConfig:
     _exports_cache.clear()
     _own_members.clear()
     entries = public_modules()
     _entries[:] = entries
+    extra = unlisted_pages(Path(config["docs_dir"]), config["nav"])
+    if extra:
+        reference = _find_section(config["nav"], UNLISTED_SECTION)
+        if reference is None:
+            config["nav"].extend(extra)
+        else:  # before the API section, which stays last
+            at = next((i for i, item in enumerate(reference) if isinstance(item, dict) and NAV_SECTION in item),
+                      len(reference))
+            reference[at:at] = extra
     section = _find_section(config["nav"] or [], NAV_SECTION)
     tree = _nav_tree(entries, PACKAGE)
     if section is None:
