@@ -171,11 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extra_commands(sub) -> None:
     """Commands whose modules are imported lazily (stability, NN, rig logs, reproduction)."""
-    from . import cli_extra, cli_log, cli_session
+    from . import cli_extra, cli_log, cli_session, cli_sweep
 
     cli_extra.register(sub)
     cli_log.register(sub)
     cli_session.register(sub)
+    cli_sweep.register(sub)
 
 
 def main(argv=None) -> int:

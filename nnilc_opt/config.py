@@ -613,7 +613,7 @@ def _stability(spec: Any, where: str = "stability") -> None:
 
 
 _TOP_KEYS = {"rig", "plant", "task", "law", "filter", "variants", "seed", "seeding", "nn", "on_reference_change",
-             "name", "description", "stability"}
+             "name", "description", "stability", "sweep"}
 
 
 def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
@@ -681,6 +681,10 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
 
         nn_bytes = validate_nn(raw["nn"], cfg)
     _check_budget(cfg, memory_estimate(cfg, nn_bytes))
+    if "sweep" in raw:  # nnilc-opt sweep (docs/sweep.md)
+        from .sweep.spec import parse_sweep
+
+        parse_sweep(raw["sweep"], cfg)
     return cfg
 
 
