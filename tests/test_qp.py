@@ -118,6 +118,32 @@ def test_solver_rejects_mismatched_data_and_options(real):
 # ---------------------------------------------------------------- identities
 
 
+def test_realistic_example_is_the_voice_coil_loop():
+    """The example built from rig_preset's closed loop is the voice-coil problem its docstring states:
+    80/(s^2 + 60 s + 200) V -> m (x 1000 mm), ZOH by scipy's cont2discrete (not the package's), PI
+    0.12 + 0.5e-3/(z - 1) on the error w - y; y and v by a plain recursion, against the QP's rows."""
+    from scipy.signal import cont2discrete, tf2ss
+
+    N = 300
+    st = realistic_structure(N)
+    Ad, Bd, Cd, _, _ = cont2discrete(tf2ss([80.0 * 1000.0], [1.0, 60.0, 200.0]), 1e-3, method="zoh")
+    kp, ki = 0.12, 0.5e-3
+    w = np.random.default_rng(5).standard_normal(N)
+    xp, xc = np.zeros((2, 1)), 0.0
+    y, v = np.empty(N), np.empty(N)
+    for k in range(N):
+        y[k] = (Cd @ xp).item()
+        e = w[k] - y[k]
+        v[k] = kp * e + ki * xc
+        xp = Ad @ xp + Bd * v[k]
+        xc += e
+    x = simulate_states(st, w)
+    z = x[:N] @ st.Cz.T + w[:, None] * st.Dz[None, :]
+    np.testing.assert_allclose(z[:, 0], y, rtol=0, atol=1e-9 * np.max(np.abs(y)))
+    np.testing.assert_allclose(constraint_values(st, x, w)[:, 0], v, rtol=0, atol=1e-9 * np.max(np.abs(v)))
+    assert np.max(np.abs(y)) > 1e-3  # the comparison is not of two zero signals
+
+
 def test_simulation_matches_plain_recursion(rand):
     st, _ = rand
     w = np.random.default_rng(0).standard_normal(st.N)

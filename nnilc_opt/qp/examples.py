@@ -4,7 +4,8 @@ Three families:
 
 - :func:`realistic_structure` / :func:`realistic_data`: the voice-coil loop of
   :func:`nnilc_opt.plant.rig_preset` (``"voice-coil"``: actuator ``80 / (s^2 + 60 s + 200)``
-  V -> m, output in mm, discretized by the rig's own ZOH at ``ts = 1 ms``; PI of paper Eq. 17;
+  V -> m, output in mm, discretized at ``ts = 1 ms`` by :meth:`nnilc_opt.plant.Rig.plant`, i.e. the
+  package's one ZOH :func:`nnilc_opt.systems.zoh`; PI of paper Eq. 17;
   serial architecture, the learned signal ``w`` added to the reference).  Cost output ``y``
   (mm), constraint row the actuator command ``v`` (V) with ``|v_base + v| <= v_max`` around a
   base command ``v_base = 1.3 sin(2 pi t / T)``.
@@ -65,6 +66,10 @@ def realistic_structure(N: int) -> QPStructure:
 
     State ``x = (x_p, x_c)``: position (m) and velocity (m/s) of the actuator and the PI's
     integrator state (V); ``x_0 = 0``.  Built from ``rig_preset("voice-coil").closed_loop()``.
+
+    >>> st = realistic_structure(100)
+    >>> (st.n, st.p, st.c, st.N)
+    (3, 1, 1, 100)
     """
     A, B, Cy, Cv, Dy, Dv = loop_maps(_voice_coil())
     return QPStructure(A, B, Cy[None, :], np.array([Dy]), Cv[None, :], np.array([Dv]), N)
