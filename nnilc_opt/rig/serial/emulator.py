@@ -310,11 +310,11 @@ class RigEmulator:
 
     def _refuse(self, code: int, text: str, of: int | None = None, index: int = 0) -> None:
         self.last_error = text
+        self._event(f"refused: {text}")  # the report is written before the answer: what the host sees is on file
         if of is None:
             self._send(P.Error(code, text))
         else:
             self._send(P.Nak(of, index, code))
-        self._event(f"refused: {text}")
 
     def _handle(self, m) -> None:
         T = P.MsgType
@@ -324,8 +324,8 @@ class RigEmulator:
         if isinstance(m, P.Abort):
             self.tables.pop(P.Table.LEARNED, None)
             self.armed, self.upload, self.state = None, None, "IDLE"
-            self._send(P.Ack(T.ABORT))
             self._event("aborted: learned signal zeroed")
+            self._send(P.Ack(T.ABORT))
             return
         if isinstance(m, P.Clear):
             if self.state == "FAULT":
@@ -437,8 +437,8 @@ class RigEmulator:
         if self.keep_tables:
             self.armed_history.append(self.armed)
         self.state = "ARMED"
-        self._send(P.Armed(m.n, m.crc_learned, m.crc_reference, float(np.max(np.abs(u), initial=0.0))))
         self._event(f"armed (max |u| {float(np.max(np.abs(u), initial=0.0)):.6g})")
+        self._send(P.Armed(m.n, m.crc_learned, m.crc_reference, float(np.max(np.abs(u), initial=0.0))))
 
     def _start(self, m: P.Start) -> None:
         from ...loop import SimulatedPlant
