@@ -147,3 +147,10 @@ def test_each_name_shows_its_own_default(site):
     rows = re.findall(r"<td>\s*<code>(we|wdu|wu)</code>\s*</td>.*?<td>\s*<code>([^<]+)</code>\s*</td>\s*</tr>",
                       section, flags=re.DOTALL)
     assert dict(rows[:3]) == {"we": "1.0", "wdu": "0.0001", "wu": "0.0"}, rows[:3]
+
+
+def test_citations_become_a_list(rst):
+    text = "See Kalman [2]_.\n\nReferences\n----------\n.. [1] Paper, Sec. II-C.\n.. [2] R. E. Kalman, \"A new approach\",\n   1960.\n"
+    out = rst.rewrite(text)
+    assert "See Kalman [2]." in out
+    assert "- **[1]** Paper, Sec. II-C.\n- **[2]** R. E. Kalman, \"A new approach\",\n   1960." in out

@@ -14,7 +14,8 @@ Rewrites (on the docstring text, before griffe parses its sections):
   ``:obj:`` (``~`` shortens the title, ``title <target>`` names it) become *optional* autorefs:
   a link when the target has an API page, plain code otherwise, never a ``--strict`` warning;
 * ``.. code-block:: lang`` and a paragraph ending in ``::`` (reST literal block) become fenced code;
-* ```` `text <url>`_ ```` links become Markdown links;
+* ```` `text <url>`_ ```` links become Markdown links; citations ``.. [1] ...`` become list items
+  and their references ``[1]_`` plain ``[1]``;
 * a ``a, b : type`` entry of a Parameters or Attributes section becomes one entry per name (each
   then shows its own default; see :func:`split_multi_name_entries`).
 
@@ -36,6 +37,8 @@ _MATH_ROLE = re.compile(r":math:`(?P<body>[^`]*)`")
 _DIRECTIVE = re.compile(r"^(?P<indent>[ \t]*)\.\.[ \t]+(?P<name>math|code-block|code|sourcecode)::[ \t]*(?P<arg>.*)$")
 _RST_LINK = re.compile(r"`(?P<text>[^`<]+?)\s*<(?P<url>[a-z]+://[^>]+)>`__?")
 _FENCED = re.compile(r"(^[ \t]*```.*?^[ \t]*```[ \t]*$|^[ \t]*>>>.*?$)", re.MULTILINE | re.DOTALL)
+_CITATION = re.compile(r"^(?P<indent>[ \t]*)\.\.[ \t]+\[(?P<label>[\w-]+)\][ \t]+(?P<text>.*)$")
+_CITE_REF = re.compile(r"\[(?P<label>[\w-]+)\]_(?!\w)")
 _OPTION = re.compile(r"^[ \t]*:[\w-]+:.*$")
 
 
@@ -94,6 +97,11 @@ def rewrite_blocks(text: str) -> str:
                 lang = m.group("arg").strip()
                 out += ["", f"{pad}```{lang}", *[f"{pad}{ln}" if ln else "" for ln in body_text.splitlines()],
                         f"{pad}```", ""]
+            continue
+        c = _CITATION.match(line)
+        if c:  # ".. [2] R. E. Kalman, ..." -> a list item; its indented continuation lines follow
+            out.append(f"{c.group('indent')}- **[{c.group('label')}]** {c.group('text')}")
+            i += 1
             continue
         stripped = line.rstrip()
         if stripped.endswith("::") and not stripped.lstrip().startswith(".."):
@@ -175,6 +183,7 @@ def rewrite_inline(text: str, resolve) -> str:
     def prose(part: str) -> str:
         part = _MATH_ROLE.sub(lambda m: r"\(" + m.group("body") + r"\)", part)
         part = _ROLE.sub(role, part)
+        part = _CITE_REF.sub(lambda m: f"[{m.group('label')}]", part)
         return _RST_LINK.sub(lambda m: f"[{m.group('text')}]({m.group('url')})", part)
 
     # code fences (and doctest examples) are left as they are; roles may span lines
