@@ -32,6 +32,7 @@ from .plant import DiscreteSS, Rig
 __all__ = [
     "as_discrete_ss",
     "markov_parameters",
+    "relative_degree",
     "ToeplitzOperator",
     "LiftedLoop",
     "structural_siso",
@@ -108,6 +109,19 @@ def markov_parameters(sys, N: int, out: int = 0, inp: int = 0) -> np.ndarray:
     if not np.all(np.isfinite(h)):
         raise ParameterError("sys: Markov parameters overflow over the horizon (unstable system?)")
     return h
+
+
+def relative_degree(h: np.ndarray, tol: float = 1e-12) -> int:
+    r"""Relative degree of a SISO map from its Markov parameters ``h``: the index of the first one whose modulus
+    exceeds ``tol`` times the largest (``h.size`` when all are zero: the input never reaches the output).
+
+    A ZOH loop of relative degree ``d`` has :math:`h_0 = \dots = h_{d-1} = 0`; ``tol`` separates structural zeros
+    from round-off. The one relative degree of the package (the laws' workspaces, the stability check).
+    """
+    h = np.asarray(h)
+    scale = np.max(np.abs(h)) if h.size else 0.0
+    nz = np.flatnonzero(np.abs(h) > tol * scale) if scale > 0 else np.array([], int)
+    return int(nz[0]) if nz.size else int(h.size)
 
 
 def structural_siso(ss: DiscreteSS, out: int, inp: int) -> DiscreteSS:
@@ -297,6 +311,5 @@ class LiftedLoop:
         return structural_siso(self.ss, {"y": 0, "v": 1}[out], {"r": 0, "u": 1}[inp])
 
     def relative_degree(self, tol: float = 0.0) -> int:
-        """Index of the first nonzero Markov parameter of ``G``."""
-        nz = np.flatnonzero(np.abs(self.G.h) > tol * np.max(np.abs(self.G.h)))
-        return int(nz[0]) if nz.size else self.N
+        """Index of the first nonzero Markov parameter of ``G`` (:func:`relative_degree` with ``tol``)."""
+        return relative_degree(self.G.h, tol)

@@ -58,6 +58,23 @@ def _finite(name, v, *, positive=False, nonneg=False):
         raise ParameterError(f"{name}: expected a value >= 0, got {v!r}")
 
 
+def freqresp(sys, freqs_hz: np.ndarray) -> np.ndarray:
+    r"""Frequency response :math:`C (zI - A)^{-1} B + D`, :math:`z = e^{j 2\pi f t_s}`, of a SISO discrete system.
+
+    ``sys`` is anything with ``A, B, C, D, dt`` (a :class:`DiscreteSS`); first input and output;
+    ``freqs_hz`` in Hz; one batched solve. The one frequency response of the package (the laws'
+    ``L_freq``, :meth:`nnilc_opt.systems.ILCProblem.freqresp_hz`, the stability check).
+    """
+    f = np.atleast_1d(np.asarray(freqs_hz, dtype=float))
+    z = np.exp(2j * np.pi * f * sys.dt)
+    n = sys.A.shape[0]
+    if n == 0:
+        return np.full(f.shape, complex(sys.D[0, 0]))
+    M = z[:, None, None] * np.eye(n)[None] - sys.A[None].astype(complex)
+    X = np.linalg.solve(M, np.broadcast_to(sys.B[:, :1].astype(complex), (f.size, n, 1)))
+    return (sys.C[:1] @ X)[:, 0, 0] + sys.D[0, 0]
+
+
 @dataclass(frozen=True)
 class DiscreteSS:
     """A discrete-time LTI system ``x+ = A x + B u``, ``y = C x + D u`` (plain data)."""
@@ -93,14 +110,8 @@ class DiscreteSS:
         return self.C @ np.linalg.solve(np.eye(self.nx) - self.A, self.B) + self.D
 
     def freqresp(self, freqs_hz) -> np.ndarray:
-        """Frequency response of a SISO system at ``freqs_hz`` (complex array)."""
-        f = np.atleast_1d(np.asarray(freqs_hz, dtype=float))
-        zs = np.exp(1j * 2 * np.pi * f * self.dt)
-        out = np.empty(f.shape, dtype=complex)
-        eye = np.eye(self.nx)
-        for i, z in enumerate(zs):
-            out[i] = (self.C @ np.linalg.solve(z * eye - self.A, self.B) + self.D)[0, 0]
-        return out
+        """Frequency response of a SISO system at ``freqs_hz`` (complex array; :func:`freqresp`)."""
+        return freqresp(self, freqs_hz)
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """Time-domain simulation from rest; ``u`` is (N,) or (N, m); returns (N, p)."""

@@ -321,7 +321,7 @@ class ILCProblem:
 
     def freqresp_hz(self, freqs_hz, *, out: str = "y", inp: str = "u") -> np.ndarray:
         """Complex response of one channel at ``freqs_hz`` (Hz), as the checker evaluates it."""
-        from .laws.linear import freqresp
+        from .plant import freqresp
 
         return freqresp(self.channel(out, inp), freqs_hz)
 

@@ -207,7 +207,10 @@ def test_lanczos_svd_and_freqresp_match_dense(rig):
     assert np.max(np.abs(s - sd) / sd) < 1e-10
     f = np.linspace(0, 500, 37)
     sys = L.siso("y", "u")
-    assert np.max(np.abs(freqresp(sys, f) - sys.freqresp(f))) < 1e-12
+    zs = np.exp(2j * np.pi * f * sys.dt)  # the definition C (zI - A)^-1 B + D, one solve per frequency
+    ref = np.array([(sys.C @ np.linalg.solve(z * np.eye(sys.nx) - sys.A, sys.B) + sys.D)[0, 0] for z in zs])
+    assert np.max(np.abs(freqresp(sys, f) - ref)) < 1e-12
+    assert np.array_equal(sys.freqresp(f), freqresp(sys, f))  # one frequency response in the package
 
 
 def test_noilc_banded_solver_matches_riccati(rig):
@@ -324,6 +327,42 @@ def test_input_delay_can_destabilize_the_feedback_loop(rig):
     assert rep.robust.worst_lifted_norm == float("inf")
 
 
+def _no_timings(d):
+    if isinstance(d, dict):
+        return {k: _no_timings(v) for k, v in d.items() if k != "timings" and not k.endswith("_s")}
+    return [_no_timings(v) for v in d] if isinstance(d, list) else d
+
+
+def test_ilcproblem_with_its_rig_gets_the_robust_and_noise_analyses(rig):
+    """An ILCProblem built from a rig is checked as the rig is (uncertainty set, noise in the problem's
+    architecture); one without a rig cannot define the set's members and is refused."""
+    from nnilc_opt.systems import ILCProblem
+
+    law = PlantInversionILC(beta=0.8, q=_bw())
+    unc = UncertaintySet(M=0.2, C=0.0, Ks=0.0, gain=0.2)
+    a = check(rig, law, 300, uncertainty=unc, lifted_top_k=1)
+    b = check(ILCProblem.from_rig(rig), law, 300, uncertainty=unc, lifted_top_k=1)
+    assert b.robust.n_members == 9 and b.noise is not None
+    assert _no_timings(a.to_json_dict(include_members=True)) == _no_timings(b.to_json_dict(include_members=True))
+    # the same problem with the learned signal at the plant input: the noise analysis follows its loop
+    par = check(ILCProblem.from_rig(rig).with_architecture("parallel"), law, 300).noise
+    ref = check(rig.with_(architecture="parallel"), law, 300).noise
+    assert (par.command_std_V, par.error_floor_mse_mm2) == (ref.command_std_V, ref.error_floor_mse_mm2)
+    bare = ILCProblem(ILCProblem.from_rig(rig).loop, sensor=rig.sensor)
+    with pytest.raises(StabilityConfigError, match="uncertainty: .*plant="):
+        check(bare, law, 300, uncertainty=unc)
+
+
+def test_stability_package_modules_are_small():
+    """One module per concept, none above ~600 lines (issue 14)."""
+    from pathlib import Path
+
+    import nnilc_opt.stability as pkg
+
+    sizes = {p.name: len(p.read_text().splitlines()) for p in Path(pkg.__file__).parent.glob("*.py")}
+    assert len(sizes) >= 8 and max(sizes.values()) <= 600, sizes
+
+
 # ----------------------------------------------------------------------------- custom operators
 def test_learning_filter_agrees_with_pd_law(rig):
     """Two call forms: a PD-type law and the same L as a LearningFilter give the same numbers."""
@@ -396,7 +435,7 @@ def test_json_report_has_the_required_keys(rig):
 
 
 def test_plot_report_writes_figures(rig, tmp_path):
-    from nnilc_opt.stability_plots import plot_report
+    from nnilc_opt.stability import plot_report
 
     rep = check(rig, PlantInversionILC(beta=0.8, q=QFilter.paper_eq20(TS)), 200,
                 uncertainty=UncertaintySet(M=0.1, C=0.0, Ks=0.0, gain=0.1), lifted_top_k=1)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import SolverError, StabilityConfigError
 from ..filters import QFilter
+from ..plant import freqresp  # noqa: F401 - re-exported: the one frequency response lives with DiscreteSS
 
 __all__ = [
     "LinearUpdate",
@@ -115,18 +116,6 @@ def pick_adjoint(apply, candidates: dict, N: int, who: str) -> Callable:
     raise SolverError(
         f"{who}: no adjoint matches the law's learning operator (dot-product test mismatch {errs}); "
         "the law's implementation changed: update its linear_form")
-
-
-def freqresp(sys, freqs_hz: np.ndarray) -> np.ndarray:
-    """Frequency response :math:`C (zI - A)^{-1} B + D` of a SISO discrete system (``A, B, C, D, dt``), batched."""
-    f = np.atleast_1d(np.asarray(freqs_hz, dtype=float))
-    z = np.exp(2j * np.pi * f * sys.dt)
-    n = sys.A.shape[0]
-    if n == 0:
-        return np.full(f.shape, complex(sys.D[0, 0]))
-    M = z[:, None, None] * np.eye(n)[None] - sys.A[None].astype(complex)
-    X = np.linalg.solve(M, np.broadcast_to(sys.B[:, :1].astype(complex), (f.size, n, 1)))
-    return (sys.C[:1] @ X)[:, 0, 0] + sys.D[0, 0]
 
 
 def _poly_zinv(c, zinv):

@@ -59,7 +59,7 @@ def plot_report(report, out_dir) -> list[Path]:
     list of Path
         The files written, in the order bode, nyquist, singular values, robust (if any).
     """
-    from .errors import ConfigError
+    from ..errors import ConfigError
 
     out = Path(out_dir)
     try:
