@@ -80,7 +80,7 @@ def _cmd_simulate(args) -> int:
     from .plant import rig_preset
     from .plotting import plot_trial
     from .signals import Reference
-    from .simulate import simulate_trial
+    from .sim import simulate_trial
 
     rig = rig_preset(args.preset, args.friction, args.architecture)
     ref = Reference.parse(args.reference, args.duration)
@@ -171,11 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extra_commands(sub) -> None:
     """Commands whose modules are imported lazily (stability, NN, rig logs, reproduction)."""
-    from . import cli_extra, cli_log, cli_session, cli_sweep
+    from . import cli_extra, cli_log, cli_rig, cli_session, cli_sweep
 
     cli_extra.register(sub)
     cli_log.register(sub)
     cli_session.register(sub)
+    cli_rig.register(sub)
     cli_sweep.register(sub)
 
 

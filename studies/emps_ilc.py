@@ -22,7 +22,7 @@ from nnilc_opt.signals import SampledReference
 CLAIM = "(toolkit claim, not the paper's) ILC cuts the EMPS fixed-controller tracking error >= 10x in 10 trials within +-10 V."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     data, reason = data_file("emps", "DATA_EMPS.mat")
     if data is None:
         return {"name": "emps", "claim": CLAIM, "reproduced": None, "skipped": reason, "summary": f"skipped: {reason}",

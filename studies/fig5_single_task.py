@@ -19,7 +19,7 @@ from nnilc_opt.signals import Reference
 CLAIM = "ILC effectively compensates for friction effects in a single task (0.5 Hz, 20 trials)."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     cfg = load_config(example_path("paper_single_task.toml"))
     if quick:
         cfg = cfg.with_(schedule=Schedule.single(Reference(frequency_hz=0.5, duration_s=3.0), 8))

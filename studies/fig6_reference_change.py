@@ -17,7 +17,7 @@ from nnilc_opt.signals import Reference
 CLAIM = "Changing the reference 0.5 -> 0.6 Hz after 10 iterations raises the MSE; more iterations are needed to adapt."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     cfg = load_config(example_path("reference_change.toml"))
     n = 10
     if quick:

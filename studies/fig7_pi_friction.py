@@ -12,12 +12,12 @@ from nnilc_opt.metrics import reversal_dwell_s
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.plotting import plot_outputs
 from nnilc_opt.signals import Reference
-from nnilc_opt.simulate import simulate_trial
+from nnilc_opt.sim import simulate_trial
 
 CLAIM = "PI-only tracking of a low-frequency sine shows friction effects (flat spots at the reversals)."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     ref = Reference(frequency_hz=0.25, amplitude_mm=20.0, duration_s=4.0 if quick else 6.0)
     fr = simulate_trial(rig_preset(friction="default"), ref.samples(1e-3), seed=0)
     nf = simulate_trial(rig_preset(friction="none"), ref.samples(1e-3), seed=0)

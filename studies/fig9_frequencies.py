@@ -19,7 +19,7 @@ from nnilc_opt.signals import Reference
 CLAIM = "ILC performance across multiple reference commands (MSE evolution for 0.6, 0.7, 0.8, 0.9 Hz)."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     base = load_config(example_path("paper_single_task.toml"))
     trials, dur = (6, 3.0) if quick else (20, 6.0)
     series, metrics = {}, {}

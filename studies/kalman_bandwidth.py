@@ -111,7 +111,7 @@ def _figure_mechanism(path, ts, recs, rev):
     return Path(path)
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     base = rig_preset(friction="default")
     sd0 = base.sensor.noise_std_mm
     trials, dur = (12, 2.0) if quick else (60, 3.0)

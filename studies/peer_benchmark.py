@@ -82,7 +82,7 @@ def _run(law, model, actual, r, trials):
     return [float(np.linalg.norm(rec.trial.r - rec.trial.y)) for rec in camp.records], [rec.status for rec in camp.records]
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     r = peer_reference()
     cases = {}
     for arch, tau, key in (("serial", 0.05, "heuristic-ref"), ("parallel", 0.1, "heuristic-input")):

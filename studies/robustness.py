@@ -26,7 +26,7 @@ CLAIM = "(toolkit claim) ILC on the nominal model converges over the stability c
 REL = 0.3
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     nominal = rig_preset(friction="default")
     n, trials, dur = (4, 6, 3.0) if quick else (16, 15, 6.0)
     law = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, nominal.ts))

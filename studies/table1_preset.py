@@ -19,7 +19,7 @@ from nnilc_opt.signals import Reference
 CLAIM = "Table 1 LuGre parameters (sigma0 = 1067, sigma1 = 1264911, sigma2 = 0.7, Fc = 40, Fs = 60, vs = 0.001)."
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     rig = rig_preset(friction="paper-table1")
     dur = 3.0 if quick else 6.0
     ref = Reference(frequency_hz=0.5, amplitude_mm=20.0, duration_s=dur)
