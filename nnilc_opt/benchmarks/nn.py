@@ -12,6 +12,7 @@ Every case runs on one intra-op thread against a baseline on one thread in the s
    is kept in the package only while this is >= 2);
 3. ``train_{epochs}_epochs``: the full default :func:`~nnilc_opt.nn.fit` (measured, target 20 s for the
    paper's 100 epochs on 180,000 rows) against ``epochs`` x the baseline epoch (extrapolated);
+   The ``train_epoch`` case also carries ``step_us``, the per-step breakdown of :func:`step_breakdown`;
 4. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
    of 200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
 
@@ -82,6 +83,45 @@ def _baseline_epoch(x: Any, y: Any, settings: Any, cap_s: float = 60.0) -> tuple
     return (time.perf_counter() - t0) * n_batches / done, done, n_batches
 
 
+def step_breakdown(x: Any, y: Any, settings: Any, steps: int = 1407) -> dict[str, float]:
+    """Where one default training step's time goes, in microseconds (median over ``steps`` steps on one
+    thread): ``forward`` (``addmm`` per layer, activations, ``mse_loss``), ``backward`` (zeroing the flat
+    gradient and ``loss.backward()``), ``adam`` (``torch.optim.Adam.step``, fused), ``total`` (the whole
+    step as the trainer runs it: the three, the loss accumulation and the batch slicing), measured with
+    ``time.perf_counter`` around the phases of the trainer's own :class:`~nnilc_opt.nn.train.AutogradStep`.
+    """
+    import torch
+
+    from ..nn.train import AutogradStep, new_state, torch_session
+
+    sizes, acts, b = settings.layer_sizes(), settings.activations, settings.batch_size
+    n = x.shape[0]
+    clock = time.perf_counter
+    parts: dict[str, list[float]] = {"forward": [], "backward": [], "adam": [], "total": []}
+    with torch_session(1), torch.enable_grad():
+        step = AutogradStep(new_state(sizes, settings.seed), sizes, acts, settings.learning_rate)
+        sse = torch.zeros((), dtype=torch.float64)
+        for k in range(2 * steps):
+            i = (k * b) % max(n - b, 1)
+            t0 = clock()
+            xb, yb = x[i : i + b], y[i : i + b]
+            t1 = clock()
+            loss = step.loss(xb, yb)
+            t2 = clock()
+            step.backward(loss)
+            t3 = clock()
+            step.update()
+            t4 = clock()
+            sse.add_(loss.detach(), alpha=b)
+            t5 = clock()
+            if k >= steps:  # the first half warms up
+                parts["forward"].append(t2 - t1)
+                parts["backward"].append(t3 - t2)
+                parts["adam"].append(t4 - t3)
+                parts["total"].append(t5 - t0)
+    return {k: 1e6 * statistics.median(v) for k, v in parts.items()}
+
+
 def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repeats: int = 3) -> list[dict[str, Any]]:
     """The cases of the module docstring; each ``{"name", "n", "median_s", "baseline", "baseline_median_s",
     "ratio", "path"}`` with ``ratio = baseline_median_s / median_s`` (a speed-up)."""
@@ -119,6 +159,7 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
         torch.set_num_threads(prev)
         torch.random.set_rng_state(rng)
     base_note = "" if base_done == base_total else f", extrapolated from {base_done}/{base_total} batches"
+    breakdown = step_breakdown(x, y, paper, steps=min(1407, max(1, x.shape[0] // paper.batch_size)))
 
     t0 = time.perf_counter()
     model = fit(refs, tgts, ts, paper)
@@ -145,7 +186,8 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     baseline = f"DataLoader(TensorDataset, num_workers=0) + nn.Sequential + autograd + torch.optim.Adam, 1 thread{base_note}"
     return [
         {"name": "train_epoch", "n": n_rows, "median_s": ours_epoch, "baseline": baseline + ", 1 epoch",
-         "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch, "path": path},
+         "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch, "path": path,
+         "step_us": {k: round(v, 1) for k, v in breakdown.items()}},
         {"name": "train_epoch_manual", "n": n_rows, "median_s": manual_epoch,
          "baseline": "the default path's epoch (autograd + torch.optim.Adam, 1 thread)",
          "baseline_median_s": ours_epoch, "ratio": ours_epoch / manual_epoch,

@@ -32,7 +32,7 @@ except ImportError as _exc:  # torch is the optional extra ``nn``
 
 __all__ = ["DTYPE", "CHUNK", "activation_function", "torch_session", "param_shapes", "n_params", "layer_views",
            "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "run_epochs",
-           "train_autograd",
+           "AutogradStep", "train_autograd",
            "run", "predict_rows", "to_module", "torch_version"]
 
 DTYPE = torch.float64
@@ -267,6 +267,71 @@ def _fused_adam(param: torch.Tensor, state: TrainState, lr: float) -> torch.opti
     return adam
 
 
+class AutogradStep:
+    """One training step of the default path: forward, autograd backward, ``torch.optim.Adam``.
+
+    Loss of a batch ``B``:
+    :math:`J = \\frac{1}{|B|} \\sum_{k \\in B} (f_\\theta(\\tilde x_k) - \\tilde u_k)^2`, Adam
+    (Kingma & Ba 2015) with torch's defaults (:data:`~nnilc_opt.nn.settings.ADAM_BETAS`, ``eps``).
+
+    Few operations per step, because at 128 rows a step costs dispatch overhead, not arithmetic:
+    all parameters are one leaf tensor ``theta`` updated by one fused Adam kernel; the layers'
+    weights and biases are *leaves sharing its storage* (``W_l^T`` as a transposed view, so the
+    forward is one ``addmm`` per layer and no transpose node), whose ``.grad`` are views into one
+    flat gradient buffer, so autograd accumulates straight into the gradient Adam reads, and
+    zeroing it is one ``zero_``. Same arithmetic, operation for operation, as separate leaves with
+    ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)`` (tested bit for bit); the Adam moments
+    are ``state.m``/``state.v`` themselves and :meth:`finish` writes the weights and step count
+    back, so a later fine-tune continues exactly. The phases are methods so that
+    :func:`nnilc_opt.benchmarks.nn.step_breakdown` can time them on this very object.
+    """
+
+    def __init__(self, state: TrainState, sizes: Sequence[int], acts: Sequence[str], lr: float) -> None:
+        self.state = state
+        self.theta = state.params.clone().requires_grad_(True)
+        self.grad = torch.zeros_like(self.theta)
+        self.theta.grad = self.grad
+        weights, biases = layer_views(self.theta.detach(), sizes)
+        gweights, gbiases = layer_views(self.grad, sizes)
+        self.layers = []
+        for w, b, gw, gb, a in zip(weights, biases, gweights, gbiases, _act_names(acts)):
+            wt = w.t().requires_grad_(True)
+            wt.grad = gw.t()
+            b.requires_grad_(True)
+            b.grad = gb
+            self.layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
+        self.adam = _fused_adam(self.theta, state, lr)
+
+    def loss(self, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:
+        """Forward pass and batch MSE (needs grad mode)."""
+        h = xb
+        for wt, b, f in self.layers:
+            h = torch.addmm(b, h, wt)
+            if f is not None:
+                h = f(h)
+        return torch.nn.functional.mse_loss(h, yb)
+
+    def backward(self, loss: torch.Tensor) -> None:
+        """Zero the flat gradient, back-propagate ``loss`` into it."""
+        self.grad.zero_()
+        loss.backward()
+
+    def update(self) -> None:
+        """One ``torch.optim.Adam`` step on ``theta``."""
+        self.adam.step()
+
+    def __call__(self, xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
+        loss = self.loss(xb, yb)
+        self.backward(loss)
+        self.update()
+        sse.add_(loss.detach(), alpha=xb.shape[0])
+
+    def finish(self, batches: int) -> None:
+        """Write the trained weights and the step count back into ``state``."""
+        self.state.params.copy_(self.theta.detach())
+        self.state.step += batches
+
+
 def train_autograd(
     state: TrainState,
     x: torch.Tensor,
@@ -279,52 +344,12 @@ def train_autograd(
     deadline: float | None,
     progress: bool = False,
 ) -> RunResult:
-    """Mini-batch training with torch autograd and ``torch.optim.Adam`` (the default path).
-
-    Epochs, shuffling and the time budget as in :func:`run_epochs`. Loss of a batch ``B``:
-    :math:`J = \\frac{1}{|B|} \\sum_{k \\in B} (f_\\theta(\\tilde x_k) - \\tilde u_k)^2`, Adam
-    (Kingma & Ba 2015) with torch's defaults.
-
-    Few operations per step, because at 128 rows a step costs dispatch overhead, not arithmetic:
-    all parameters are one leaf tensor ``theta`` updated by one fused Adam kernel; the layers'
-    weights and biases are *leaves sharing its storage* (``W_l^T`` as a transposed view, so the
-    forward is one ``addmm`` per layer and no transpose node), whose ``.grad`` are views into one
-    flat gradient buffer, so autograd accumulates straight into the gradient Adam reads, and
-    zeroing it is one ``zero_``. Same arithmetic, operation for operation, as separate leaves with
-    ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)``; the Adam moments and step count
-    continue from ``state`` and are left there, so a later fine-tune continues exactly.
-    """
-    theta = state.params.clone().requires_grad_(True)
-    grad = torch.zeros_like(theta)
-    theta.grad = grad
-    weights, biases = layer_views(theta.detach(), sizes)
-    gweights, gbiases = layer_views(grad, sizes)
-    layers = []
-    for w, b, gw, gb, a in zip(weights, biases, gweights, gbiases, _act_names(acts)):
-        wt = w.t().requires_grad_(True)
-        wt.grad = gw.t()
-        b.requires_grad_(True)
-        b.grad = gb
-        layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
-    adam = _fused_adam(theta, state, lr)
-    mse = torch.nn.functional.mse_loss
-
-    def step(xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
-        h = xb
-        for wt, b, f in layers:
-            h = torch.addmm(b, h, wt)
-            if f is not None:
-                h = f(h)
-        loss = mse(h, yb)
-        grad.zero_()
-        loss.backward()
-        adam.step()
-        sse.add_(loss.detach(), alpha=xb.shape[0])
-
+    """Mini-batch training with torch autograd and ``torch.optim.Adam`` (the default path): the
+    epochs of :func:`run_epochs` with the step of :class:`AutogradStep`."""
+    step = AutogradStep(state, sizes, acts, lr)
     with torch.enable_grad():
         res = run_epochs(state, x, y, batch_size, epochs, deadline, step, "training", progress)
-    state.params.copy_(theta.detach())
-    state.step += res.batches
+    step.finish(res.batches)
     return res
 
 
