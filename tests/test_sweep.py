@@ -229,7 +229,7 @@ def test_shipped_sweep_example_loads():
 
 
 def test_training_efforts_on_the_engine_equal_the_in_process_generator():
-    from nnilc_opt.augment import converged_efforts
+    from nnilc_opt.nn.data import converged_efforts
     from nnilc_opt.loop import SimulatedPlant
     from nnilc_opt.signals import Reference
     from nnilc_opt.sweep import converged_efforts_sweep
@@ -242,3 +242,24 @@ def test_training_efforts_on_the_engine_equal_the_in_process_generator():
                                   workers=2, batch_size=1)
     assert len(got) == 3 and all(np.array_equal(a, b) for a, b in zip(want, got))
     assert not np.array_equal(got[0], got[1])
+
+
+def test_train_nn_with_workers_trains_on_the_same_set(tmp_path):
+    pytest.importorskip("torch")
+    cfg = tmp_path / "nn.toml"
+    cfg.write_text(BASE + """
+[nn]
+train_law = { type = "plant-inversion", beta = 0.8, q = { type = "butterworth", order = 4, cutoff_hz = 70.0 } }
+train_frequencies_hz = { start = 0.8, stop = 1.6, count = 3 }
+train_amplitude_mm = 10.0
+train_trials = 3
+epochs = 3
+seed = 0
+""")
+    docs = []
+    for extra in ([], ["--workers", "2"]):
+        out = tmp_path / f"o{len(extra)}"
+        assert main(["train-nn", str(cfg), "--out", str(out), "--quiet", *extra]) == 0
+        docs.append(json.loads((out / "training.json").read_text()))
+    assert docs[0]["final_loss"] == docs[1]["final_loss"] and docs[0]["loss_curve"] == docs[1]["loss_curve"]
+    assert docs[0]["references"] == docs[1]["references"] and len(docs[0]["references"]) == 3

@@ -262,11 +262,14 @@ def check_loaded_model(model, spec: NNSpec, ts: float, source: str) -> None:
                              f"ts is {ts:g} s")
 
 
-def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = None, progress=None):
+def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = None, progress=None,
+                        workers: int | None = None):
     """Load or train the effort network of ``spec``; returns ``(model, info)``.
 
     ``progress``: True shows tqdm bars (terminal only) for the convergence campaigns and the
-    training epochs. The targets are ``u_inf - Q u_l`` with the training law's Q.
+    training epochs. The targets are ``u_inf - Q u_l`` with the training law's Q. ``workers``: the
+    convergence campaigns run as sweep members on that many Dask workers (the same arrays,
+    :func:`nnilc_opt.sweep.training.converged_efforts_sweep`).
     """
     from .data import converged_efforts, train_effort_model
     from .model import TrainedEffortModel, require_torch
@@ -287,8 +290,14 @@ def obtain_effort_model(cfg: RunConfig, spec: NNSpec, base_dir: Path | None = No
         raise ConfigError(f"nn: {exc}") from None
     require_torch()  # before the convergence runs: without torch, fail now with the one-line message
     t0 = time.perf_counter()
-    eff = converged_efforts(law, cfg.model, SimulatedPlant(cfg.plant), spec.references, trials=spec.trials,
-                            seed=cfg.seed + 7919, progress=bool(progress))
+    if workers is None:
+        eff = converged_efforts(law, cfg.model, SimulatedPlant(cfg.plant), spec.references, trials=spec.trials,
+                                seed=cfg.seed + 7919, progress=bool(progress))
+    else:
+        from ..sweep.training import converged_efforts_sweep
+
+        eff = converged_efforts_sweep(law, cfg.model, SimulatedPlant(cfg.plant), spec.references, trials=spec.trials,
+                                      seed=cfg.seed + 7919, workers=workers, progress=bool(progress))
     t1 = time.perf_counter()
     R = [ref.samples(cfg.model.ts) for ref in spec.references]
     m = train_effort_model(cfg.model, R, eff, settings, q=law_q(law, cfg.model.ts),
@@ -349,12 +358,12 @@ def plot_training_curve(model, path: Path, title: str = "effort network: trainin
     return path
 
 
-def train_main(config_path, out, quiet: bool = False) -> dict:
+def train_main(config_path, out, quiet: bool = False, workers: int | None = None) -> dict:
     """CLI body of ``nnilc-opt train-nn``: train, save ``out/effort_model.nnilc``, ``training.json``
     (final loss, training curve, domain) and ``training_curve.png``.
 
     Progress bars (tqdm) for the convergence campaigns and the epochs unless ``quiet`` or stderr
-    is not a terminal.
+    is not a terminal. ``workers``: the convergence campaigns on that many Dask workers.
     """
     cfg = load_config(config_path)
     spec = parse_nn(cfg)
@@ -362,7 +371,7 @@ def train_main(config_path, out, quiet: bool = False) -> dict:
         raise ConfigError(f"{config_path}: needs an [nn] table with 'train_law' to train a network")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    model, info = obtain_effort_model(cfg, spec, progress=not quiet)
+    model, info = obtain_effort_model(cfg, spec, progress=not quiet, workers=workers)
     path = out / "effort_model.nnilc"
     model.save(path)
     run = model.training.runs[-1]
