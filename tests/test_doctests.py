@@ -77,13 +77,19 @@ def test_module_doctests(name):
 
 
 def test_the_package_has_doctests_and_the_runner_sees_them():
-    """Guards the collection: the examples known to exist are found and run (17 at the time of writing)."""
-    total = 0
-    for name in ("nnilc_opt.filters", "nnilc_opt.estimation"):
-        attempted, failed, _ = run_doctests(module_doctests(name))
-        assert failed == 0
-        total += attempted
-    assert total >= 6
+    """Guards the collection against finding nothing: 19 examples in 5 modules at the time of writing."""
+    from nnilc_opt.errors import MissingExtraError
+
+    total, modules = 0, 0
+    for name in MODULES:
+        try:
+            module = importlib.import_module(name)
+        except MissingExtraError:
+            continue
+        found = [t for t in doctest.DocTestFinder(exclude_empty=True).find(module) if t.examples]
+        total += sum(len(t.examples) for t in found)
+        modules += bool(found)
+    assert total >= 15 and modules >= 4, (total, modules)
 
 
 def test_a_wrong_example_fails():
