@@ -23,6 +23,10 @@ validation:
   unrecognized_links: warn
   anchors: warn
 
+watch:
+  - nnilc_opt        # docstring edits rebuild the API pages under mkdocs serve
+  - studies
+
 hooks:
   - docs/_hooks/api_pages.py
 
