@@ -16,7 +16,8 @@ Every case runs on one intra-op thread against a baseline on one thread in the s
 4. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
    of 200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
 
-The training set is the paper's size (Sec. V: the first reference and 29 more, 6 s at 1 kHz each):
+Training cases also record ``cpu_s``, the thread's CPU time (``time.thread_time``), which a loaded
+machine inflates less than the wall time. The training set is the paper's size (Sec. V: the first reference and 29 more, 6 s at 1 kHz each):
 30 references x 6000 samples = 180,000 rows, 1407 mini-batches of 128 per epoch.
 """
 
@@ -139,12 +140,15 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     fit(refs[:1], tgts[:1], ts, manual)
 
     times: dict[str, list[float]] = {"autograd": [], "manual": []}
+    cpu: dict[str, list[float]] = {"autograd": [], "manual": []}
     for _ in range(repeats):  # alternately, so that a change of load hits both paths alike
         for name, s in (("autograd", one), ("manual", manual)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             fit(refs, tgts, ts, s)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.thread_time() - c0)
     ours_epoch, manual_epoch = statistics.median(times["autograd"]), statistics.median(times["manual"])
+    ours_cpu, manual_cpu = statistics.median(cpu["autograd"]), statistics.median(cpu["manual"])
 
     x_raw, y_raw, _ = training_rows(refs, tgts, ts, paper, allow_empty=False)
     norm = Normalizer.from_data(x_raw, y_raw)
@@ -154,16 +158,18 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     rng = torch.random.get_rng_state()
     try:
         torch.set_num_threads(1)
+        c0 = time.thread_time()
         base_epoch, base_done, base_total = _baseline_epoch(x, y, paper)
+        base_cpu = (time.thread_time() - c0) * base_total / base_done
     finally:
         torch.set_num_threads(prev)
         torch.random.set_rng_state(rng)
     base_note = "" if base_done == base_total else f", extrapolated from {base_done}/{base_total} batches"
     breakdown = step_breakdown(x, y, paper, steps=min(1407, max(1, x.shape[0] // paper.batch_size)))
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     model = fit(refs, tgts, ts, paper)
-    ours_full = time.perf_counter() - t0
+    ours_full, full_cpu = time.perf_counter() - t0, time.thread_time() - c0
 
     r = refs[min(7, n_refs - 1)]
     module = model.to_module()
@@ -187,15 +193,16 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     return [
         {"name": "train_epoch", "n": n_rows, "median_s": ours_epoch, "baseline": baseline + ", 1 epoch",
          "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch, "path": path,
-         "step_us": {k: round(v, 1) for k, v in breakdown.items()}},
+         "step_us": {k: round(v, 1) for k, v in breakdown.items()}, "cpu_s": ours_cpu, "baseline_cpu_s": base_cpu},
         {"name": "train_epoch_manual", "n": n_rows, "median_s": manual_epoch,
          "baseline": "the default path's epoch (autograd + torch.optim.Adam, 1 thread)",
          "baseline_median_s": ours_epoch, "ratio": ours_epoch / manual_epoch,
-         "path": "hand-written backward + Adam on preallocated buffers, 1 thread"},
+         "path": "hand-written backward + Adam on preallocated buffers, 1 thread", "cpu_s": manual_cpu,
+         "cpu_ratio": ours_cpu / manual_cpu},
         {"name": f"train_{epochs}_epochs", "n": n_rows, "median_s": ours_full,
          "baseline": f"{epochs} x the DataLoader baseline epoch (1 thread, extrapolated)",
          "baseline_median_s": epochs * base_epoch, "ratio": epochs * base_epoch / ours_full, "path": path,
-         "target_s": 20.0, "final_loss": model.training.final_loss},
+         "target_s": 20.0, "final_loss": model.training.final_loss, "cpu_s": full_cpu},
         {"name": f"predict_{r.shape[0]}", "n": r.shape[0], "median_s": ours_pred,
          "baseline": "features + nn.Sequential forward with autograd, 1 thread",
          "baseline_median_s": base_pred, "ratio": base_pred / ours_pred},
