@@ -41,6 +41,7 @@ theme:
     - toc.follow
     - search.highlight
     - content.code.copy
+    - content.tooltips     # link titles (the target object of an API link) as styled tooltips
   palette:
     - scheme: default
       primary: indigo
