@@ -24,8 +24,9 @@ def _cmd_identify(args) -> int:
 def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
     """The stability check of one variant of a run configuration (``[stability]`` table optional).
 
-    ``[stability.uncertainty]`` sets the uncertainty set (see ``docs/stability.md``); ``N`` defaults
-    to the task's trial length (6000 when the config has no task).
+    ``cfg.stability`` (the ``[stability]`` table, typed and validated by :mod:`nnilc_opt.config`) gives
+    the uncertainty set (see ``docs/stability.md``) and ``N``; ``N`` defaults to the task's trial
+    length (6000 when the config has no task).
     """
     from .errors import ConfigError
     from .stability import UncertaintySet, check
@@ -33,13 +34,10 @@ def check_config(cfg, variant: str | None = None, N: int | None = None, robust: 
     v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
     if v is None:
         raise ConfigError(f"--variant: {variant!r} is not in the configuration ({[x.name for x in cfg.variants]})")
-    st = cfg.raw.get("stability", {}) or {}
-    unknown = set(st) - {"uncertainty", "N"}
-    if unknown:
-        raise ConfigError(f"stability: unknown key(s) {sorted(unknown)}; expected 'uncertainty', 'N'")
+    st = cfg.stability
     if N is None:
-        N = int(st.get("N", cfg.N if cfg.schedule is not None else 6000))
-    unc = UncertaintySet.from_mapping(st.get("uncertainty")) if robust else None
+        N = st.N if st.N is not None else cfg.N if cfg.schedule is not None else 6000
+    unc = UncertaintySet.from_mapping(st.uncertainty) if robust else None
     f_ref = 0.5
     r = None
     if cfg.schedule is not None:

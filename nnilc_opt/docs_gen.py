@@ -1,8 +1,14 @@
-"""Generated documentation: the command-line reference ``docs/cli.md`` from the argparse parser.
+"""Generated documentation: the command-line reference ``docs/cli.md`` from the argparse parser, and
+the key tables of ``docs/config.md`` from the configuration schema.
 
-``python -m nnilc_opt.docs_gen cli > docs/cli.md`` regenerates the page; ``tests/test_docs.py``
+``python -m nnilc_opt.docs_gen cli > docs/cli.md`` regenerates the first page; ``tests/test_docs.py``
 fails when the committed page differs from what :func:`cli_reference` writes for the current
 parser, and when an option has no description.
+
+``python -m nnilc_opt.docs_gen config docs/config.md --write`` rewrites the key tables of the
+configuration page between its ``<!-- generated: NAME -->`` markers from
+:mod:`nnilc_opt.config.tables` (:func:`config_reference`; without ``--write`` the page is printed);
+the prose around them is kept. ``tests/test_docs.py`` fails when a table differs from the schema.
 
 The page walks :func:`nnilc_opt.cli.build_parser` and every sub-parser (nested ones too, e.g.
 ``nnilc-opt session init``) and lists, per command, its usage line and one row per argument: the
@@ -17,7 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["EXTRA_HELP", "cli_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
+__all__ = ["EXTRA_HELP", "cli_reference", "config_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
 
 #: Descriptions of the arguments whose parser has no ``help=`` text, keyed by
 #: ``(command path, flag or positional name)``.
@@ -188,14 +194,37 @@ def stale_extra_help() -> list[str]:
     return [f"{c} {f}" for (c, f) in EXTRA_HELP if (c, f) not in live or live[(c, f)]]
 
 
+def config_reference(page: str) -> str:
+    """The text of ``docs/config.md`` (given as ``page``) with its generated key tables rewritten."""
+    from .config.docs import update_page
+
+    return update_page(page)
+
+
+_USAGE = ("usage: python -m nnilc_opt.docs_gen cli > docs/cli.md\n"
+          "       python -m nnilc_opt.docs_gen config docs/config.md [--write]")
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m nnilc_opt.docs_gen cli``: print the CLI reference to stdout."""
+    """``python -m nnilc_opt.docs_gen cli``: print the CLI reference to stdout;
+    ``python -m nnilc_opt.docs_gen config PAGE [--write]``: the configuration page with its tables regenerated
+    (printed, or written back to ``PAGE``)."""
+    from pathlib import Path
+
     argv = sys.argv[1:] if argv is None else argv
-    if argv != ["cli"]:
-        print("usage: python -m nnilc_opt.docs_gen cli > docs/cli.md", file=sys.stderr)
-        return 2
-    sys.stdout.write(cli_reference())
-    return 0
+    if argv == ["cli"]:
+        sys.stdout.write(cli_reference())
+        return 0
+    if len(argv) in (2, 3) and argv[0] == "config" and argv[2:] in ([], ["--write"]):
+        path = Path(argv[1])
+        text = config_reference(path.read_text(encoding="utf-8"))
+        if argv[2:]:
+            path.write_text(text, encoding="utf-8")
+        else:
+            sys.stdout.write(text)
+        return 0
+    print(_USAGE, file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

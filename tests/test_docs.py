@@ -385,11 +385,11 @@ def _config_keys() -> set[str]:
     """Every key the configuration parser accepts: its key sets and the literal sets given to ``_take``."""
     import ast
 
-    import nnilc_opt.config as cfg
     import nnilc_opt.nn.workflow as nnw
+    from nnilc_opt.config.docs import schema_tables
 
-    keys: set[str] = set()
-    for mod in (cfg, nnw):
+    keys: set[str] = {n for t in schema_tables() for n in t.all_names()}
+    for mod in (nnw,):
         for name, val in vars(mod).items():
             if name.endswith(("_KEYS", "_SETTINGS")) and isinstance(val, (set, frozenset)):
                 keys |= {k for k in val if isinstance(k, str)}
@@ -416,3 +416,30 @@ def test_every_config_key_is_documented():
             "on_reference_change", "uncertainty"} <= keys  # the parser's key sets were found
     missing = sorted(k for k in keys if not re.search(rf"(?<![\w-]){re.escape(k)}(?![\w-])", code))
     assert not missing, f"configuration keys accepted by nnilc_opt.config but not named in docs/config.md: {missing}"
+
+
+# --- docs/config.md's key tables are generated from the schema -------------------------------------
+
+def test_config_reference_tables_match_the_schema():
+    from nnilc_opt.config.docs import drifted_tables, generated_tables
+
+    page = (REPO / "docs" / "config.md").read_text(encoding="utf-8")
+    marked = re.findall(r"<!-- generated: ([\w.-]+) -->", page)
+    assert {"top", "rig", "task", "filter", "laws", "q", "variants", "seeding", "stability"} <= set(marked), marked
+    assert set(marked) <= set(generated_tables()), marked
+    assert drifted_tables(page) == [], ("docs/config.md's key tables differ from nnilc_opt.config.tables: regenerate "
+                                        "them with `python -m nnilc_opt.docs_gen config docs/config.md --write`")
+
+
+def test_config_drift_is_caught(capsys, tmp_path):
+    from nnilc_opt.config.docs import drifted_tables
+    from nnilc_opt.docs_gen import config_reference, main
+
+    page = (REPO / "docs" / "config.md").read_text(encoding="utf-8")
+    edited = page.replace("| `trials` | integer in [1, 10000] | 20 |", "| `trials` | integer in [1, 100] | 20 |", 1)
+    assert edited != page and drifted_tables(edited) == ["task"]
+    assert config_reference(edited) == page  # regenerating restores the schema's table, and only it
+    f = tmp_path / "config.md"
+    f.write_text(edited, encoding="utf-8")
+    assert main(["config", str(f)]) == 0 and capsys.readouterr().out == page
+    assert main(["config", str(f), "--write"]) == 0 and f.read_text(encoding="utf-8") == page
