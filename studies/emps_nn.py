@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from nnilc_opt.augment import LinearPart, converged_efforts
+from nnilc_opt.nn import LinearPart, converged_efforts
 from nnilc_opt.config import load_config
 from nnilc_opt.laws.plant_inversion import PlantInversionILC
 from nnilc_opt.lifted import LiftedLoop
@@ -40,8 +40,9 @@ from nnilc_opt.plant import Rig, rig_preset
 from nnilc_opt.plotting import plot_mse
 from nnilc_opt.resources import data_file, example_path
 from nnilc_opt.rig.identify import identify
-from nnilc_opt.rig.load import load_log
-from nnilc_opt.rig.replay import CascadeController, RigidBodyFriction, controller_from_log, simulate_loop
+from nnilc_opt.io.load import load_log
+from nnilc_opt.rig.replay import CascadeController, controller_from_log, simulate_loop
+from nnilc_opt.sim import RigidBodyFriction
 from nnilc_opt.signals import SampledReference, Trial
 
 CLAIM = ("(toolkit claim, not the paper's) An effort network trained only on the identified EMPS model, on "
@@ -241,8 +242,10 @@ def _skip(reason):
             "figures": [], "metrics": {}, "deviations": []}
 
 
-def main(out: Path, quick: bool = False) -> dict:
-    from nnilc_opt import nn  # MissingExtraError (a one-line skip in reproduce) without torch
+def main(out: Path, quick: bool = False, cache=None) -> dict:
+    from nnilc_opt import nn
+
+    nn.require_torch()  # MissingExtraError (a one-line skip in reproduce) without torch
 
     plain_path, reason = data_file("emps", "DATA_EMPS.mat")
     if plain_path is None:

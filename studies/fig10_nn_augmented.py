@@ -17,11 +17,13 @@ import numpy as np
 from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.metrics import first_after_changes, trials_to_threshold
-from nnilc_opt.nn_workflow import build_seeders, obtain_effort_model, parse_nn
+from nnilc_opt.nn.workflow import build_seeders, parse_nn
 from nnilc_opt.plotting import plot_mse
 from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
+
+from ._nn import effort_model
 
 CLAIM = ("NN-augmented ILC: the initial MSE upon reference changes is significantly lower than with "
          "conventional ILC, and convergence is achieved more rapidly (0.6 -> 0.7 -> 0.8 Hz every 10 trials).")
@@ -53,7 +55,7 @@ def _evaluate(cfg, seeders, n):
     return res, series, changes, rows, bool(verdict)
 
 
-def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     cfg = load_config(example_path("multi_task_nn.toml"))
     n, dur = (4, 3.0) if quick else (10, 6.0)
     if quick:
@@ -61,9 +63,7 @@ def main(out: Path, quick: bool = False, shared: dict | None = None) -> dict:
                         raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
                                                 "epochs": 20, "train_trials": 8}})
     spec = parse_nn(cfg)
-    model, info = obtain_effort_model(cfg, spec)
-    if shared is not None:
-        shared["effort_model"] = model
+    model, info = effort_model(cfg, spec, cache)
     seeders = build_seeders(cfg, model)
     res, series, changes, rows, ok_main = _evaluate(cfg, seeders, n)
     fig = plot_mse(series, Path(out) / "fig10_nn_augmented.png", changes=changes,

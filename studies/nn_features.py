@@ -14,13 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from nnilc_opt import nn
-from nnilc_opt.augment import NNSeeder, converged_efforts, train_effort_model
+from nnilc_opt.nn import NNSeeder
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import PlantInversionILC
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
-from nnilc_opt.nn_workflow import training_references
+from nnilc_opt.nn.workflow import training_references
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
+
+from ._nn import efforts, trained
 
 CLAIM = "(design choice) the network's inputs (position, velocity) and the third hidden layer's activation."
 
@@ -32,13 +34,13 @@ VARIANTS = {
 }
 
 
-def main(out: Path, quick: bool = False) -> dict:
+def main(out: Path, quick: bool = False, cache=None) -> dict:
     rig = rig_preset(friction="default")
     dur = 3.0 if quick else 6.0
     spec = {"train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6 if quick else 30}, "train_amplitude_mm": 20.0}
     refs = training_references(spec, dur)
     law = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts))
-    eff = converged_efforts(law, rig, SimulatedPlant(rig), refs, trials=8 if quick else 15, seed=7919)
+    eff = efforts(cache, law, rig, rig, refs, trials=8 if quick else 15, seed=7919)
     R = [r.samples(rig.ts) for r in refs]
     tests = {
         "fig10": Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), 1) for f in (0.6, 0.7, 0.8))),
@@ -46,7 +48,7 @@ def main(out: Path, quick: bool = False) -> dict:
     }
     table = {}
     for name, kw in VARIANTS.items():
-        model = train_effort_model(rig, R, eff, nn.NNSettings(epochs=20 if quick else 100, seed=0, **kw))
+        model = trained(cache, rig, R, eff, nn.NNSettings(epochs=20 if quick else 100, seed=0, **kw))
         row = {"final_training_loss": getattr(model.training.runs[-1], "final_loss", None)}
         for tname, sched in tests.items():
             c = run_campaign(law, rig, SimulatedPlant(rig), sched, seeder=NNSeeder(rig, model, "linear+nn"))

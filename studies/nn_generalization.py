@@ -23,13 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from nnilc_opt import nn
-from nnilc_opt.augment import NNSeeder, converged_efforts, law_q, train_effort_model
+from nnilc_opt.nn import NNSeeder, law_q
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import PlantInversionILC
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
-from nnilc_opt.nn_workflow import wide_training_references
+from nnilc_opt.nn.workflow import wide_training_references
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
+
+from ._nn import efforts, trained
 
 CLAIM = ("(design choice, issue: amplitude extrapolation) the default NN seeding's first trial on held-out "
          "references is never worse than the linear-part seed or no seed; which training design generalizes.")
@@ -45,7 +47,7 @@ def training_sets(dur: float, quick: bool) -> dict:
                   for f in np.linspace(0.5, 0.9, n_paper))
     if quick:
         wide = wide_training_references(dur, (0.4, 1.0), (8.0, 24.0), ((0.5, 12.0), (0.8, 20.0)))
-    else:  # the default design of an [nn] table (nnilc_opt.nn_workflow.PRESETS["default"])
+    else:  # the default design of an [nn] table (nnilc_opt.nn.workflow.PRESETS["default"])
         wide = wide_training_references(dur)
     return {"paper": paper, "wide": tuple(wide)}
 
@@ -68,10 +70,10 @@ def _first_trial(law, rig, ref, seeder=None):
     return float(c.records[0].mse_mm2)
 
 
-def main(out: Path, quick: bool = False, nn_seed: int = 0, designs_only: tuple | None = None) -> dict:
+def main(out: Path, quick: bool = False, cache=None, nn_seed: int = 0, designs_only: tuple | None = None) -> dict:
     from matplotlib.figure import Figure
 
-    from nnilc_opt.nn_workflow import plot_training_curve
+    from nnilc_opt.nn.workflow import plot_training_curve
 
     rig = rig_preset(friction="default")
     law = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts))
@@ -86,8 +88,7 @@ def main(out: Path, quick: bool = False, nn_seed: int = 0, designs_only: tuple |
         designs = {k: designs[k] for k in ("paper (pos, vel)", "wide, pos+vel")}
     if designs_only:
         designs = {k: designs[k] for k in designs_only}
-    eff = {name: converged_efforts(law, rig, SimulatedPlant(rig), refs, trials=trials, seed=7919)
-           for name, refs in sets.items()}
+    eff = {name: efforts(cache, law, rig, rig, refs, trials=trials, seed=7919) for name, refs in sets.items()}
     tests = held_out(dur, quick)
     train_amp = {name: max(r.amplitude_mm for r in refs) for name, refs in sets.items()}
     base = {}
@@ -98,7 +99,7 @@ def main(out: Path, quick: bool = False, nn_seed: int = 0, designs_only: tuple |
     for dname, (tset, feats) in designs.items():
         R = [r.samples(rig.ts) for r in sets[tset]]
         settings = nn.NNSettings(features=feats, epochs=epochs, seed=nn_seed)
-        m = train_effort_model(rig, R, eff[tset], settings, q=q, labels=[r.label for r in sets[tset]])
+        m = trained(cache, rig, R, eff[tset], settings, q=q, labels=[r.label for r in sets[tset]])
         models[dname] = m
         rows = {}
         for ref in tests:
