@@ -235,11 +235,15 @@ def run_sweep(config, out, *, members: int | None = None, workers: int | None = 
             bar.update(len(rows))
 
     t_run = time.perf_counter()
+    failed: list[dict] = []
+    n_live = n_workers if scheduler is None else None
     try:
-        with cluster_client(workers, scheduler) as client:
-            n_live = len(client.scheduler_info().get("workers", {})) if scheduler else n_workers
-            failed = map_batches(client, run_batch, ctx, todo, on_result, f"nnilc-sweep-{ctx.digest[:12]}",
-                                 warm_up=_warm_up)
+        if todo:  # a complete sweep resumed again starts no cluster
+            with cluster_client(workers, scheduler) as client:
+                if scheduler is not None:
+                    n_live = len(client.scheduler_info().get("workers", {}))
+                failed = map_batches(client, run_batch, ctx, todo, on_result, f"nnilc-sweep-{ctx.digest[:12]}",
+                                     warm_up=_warm_up)
     finally:
         if bar is not None:
             bar.close()

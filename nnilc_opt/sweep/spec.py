@@ -46,7 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..config import SEED_MAX, RunConfig, _as_bool, _as_float, _as_int, _as_list, _as_str, _take, load_config
+from ..config import SEED_MAX, RunConfig, as_bool, as_float, as_int, as_list, as_str, load_config, take
 from ..errors import ConfigError, NnilcError
 
 __all__ = ["ParamSpec", "SweepSpec", "parse_sweep", "load_sweep", "MEMBERS_MAX", "TARGETS"]
@@ -157,13 +157,13 @@ class SweepSpec:
 
     def __post_init__(self):
         for name, lo, hi in (("members", 1, MEMBERS_MAX), ("seed", 0, SEED_MAX - 1), ("lanczos_m", 8, 2000)):
-            _as_int(getattr(self, name), f"sweep.{name}", lo, hi)
+            as_int(getattr(self, name), f"sweep.{name}", lo, hi)
         if self.batch_size is not None:
-            _as_int(self.batch_size, "sweep.batch_size", 1, 100_000)
-        _as_float(self.target_mse_mm2, "sweep.target_mse_mm2", 0.0, lo_open=True, unit="mm²")
-        _as_float(self.monotonic_tol, "sweep.monotonic_tol", 0.0, 1.0)
-        _as_bool(self.check, "sweep.check")
-        _as_str(self.simulator, "sweep.simulator", ("compiled", "vm"))
+            as_int(self.batch_size, "sweep.batch_size", 1, 100_000)
+        as_float(self.target_mse_mm2, "sweep.target_mse_mm2", 0.0, lo_open=True, unit="mm²")
+        as_float(self.monotonic_tol, "sweep.monotonic_tol", 0.0, 1.0)
+        as_bool(self.check, "sweep.check")
+        as_str(self.simulator, "sweep.simulator", ("compiled", "vm"))
         keys = [p.key for p in self.params]
         if keys != sorted(set(keys)):
             raise ConfigError("sweep.params: expected each key once, sorted (built by parse_sweep)")
@@ -213,24 +213,24 @@ def _param(key: Any, spec: Any, cfg: RunConfig) -> ParamSpec:
                           f"got {spec!r}")
     if "grid" in spec or "choice" in spec:
         kind = "grid" if "grid" in spec else "choice"
-        _take(spec, w, {kind})
-        vals = _as_list(spec[kind], f"{w}.{kind}", "numbers", 1, VALUES_MAX)
+        take(spec, w, {kind})
+        vals = as_list(spec[kind], f"{w}.{kind}", "numbers", 1, VALUES_MAX)
         if key in _INT_TARGETS:
-            vals = tuple(_as_int(v, f"{w}.{kind}[{i}]", 0, 1000) for i, v in enumerate(vals))
+            vals = tuple(as_int(v, f"{w}.{kind}[{i}]", 0, 1000) for i, v in enumerate(vals))
         else:
-            vals = tuple(_as_float(v, f"{w}.{kind}[{i}]") for i, v in enumerate(vals))
+            vals = tuple(as_float(v, f"{w}.{kind}[{i}]") for i, v in enumerate(vals))
         return ParamSpec(key, kind, values=vals)
-    _take(spec, w, {"dist", "low", "high", "rel", "mean", "std"})
+    take(spec, w, {"dist", "low", "high", "rel", "mean", "std"})
     if "dist" not in spec:
         raise ConfigError(f"{w}.dist: required, one of {list(_KINDS[:4])} (or give grid = [...] / choice = [...])")
-    kind = _as_str(spec["dist"], f"{w}.dist", _KINDS[:4])
+    kind = as_str(spec["dist"], f"{w}.dist", _KINDS[:4])
     if key in _INT_TARGETS and kind != "integers":
         raise ConfigError(f"{w}.dist: {key} is an integer: expected \"integers\", a choice or a grid, got {kind!r}")
-    num = {k: _as_float(spec[k], f"{w}.{k}") for k in ("low", "high", "rel", "mean", "std") if k in spec}
+    num = {k: as_float(spec[k], f"{w}.{k}") for k in ("low", "high", "rel", "mean", "std") if k in spec}
     if kind == "integers":
         for k in ("low", "high"):
             if k in spec:
-                _as_int(spec[k], f"{w}.{k}", 0, 1000 if key in _INT_TARGETS else None)
+                as_int(spec[k], f"{w}.{k}", 0, 1000 if key in _INT_TARGETS else None)
     return ParamSpec(key, kind, **num)
 
 
@@ -275,28 +275,28 @@ def parse_sweep(raw: Any, cfg: RunConfig, where: str = "sweep") -> SweepSpec:
     """
     from .member import apply_parameters, nominal_values
 
-    raw = _take(raw, where, _SWEEP_KEYS)
+    raw = take(raw, where, _SWEEP_KEYS)
     if "members" not in raw:
         raise ConfigError(f"{where}.members: required, an integer in [1, {MEMBERS_MAX}]")
-    kw: dict[str, Any] = {"members": _as_int(raw["members"], f"{where}.members", 1, MEMBERS_MAX)}
+    kw: dict[str, Any] = {"members": as_int(raw["members"], f"{where}.members", 1, MEMBERS_MAX)}
     for k, lo, hi in (("seed", 0, SEED_MAX - 1), ("batch_size", 1, 100_000), ("lanczos_m", 8, 2000)):
         if k in raw:
-            kw[k] = _as_int(raw[k], f"{where}.{k}", lo, hi)
+            kw[k] = as_int(raw[k], f"{where}.{k}", lo, hi)
     if "target_mse_mm2" in raw:
-        kw["target_mse_mm2"] = _as_float(raw["target_mse_mm2"], f"{where}.target_mse_mm2", 0.0, lo_open=True, unit="mm²")
+        kw["target_mse_mm2"] = as_float(raw["target_mse_mm2"], f"{where}.target_mse_mm2", 0.0, lo_open=True, unit="mm²")
     if "monotonic_tol" in raw:
-        kw["monotonic_tol"] = _as_float(raw["monotonic_tol"], f"{where}.monotonic_tol", 0.0, 1.0)
+        kw["monotonic_tol"] = as_float(raw["monotonic_tol"], f"{where}.monotonic_tol", 0.0, 1.0)
     if "check" in raw:
-        kw["check"] = _as_bool(raw["check"], f"{where}.check")
+        kw["check"] = as_bool(raw["check"], f"{where}.check")
     if "simulator" in raw:
-        kw["simulator"] = _as_str(raw["simulator"], f"{where}.simulator", ("compiled", "vm"))
+        kw["simulator"] = as_str(raw["simulator"], f"{where}.simulator", ("compiled", "vm"))
     names = [v.name for v in cfg.variants]
     if "variant" in raw:
-        kw["variant"] = _as_str(raw["variant"], f"{where}.variant", tuple(names))
+        kw["variant"] = as_str(raw["variant"], f"{where}.variant", tuple(names))
     variant = kw.get("variant") or names[0]
     if cfg.schedule is None:
         raise ConfigError(f"{where}: needs a [task] table (the campaign every member runs)")
-    params = _take(raw.get("params", {}), f"{where}.params", set(raw.get("params", {}) or {}))
+    params = take(raw.get("params", {}), f"{where}.params", set(raw.get("params", {}) or {}))
     law_raw = (cfg.raw.get("law") if cfg.single else cfg.raw["variants"][variant]["law"]) or {}
     specs = []
     for key in sorted(params):
