@@ -158,3 +158,19 @@ def test_check_config_reads_the_typed_stability_settings():
 def test_q_tables_cover_every_q_type():
     assert tuple(Q_TABLES) == ("butterworth", "paper-eq20", "coefficients", "none")
     assert STABILITY["N"].hi == C.N_MAX
+
+
+def test_nn_table_is_registered_and_its_defaults_are_the_settings():
+    from nnilc_opt.nn.settings import NNSettings
+    from nnilc_opt.nn.table import NN, PRESET_NAMES
+    from nnilc_opt.nn.workflow import PRESETS, _KEYS
+
+    assert registered_tables()["nn"] is NN and NN.allowed() == _KEYS and tuple(PRESETS) == PRESET_NAMES
+    ref = NNSettings()
+    checked = 0
+    for key in NN.keys:
+        lit = _literal(key.default_doc())
+        if lit is not None and hasattr(ref, key.name):
+            checked += 1
+            assert getattr(ref, key.name) == lit, (key.name, key.default_doc(), getattr(ref, key.name))
+    assert checked >= 8

@@ -425,7 +425,7 @@ def test_config_reference_tables_match_the_schema():
 
     page = (REPO / "docs" / "config.md").read_text(encoding="utf-8")
     marked = re.findall(r"<!-- generated: ([\w.-]+) -->", page)
-    assert {"top", "rig", "task", "filter", "laws", "q", "variants", "seeding", "stability"} <= set(marked), marked
+    assert {"top", "rig", "task", "filter", "laws", "q", "variants", "nn", "seeding", "stability"} <= set(marked), marked
     assert set(marked) <= set(generated_tables()), marked
     assert drifted_tables(page) == [], ("docs/config.md's key tables differ from nnilc_opt.config.tables: regenerate "
                                         "them with `python -m nnilc_opt.docs_gen config docs/config.md --write`")

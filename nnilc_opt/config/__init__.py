@@ -53,8 +53,3 @@ __all__ = ["RunConfig", "Variant", "StabilitySettings", "load_config", "parse_co
            "LAW_WORKSPACE_BYTES_PER_SAMPLE", "LAWS", "LawEntry", "Key", "Table", "register_table", "registered_tables",
            "as_int", "as_float", "as_str", "as_bool", "as_list", "as_floats", "take", "join", "rewrap", "bad",
            "describe"]
-
-# The former private names, kept while other packages' new code still imports them (nnilc_opt.nn.workflow,
-# nnilc_opt.sweep.spec); the same functions as the public ones.
-_as_int, _as_float, _as_str, _as_bool, _as_list, _as_floats = as_int, as_float, as_str, as_bool, as_list, as_floats
-_take, _rewrap, _bad, _describe = take, rewrap, bad, describe

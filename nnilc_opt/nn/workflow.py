@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import (SEED_MAX, TRIALS_MAX, RunConfig, _as_float, _as_floats, _as_int, _as_list, _as_str, _take,
-                     build_law, load_config)
+from ..config import RunConfig, as_int, as_list, as_str, build_law, load_config, take
+from .table import NN, REFERENCES_MAX, TRAIN_FREQUENCIES
 from ..errors import ConfigError, ModelFileError, NnilcError
 from ..loop import SimulatedPlant
 from ..signals import Reference
@@ -82,8 +82,6 @@ def wide_training_references(duration_s: float, frequencies_hz=WIDE_FREQUENCIES_
 
 _SEED_KEYS = {"mode", "online", "online_epochs", "online_time_budget_s", "domain_policy", "min_coverage",
               "blend_window_s"}
-#: Most training references (sines) of one ``[nn]`` table.
-REFERENCES_MAX = 1000
 #: Bytes per training sample and feature column kept while training (raw and normalized features, the
 #: target, the converged effort, float64 torch copies): counted from ``nn.data``/``nn.fit``, not measured.
 _NN_BYTES_PER_SAMPLE_COLUMN = 8 * 4
@@ -99,33 +97,17 @@ class NNSpec:
 
 
 def _settings(raw: dict, where: str = "nn") -> dict:
-    """The NNSettings keys of an ``[nn]`` table, typed and range-checked (names of features are checked by
-    :class:`nnilc_opt.nn.NNSettings` when the network is built)."""
+    """The NNSettings keys of an ``[nn]`` table, typed and range-checked by the table :data:`~nnilc_opt.nn.table.NN`
+    (names of features are checked by :class:`nnilc_opt.nn.NNSettings` when the network is built)."""
     out: dict = {}
     for k in sorted(set(raw) & _NN_SETTINGS):
         v, w = raw[k], f"{where}.{k}"
         if k == "hidden":
-            out[k] = tuple(_as_int(h, f"{w}[{i}]", 1, 1024) for i, h in enumerate(_as_list(v, w, "layer widths", 1, 16)))
+            out[k] = tuple(as_int(h, f"{w}[{i}]", 1, 1024) for i, h in enumerate(as_list(v, w, "layer widths", 1, 16)))
         elif k == "features":
-            out[k] = tuple(_as_str(f, f"{w}[{i}]") for i, f in enumerate(_as_list(v, w, "feature names", 1, 4)))
-        elif k == "third_activation":
-            out[k] = _as_str(v, w, ("relu", "linear"))
-        elif k == "activation":
-            out[k] = _as_str(v, w, ("relu", "tanh", "sigmoid", "gelu", "silu", "elu", "softplus"))
-        elif k == "trainer":
-            out[k] = _as_str(v, w, ("autograd", "manual"))
-        elif k == "v_smooth_mm_s":
-            out[k] = _as_float(v, w, 0.0, lo_open=True, unit="mm/s")
-        elif k == "learning_rate":
-            out[k] = _as_float(v, w, 0.0, 1.0, lo_open=True)
-        elif k == "epochs":
-            out[k] = _as_int(v, w, 1, 100_000)
-        elif k == "batch_size":
-            out[k] = _as_int(v, w, 1, 2**20)
-        elif k == "seed":
-            out[k] = _as_int(v, w, 0, SEED_MAX - 1)
-        elif k == "num_threads":
-            out[k] = _as_int(v, w, 1, 256)
+            out[k] = tuple(as_str(f, f"{w}[{i}]") for i, f in enumerate(as_list(v, w, "feature names", 1, 4)))
+        else:
+            out[k] = NN.parse(k, v, where)
     return out
 
 
@@ -136,15 +118,15 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
     settings given must match what the file stores (checked when it is loaded, see
     :func:`obtain_effort_model`).
     """
-    raw = _take(raw, where, _KEYS)
+    raw = take(raw, where, _KEYS)
     if "preset" in raw:
-        _as_str(raw["preset"], f"{where}.preset", tuple(PRESETS))
+        NN.parse("preset", raw["preset"], where)
     if "model" in raw and "train_law" in raw:
         raise ConfigError(f"{where}: give either 'model' (load a saved effort model) or 'train_law' (train one), not both")
     if "model" not in raw and "train_law" not in raw:
         raise ConfigError(f"{where}: give either 'model' (a saved effort model) or 'train_law' (train one)")
     if "model" in raw:
-        _as_str(raw["model"], f"{where}.model")
+        NN.parse("model", raw["model"], where)
         stray = sorted(set(raw) & ((_TRAIN_KEYS | {"preset"}) - {"train_law"}))
         if stray:
             raise ConfigError(f"{where}.{stray[0]}: only used to train a network (with {where}.train_law); "
@@ -158,32 +140,29 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
     if "train_references" in raw and "train_frequencies_hz" in raw:
         raise ConfigError(f"{where}: give either train_references or train_frequencies_hz, not both")
     if "train_references" in raw:
-        refs = _as_list(raw["train_references"], f"{where}.train_references", "reference strings", 1, REFERENCES_MAX)
+        refs = as_list(raw["train_references"], f"{where}.train_references", "reference strings", 1, REFERENCES_MAX)
         for i, r in enumerate(refs):
-            _as_str(r, f"{where}.train_references[{i}]")
+            as_str(r, f"{where}.train_references[{i}]")
         for k in ("train_amplitude_mm", "exclude_frequencies_hz", "exclude_width_hz"):
             if k in raw:
                 raise ConfigError(f"{where}.{k}: applies to train_frequencies_hz, not to train_references")
         count = len(refs)
     else:
         w = f"{where}.train_frequencies_hz"
-        f = _take(raw.get("train_frequencies_hz", {}), w, {"start", "stop", "count"})
+        f = take(raw.get("train_frequencies_hz", {}), w, TRAIN_FREQUENCIES.allowed())
         for k in ("start", "stop", "count"):
             if "train_frequencies_hz" in raw and k not in f:
                 raise ConfigError(f"{w}.{k}: required (expected {{start, stop, count}})")
-        start = _as_float(f.get("start", 0.5), f"{w}.start", 0.0, nyq, lo_open=True, hi_open=True, unit="Hz")
-        stop = _as_float(f.get("stop", 0.9), f"{w}.stop", 0.0, nyq, lo_open=True, hi_open=True, unit="Hz")
+        start = TRAIN_FREQUENCIES.get(f, "start", w, hi=nyq)
+        stop = TRAIN_FREQUENCIES.get(f, "stop", w, hi=nyq)
         if stop < start:
             raise ConfigError(f"{w}.stop: expected a value >= start = {start:g} Hz, got {stop:g}")
-        count = _as_int(f.get("count", 30), f"{w}.count", 1, REFERENCES_MAX)
-        if "train_amplitude_mm" in raw:
-            _as_float(raw["train_amplitude_mm"], f"{where}.train_amplitude_mm", 0.0, lo_open=True, unit="mm")
-        if "exclude_frequencies_hz" in raw:
-            _as_floats(raw["exclude_frequencies_hz"], f"{where}.exclude_frequencies_hz", 0, REFERENCES_MAX, lo=0.0)
-        if "exclude_width_hz" in raw:
-            _as_float(raw["exclude_width_hz"], f"{where}.exclude_width_hz", 0.0, unit="Hz")
+        count = TRAIN_FREQUENCIES.get(f, "count", w)
+        for k in ("train_amplitude_mm", "exclude_frequencies_hz", "exclude_width_hz"):
+            if k in raw:
+                NN.parse(k, raw[k], where)
     if "train_trials" in raw:
-        _as_int(raw["train_trials"], f"{where}.train_trials", 1, TRIALS_MAX)
+        NN.parse("train_trials", raw["train_trials"], where)
     dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
     N = int(round(dur / ts))
     n_feat = len(settings.get("features", ("position", "velocity")))
