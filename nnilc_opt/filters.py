@@ -59,6 +59,7 @@ import scipy.linalg
 from scipy.sparse.linalg import LinearOperator
 
 from nnilc_opt.errors import ParameterError, SignalError, StabilityConfigError
+from nnilc_opt.validation import integer, sampling_time
 
 __all__ = [
     "paper_eq20_coefficients",
@@ -77,21 +78,6 @@ _HALF_POWER = 1.0 / math.sqrt(2.0)
 # --------------------------------------------------------------------------- #
 # validation helpers
 # --------------------------------------------------------------------------- #
-def _check_ts(ts: object) -> float:
-    if isinstance(ts, bool) or not isinstance(ts, numbers.Real):
-        raise ParameterError(f"ts must be a positive finite float in seconds, got {ts!r}")
-    ts = float(ts)
-    if not (math.isfinite(ts) and ts > 0.0):
-        raise ParameterError(f"ts must be a positive finite float in seconds, got {ts!r}")
-    return ts
-
-
-def _check_horizon(N: object) -> int:
-    if isinstance(N, bool) or not isinstance(N, numbers.Integral) or int(N) < 1:
-        raise ParameterError(f"N must be an integer >= 1, got {N!r}")
-    return int(N)
-
-
 def _as_signal(x: object, name: str = "x") -> np.ndarray:
     """Return ``x`` as a finite float64 array of shape (N,) or (B, N)."""
     try:
@@ -222,7 +208,7 @@ def butterworth_coefficients(order: int, cutoff_hz: float, ts: float) -> tuple[n
     """
     if isinstance(order, bool) or not isinstance(order, numbers.Integral) or int(order) < 1:
         raise ParameterError(f"order must be an integer >= 1, got {order!r}")
-    ts = _check_ts(ts)
+    ts = sampling_time(ts)
     nyquist = 0.5 / ts
     if isinstance(cutoff_hz, bool) or not isinstance(cutoff_hz, numbers.Real):
         raise ParameterError(f"cutoff_hz must be a float in (0, {nyquist:g}) Hz, got {cutoff_hz!r}")
@@ -308,7 +294,7 @@ class QFilter:
                 f"Q must be proper: len(b) <= len(a) (descending powers of z), got len(b) = {len(b)}, "
                 f"len(a) = {len(a)}"
             )
-        ts = _check_ts(self.ts)
+        ts = sampling_time(self.ts)
         if not isinstance(self.zero_phase, (bool, np.bool_)):
             raise ParameterError(f"zero_phase must be a bool, got {self.zero_phase!r}")
         if not isinstance(self.name, str):
@@ -439,7 +425,7 @@ class QFilter:
         -------
         ndarray, shape (N,)
         """
-        N = _check_horizon(N)
+        N = integer("N", N, lo=1)
         impulse = np.zeros(N)
         impulse[0] = 1.0
         return self._causal(impulse)
@@ -454,7 +440,7 @@ class QFilter:
         -------
         scipy.sparse.linalg.LinearOperator, shape (N, N), dtype float64
         """
-        N = _check_horizon(N)
+        N = integer("N", N, lo=1)
 
         def matvec(v: np.ndarray) -> np.ndarray:
             return self.apply(np.ravel(v))

@@ -30,6 +30,7 @@ from typing import Literal, Union
 import numpy as np
 
 from .errors import ParameterError
+from .validation import real
 
 __all__ = [
     "stribeck",
@@ -46,12 +47,7 @@ __all__ = [
 
 def _check_pos(obj, names, allow_zero=False):
     for n in names:
-        v = getattr(obj, n)
-        ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-        if not ok:
-            raise ParameterError(
-                f"{type(obj).__name__}.{n}: expected a finite number {'>= 0' if allow_zero else '> 0'}, got {v!r}"
-            )
+        real(f"{type(obj).__name__}.{n}", getattr(obj, n), lo=0.0, lo_open=not allow_zero)
 
 
 def stribeck(v, Fc: float, Fs: float, vs: float, exponent: float = 2.0) -> np.ndarray:

@@ -25,7 +25,6 @@ command (*parallel*). The limit applies to the total command ``v``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Literal
@@ -34,6 +33,7 @@ import numpy as np
 
 from .errors import ParameterError, SamplingTimeError
 from .friction import FrictionModel, LuGreFriction, NoFriction, StaticFriction, diagnose, friction_preset
+from .validation import real
 
 __all__ = [
     "Actuator",
@@ -47,15 +47,6 @@ __all__ = [
 ]
 
 Architecture = Literal["serial", "parallel"]
-
-
-def _finite(name, v, *, positive=False, nonneg=False):
-    if not (isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))):
-        raise ParameterError(f"{name}: expected a finite number, got {v!r}")
-    if positive and not v > 0:
-        raise ParameterError(f"{name}: expected a value > 0, got {v!r}")
-    if nonneg and not v >= 0:
-        raise ParameterError(f"{name}: expected a value >= 0, got {v!r}")
 
 
 def freqresp(sys, freqs_hz: np.ndarray) -> np.ndarray:
@@ -93,7 +84,7 @@ class DiscreteSS:
             raise ParameterError(f"DiscreteSS: inconsistent shapes A{self.A.shape} B{self.B.shape} C{self.C.shape}")
         if self.D.shape != (self.C.shape[0], self.B.shape[1]):
             raise ParameterError(f"DiscreteSS.D: expected shape {(self.C.shape[0], self.B.shape[1])}, got {self.D.shape}")
-        _finite("DiscreteSS.dt", self.dt, positive=True)
+        real("DiscreteSS.dt", self.dt, lo=0.0, lo_open=True)
 
     @property
     def nx(self) -> int:
@@ -203,10 +194,10 @@ class Actuator:
     gain: float = 80.0
 
     def __post_init__(self):
-        _finite("actuator.M", self.M, positive=True)
-        _finite("actuator.C", self.C, nonneg=True)
-        _finite("actuator.Ks", self.Ks, nonneg=True)
-        _finite("actuator.gain", self.gain, positive=True)
+        real("actuator.M", self.M, lo=0.0, lo_open=True)
+        real("actuator.C", self.C, lo=0.0)
+        real("actuator.Ks", self.Ks, lo=0.0)
+        real("actuator.gain", self.gain, lo=0.0, lo_open=True)
 
     def continuous_ss(self):
         """(A, B, C, D) with state (x [m], x' [m/s]), input V, output x in **mm**."""
@@ -219,7 +210,7 @@ class Actuator:
         """Zero-order-hold discretization (exact), by :func:`nnilc_opt.systems.zoh`."""
         from .systems import zoh  # systems imports this module
 
-        _finite("ts", ts, positive=True)
+        real("ts", ts, lo=0.0, lo_open=True)
         A, B, C, D = self.continuous_ss()
         Ad, Bd = zoh(A, B, ts)
         return DiscreteSS(Ad, Bd, C, D, ts)
@@ -257,9 +248,9 @@ class Controller:
                 raise ParameterError(f"controller.{nm}: expected {n} finite values, got {getattr(self, nm)!r}")
         if Ac.shape != (n, n) or not np.all(np.isfinite(Ac)):
             raise ParameterError(f"controller.Ac: expected a finite square matrix, got shape {Ac.shape}")
-        _finite("controller.Dr", self.Dr)
-        _finite("controller.Dy", self.Dy)
-        _finite("controller.ts", self.ts, positive=True)
+        real("controller.Dr", self.Dr)
+        real("controller.Dy", self.Dy)
+        real("controller.ts", self.ts, lo=0.0, lo_open=True)
         if self.integrator is not None and not (0 <= self.integrator < n):
             raise ParameterError(f"controller.integrator: expected an index in [0, {n}), got {self.integrator}")
 
@@ -269,8 +260,8 @@ class Controller:
 
         :math:`x_c[k+1] = x_c[k] + K_i e[k]`, :math:`v[k] = x_c[k] + K_p e[k]`.
         """
-        _finite("controller.kp", kp, nonneg=True)
-        _finite("controller.ki", ki, nonneg=True)
+        real("controller.kp", kp, lo=0.0)
+        real("controller.ki", ki, lo=0.0)
         return cls(((1.0,),), (ki,), (-ki,), (1.0,), kp, -kp, ts, integrator=0, name="pi",
                    description=f"C(z) = {kp:g} + {ki:g}/(z-1) on the error in mm (paper Eq. 17)")
 
@@ -282,8 +273,8 @@ class Controller:
         ``dq[k] = (qm[k] - qm[k-2]) / (2 ts)``. Gains are in SI (1/s, V/(m/s)); the
         controller here acts on mm, hence the factor 1e-3.
         """
-        _finite("controller.kp", kp, positive=True)
-        _finite("controller.kv", kv, positive=True)
+        real("controller.kp", kp, lo=0.0, lo_open=True)
+        real("controller.kv", kv, lo=0.0, lo_open=True)
         kpv = kp * kv * 1e-3  # V/mm
         kd = kv * 1e-3 / (2 * ts)  # V/mm on (qm[k] - qm[k-2])
         # states: s1 = qm[k-1], s2 = qm[k-2]
@@ -404,10 +395,10 @@ class Sensor:
     stroke_mm: float = 400.0
 
     def __post_init__(self):
-        _finite("sensor.noise_std_mm", self.noise_std_mm, nonneg=True)
+        real("sensor.noise_std_mm", self.noise_std_mm, lo=0.0)
         if not isinstance(self.bits, (int, np.integer)) or not 0 <= self.bits <= 32:
             raise ParameterError(f"sensor.bits: expected an integer in [0, 32], got {self.bits!r}")
-        _finite("sensor.stroke_mm", self.stroke_mm, positive=True)
+        real("sensor.stroke_mm", self.stroke_mm, lo=0.0, lo_open=True)
 
     @property
     def lsb_mm(self) -> float:
@@ -476,13 +467,13 @@ class Rig:
             if pm >= 1.0:
                 raise ParameterError(f"rig.series: expected a stable filter (poles inside the unit circle), largest pole "
                                      f"modulus {pm:.6g}")
-        _finite("rig.v_min", self.v_min)
-        _finite("rig.v_max", self.v_max)
+        real("rig.v_min", self.v_min)
+        real("rig.v_max", self.v_max)
         if not self.v_min < self.v_max:
             raise ParameterError(f"rig.v_max: expected v_max > v_min = {self.v_min}, got {self.v_max}")
         if self.v_min > 0 or self.v_max < 0:
             raise ParameterError(f"rig.v_min/v_max: expected the limits to include 0 V, got [{self.v_min}, {self.v_max}]")
-        _finite("rig.ts", self.ts, positive=True)
+        real("rig.ts", self.ts, lo=0.0, lo_open=True)
         if abs(self.controller.ts - self.ts) > 1e-12 * self.ts:
             raise SamplingTimeError(f"controller.ts: expected the rig's ts = {self.ts}, got {self.controller.ts}")
         if self.architecture not in ("serial", "parallel"):

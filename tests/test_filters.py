@@ -237,7 +237,7 @@ def test_bad_signals_raise_signal_error() -> None:
         q.apply(np.ones((2, 2, 2)))
     with pytest.raises(SignalError, match="finite"):
         q.frequency_response([np.nan])
-    with pytest.raises(ParameterError, match="N must be"):
+    with pytest.raises(ParameterError, match="N: expected an integer >= 1"):
         q.lifted(0)
     with pytest.raises(ParameterError, match="of must be"):
         q.bandwidth_hz("both")  # type: ignore[arg-type]

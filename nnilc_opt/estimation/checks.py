@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
-import numbers
 from typing import Literal
 
 import numpy as np
 
 from ..errors import ParameterError, SignalError
+from ..validation import real
 
 __all__ = ["MM_PER_M", "check_real", "check_matrix", "check_square", "check_psd", "check_model", "check_signal", "check_inputs", "make_readonly", "check_gain_mode"]
 
@@ -21,12 +20,8 @@ Gain = Literal["time-varying", "steady-state"]
 
 
 def check_real(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(f"{name} must be a real number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(f"{name} must be finite, got {value!r}")
-    return v
+    """``value`` as a finite float (:func:`nnilc_opt.validation.real`)."""
+    return real(name, value)
 
 
 def check_matrix(

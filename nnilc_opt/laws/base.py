@@ -36,6 +36,7 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import numpy as np
 
 from ..errors import ParameterError
+from ..validation import real
 from ..lifted import LiftedLoop
 from ..plant import Rig
 
@@ -142,6 +143,5 @@ def model_loop(model: Rig, N: int) -> LiftedLoop:
 
 
 def check_weight(owner: str, name: str, value, *, positive: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and np.isfinite(value) and (value > 0 if positive else value >= 0)
-    if not ok:
-        raise ParameterError(f"{owner}.{name}: expected a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+    """A law's weight or gain ``owner.name``: a finite number > 0 (``positive``) or >= 0."""
+    real(f"{owner}.{name}", value, lo=0.0, lo_open=positive)

@@ -14,15 +14,14 @@ response) and ``Q``. This module is below the laws and the checker: it imports n
 
 from __future__ import annotations
 
-import math
-import numbers
-from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
 from ..errors import SolverError, StabilityConfigError
 from ..filters import QFilter
+from ..validation import integer, real
 from ..plant import freqresp  # noqa: F401 - re-exported: the one frequency response lives with DiscreteSS
 
 __all__ = [
@@ -172,21 +171,6 @@ class LinearUpdate:
     constrained: bool = False
 
 
-def _as_float(name: str, v: Any, *, lo: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
-        raise StabilityConfigError(f"{name}: expected a finite number, got {v!r}")
-    v = float(v)
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise StabilityConfigError(f"{name}: expected a value {'>' if lo_open else '>='} {lo:g}, got {v!r}")
-    return v
-
-
-def _as_int(name: str, v: Any, lo: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or int(v) < lo:
-        raise StabilityConfigError(f"{name}: expected an integer >= {lo}, got {v!r}")
-    return int(v)
-
-
 @dataclass(frozen=True)
 class LearningFilter:
     r"""A user-supplied causal LTI learning filter, applied with a time advance.
@@ -231,9 +215,9 @@ class LearningFilter:
         if poles.size and np.max(np.abs(poles)) >= 1.0:
             raise StabilityConfigError(
                 f"L.a: expected all poles strictly inside the unit circle, largest modulus {np.max(np.abs(poles)):.6g}")
-        _as_float("L.ts", self.ts, lo=0.0, lo_open=True)
-        _as_int("L.lead", self.lead, 0)
-        _as_float("L.gain (beta)", self.gain, lo=0.0, lo_open=True)
+        real("L.ts", self.ts, lo=0.0, lo_open=True, error=StabilityConfigError)
+        integer("L.lead", self.lead, lo=0, error=StabilityConfigError)
+        real("L.gain (beta)", self.gain, lo=0.0, lo_open=True, error=StabilityConfigError)
         object.__setattr__(self, "b", tuple(b.tolist()))
         object.__setattr__(self, "a", tuple(a.tolist()))
 

@@ -17,7 +17,6 @@ itself is :meth:`nnilc_opt.plant.Controller.emps` (one implementation, on mm), a
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -27,6 +26,7 @@ import numpy as np
 from nnilc_opt.errors import ConfigError, ParameterError, SignalError
 from nnilc_opt.plant import Controller
 from nnilc_opt.sim.stickslip import MM_PER_M, RigidBodyFriction, simulate_stickslip
+from nnilc_opt.validation import real
 
 __all__ = [
     "CascadeController",
@@ -34,17 +34,6 @@ __all__ = [
     "simulate_loop",
     "controller_from_log",
 ]
-
-
-def _finite(name: str, value: Any, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ParameterError(f"{name} is {value!r}, expected a real number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(f"{name} is {v!r}, expected a finite number")
-    if positive and not v > 0:
-        raise ParameterError(f"{name} is {v!r}, expected > 0")
-    return v
 
 
 @dataclass(frozen=True)
@@ -64,9 +53,9 @@ class CascadeController:
 
     def __post_init__(self) -> None:
         for name in ("kp", "kv", "gtau", "ts"):
-            object.__setattr__(self, name, _finite(name, getattr(self, name), positive=True))
-        lo = _finite("u_min", self.u_min)
-        hi = _finite("u_max", self.u_max)
+            object.__setattr__(self, name, real(name, getattr(self, name), lo=0.0, lo_open=True))
+        lo = real("u_min", self.u_min)
+        hi = real("u_max", self.u_max)
         if not lo < hi:
             raise ParameterError(f"u_min = {lo!r} and u_max = {hi!r}: expected u_min < u_max")
         object.__setattr__(self, "u_min", lo)
@@ -181,8 +170,8 @@ def simulate_loop(
     if not isinstance(controller, CascadeController):
         raise ParameterError(f"controller is {type(controller).__name__}, expected a CascadeController")
     r = _signal("reference_m", reference_m, None)
-    q0 = _finite("q0_m", q0_m)
-    v0 = _finite("v0_m_per_s", v0_m_per_s)
+    q0 = real("q0_m", q0_m)
+    v0 = real("v0_m_per_s", v0_m_per_s)
     uff = None if feedforward_V is None else _signal("feedforward_V", feedforward_V, r.size)
     dist = None if disturbance_N is None else _signal("disturbance_N", disturbance_N, r.size)
     s = simulate_stickslip(body, controller.controller, r * MM_PER_M, gain_N_per_V=controller.gtau,

@@ -61,24 +61,12 @@ import numpy as np
 from ..errors import ParameterError, SignalError
 from ..friction import StaticFriction, stribeck
 from ..plant import Controller, Rig
+from ..validation import real
 
 __all__ = ["RigidBodyFriction", "StickSlipTrial", "simulate_stickslip"]
 
 #: Millimetres per metre (the interface is in mm, the mechanics in m).
 MM_PER_M = 1000.0
-
-
-def _real(name: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ParameterError(f"{name} is {value!r}, expected a real number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(f"{name} is {v!r}, expected a finite number")
-    if positive and not v > 0:
-        raise ParameterError(f"{name} is {v!r}, expected > 0")
-    if nonneg and v < 0:
-        raise ParameterError(f"{name} is {v!r}, expected >= 0")
-    return v
 
 
 @dataclass(frozen=True)
@@ -114,19 +102,19 @@ class RigidBodyFriction:
     stribeck_exponent: float = 2.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "M_kg", _real("M_kg", self.M_kg, positive=True))
+        object.__setattr__(self, "M_kg", real("M_kg", self.M_kg, lo=0.0, lo_open=True))
         for name in ("Fv_pos", "Fv_neg", "Fc_pos", "Fc_neg"):
-            object.__setattr__(self, name, _real(name, getattr(self, name), nonneg=True))
-        object.__setattr__(self, "offset_N", _real("offset_N", self.offset_N))
+            object.__setattr__(self, name, real(name, getattr(self, name), lo=0.0))
+        object.__setattr__(self, "offset_N", real("offset_N", self.offset_N))
         if (self.Fs_N is None) != (self.vs_m_per_s is None):
             raise ParameterError(
                 f"Fs_N is {self.Fs_N!r} and vs_m_per_s is {self.vs_m_per_s!r}: give both (Stribeck) or neither"
             )
         if self.Fs_N is not None:
-            object.__setattr__(self, "Fs_N", _real("Fs_N", self.Fs_N, nonneg=True))
-            object.__setattr__(self, "vs_m_per_s", _real("vs_m_per_s", self.vs_m_per_s, positive=True))
+            object.__setattr__(self, "Fs_N", real("Fs_N", self.Fs_N, lo=0.0))
+            object.__setattr__(self, "vs_m_per_s", real("vs_m_per_s", self.vs_m_per_s, lo=0.0, lo_open=True))
         object.__setattr__(
-            self, "stribeck_exponent", _real("stribeck_exponent", self.stribeck_exponent, positive=True)
+            self, "stribeck_exponent", real("stribeck_exponent", self.stribeck_exponent, lo=0.0, lo_open=True)
         )
 
     @classmethod
@@ -290,15 +278,15 @@ def simulate_stickslip(
     n = r.size
     uff = np.zeros(n) if v_add is None else _signal("v_add", v_add, n)
     dist = np.zeros(n) if disturbance_N is None else _signal("disturbance_N", disturbance_N, n)
-    gtau = _real("gain_N_per_V", gain_N_per_V, positive=True)
-    lo, hi = _real("v_min", v_min), _real("v_max", v_max)
+    gtau = real("gain_N_per_V", gain_N_per_V, lo=0.0, lo_open=True)
+    lo, hi = real("v_min", v_min), real("v_max", v_max)
     if not lo < hi:
         raise ParameterError(f"v_min = {lo!r} and v_max = {hi!r}: expected v_min < v_max")
-    q0 = _real("x0_mm", x0_mm) / MM_PER_M
-    v0 = _real("v0_mm_per_s", v0_mm_per_s) / MM_PER_M
+    q0 = real("x0_mm", x0_mm) / MM_PER_M
+    v0 = real("v0_mm_per_s", v0_mm_per_s) / MM_PER_M
     xc = controller.initial_state()
     if controller_state is not None:
-        st = [_real(f"controller_state[{i}]", c) for i, c in enumerate(np.asarray(controller_state, float).tolist())] \
+        st = [real(f"controller_state[{i}]", c) for i, c in enumerate(np.asarray(controller_state, float).tolist())] \
             if np.ndim(controller_state) == 1 else None
         if st is None or len(st) != len(xc):
             raise ParameterError(f"controller_state: expected {len(xc)} numbers, got {controller_state!r}")
