@@ -19,6 +19,7 @@ The package, by concept (the data flow runs top to bottom):
 * :mod:`~nnilc_opt.nn.io` -- the model file (``.npz`` + JSON header + SHA-256);
 * :mod:`~nnilc_opt.nn.seeding` -- :class:`LinearPart`, :class:`NNSeeder`, :class:`OnlineNNSeeder`, the seeding rule;
 * :mod:`~nnilc_opt.nn.workflow` -- the ``[nn]`` table of a configuration: obtain a network, build the seeders;
+* :mod:`~nnilc_opt.nn.table` -- the ``[nn]`` table's keys, declared in the configuration schema;
 * :mod:`~nnilc_opt.nn.progress` -- tqdm progress bars (terminal only).
 
 Importing this package does not import torch (nor does seeding without a network's prediction):
