@@ -111,6 +111,7 @@ class QSanity:
 
 
 def frequency_grid(ts: float, n: int) -> np.ndarray:
+    """``n + 1`` equally spaced frequencies on :math:`[0, 1/(2 t_s)]` Hz, DC and Nyquist included."""
     return np.linspace(0.0, 0.5 / ts, int(n) + 1)
 
 

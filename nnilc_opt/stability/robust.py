@@ -258,6 +258,8 @@ class RobustResult:
 
 
 def member_toeplitz(sys: DiscreteSS, N: int, out_delay: int) -> ToeplitzOperator:
+    r"""Lifted learned-signal-to-output map of a member: the Markov parameters of ``sys`` delayed by
+    ``out_delay`` samples, :math:`h^{(d)}_k = h_{k-d}` (zero for :math:`k < d`), as a Toeplitz operator."""
     h = markov_parameters(sys, N)
     if out_delay:
         h = np.r_[np.zeros(out_delay), h[: N - out_delay]]
@@ -310,9 +312,23 @@ def _q_cutoff_max(order: int, zero_phase: bool, ts: float, f: np.ndarray, omlg: 
     return lo
 
 
-def robust_analysis(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc: UncertaintySet, *, n_freq: int,
-            lifted_top_k: int, beta_search: str, spectrum_k: int, seed: int, lanczos_m: int,
-            make_update: Callable[[float], LinearUpdate] | None, q_family: tuple | None = None) -> RobustResult:
+def robust_analysis(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: int, unc: UncertaintySet, *,
+                    n_freq: int, lifted_top_k: int, beta_search: str, spectrum_k: int, seed: int, lanczos_m: int,
+                    make_update: Callable[[float], LinearUpdate] | None, q_family: tuple | None = None) -> RobustResult:
+    r"""The conditions of the law's update ``upd`` (prepared on the model) over the members of ``unc``
+    around ``base_rig``.
+
+    Every member: the pointwise condition :math:`\sup_\omega |Q(1 - L G_m)| < 1` on
+    :func:`~nnilc_opt.stability.frequency.frequency_grid` and the gain interval
+    (:func:`~nnilc_opt.stability.frequency.gain_interval`) intersected over the set; the
+    ``lifted_top_k`` worst by frequency sup and the nominal one: :func:`lifted_analysis` of
+    :math:`T_m = A - B G_m`; the gain ``0.999 beta_max`` verified in the lifted domain on the member
+    that binds there (with ``make_update``, the update at another gain), optionally a bisection of
+    the largest gain with :math:`\|\bar T\| < 1` (``beta_search="lifted"``); the largest safe Q
+    cut-off of the law's Butterworth family ``q_family`` (``(order, zero_phase, cutoff_hz)``,
+    :func:`butterworth_family`). ``model_sys`` gives the sampling time. The verdict comes from
+    certified quantities only (see :class:`RobustResult`).
+    """
     t0 = time.perf_counter()
     ts = model_sys.dt
     members = unc.members(base_rig)
