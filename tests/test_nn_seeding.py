@@ -101,3 +101,18 @@ def test_seeding_config_errors():
     bad = dict(base, nn={"epochz": 3, "train_law": {"type": "plant-inversion"}})
     with pytest.raises(ConfigError, match="unknown key"):
         parse_nn(parse_config(bad))
+
+
+def test_converged_effort_of_one_reference_is_that_reference_of_the_list():
+    """A sweep computes reference i alone (``converged_effort(..., index=i)``): the same signal, bit for
+    bit, as entry i of ``converged_efforts`` (the noise seed follows the index), and another index differs."""
+    from nnilc_opt.nn import converged_effort
+
+    rig = rig_preset()
+    pi = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, TS))
+    refs = [Reference(frequency_hz=f, duration_s=0.5) for f in (0.6, 0.9)]
+    all_ = converged_efforts(pi, rig, SimulatedPlant(rig), refs, trials=3, seed=5)
+    one = converged_effort(pi, rig, SimulatedPlant(rig), refs[1], trials=3, seed=5, index=1)
+    np.testing.assert_array_equal(one, all_[1])
+    other = converged_effort(pi, rig, SimulatedPlant(rig), refs[1], trials=3, seed=5, index=0)
+    assert not np.array_equal(other, all_[1])

@@ -30,7 +30,7 @@ without it that raises :class:`~nnilc_opt.errors.MissingExtraError` with one lin
 
 from __future__ import annotations
 
-from .data import converged_efforts, split_efforts, train_effort_model
+from .data import converged_effort, converged_efforts, split_efforts, train_effort_model
 from .domain import DOMAIN_BINS, TrainingDomain
 from .features import Normalizer, reference_features
 from .io import FORMAT_NAME, FORMAT_VERSION
@@ -61,6 +61,7 @@ __all__ = [
     "OnlineNNSeeder",
     "DOMAIN_POLICIES",
     "law_q",
+    "converged_effort",
     "converged_efforts",
     "split_efforts",
     "train_effort_model",

@@ -1,11 +1,12 @@
 """Training data of the effort network: converged ILC efforts and their nonlinear parts (paper Eq. 9).
 
-:func:`converged_efforts` runs a law to convergence on each reference (from zero) and returns the
+:func:`converged_effort` runs a law to convergence on one reference (from zero) and
+:func:`converged_efforts` on each of a list, returning the
 learned signals :math:`u_\\infty`; :func:`split_efforts` splits them into the linear part
 :math:`Q u_l` (:class:`~nnilc_opt.nn.seeding.LinearPart`) and the nonlinear part
 :math:`u_n = u_\\infty - Q u_l` the network learns; :func:`train_effort_model` fits the network on
-them and records its residual ratio on the lifted model. :func:`converged_efforts` is the generator a
-sweep calls per reference (one reference is one independent campaign, seeded by its index). No torch
+them and records its residual ratio on the lifted model. :func:`converged_effort` is what a sweep
+calls per reference (one reference is one independent campaign, seeded by its index). No torch
 here except in :func:`train_effort_model`, which trains.
 """
 
@@ -21,12 +22,26 @@ from ..plant import Rig
 from ..signals import Reference
 from .seeding import LinearPart
 
-__all__ = ["converged_efforts", "split_efforts", "train_effort_model"]
+__all__ = ["converged_effort", "converged_efforts", "split_efforts", "train_effort_model"]
+
+
+def converged_effort(law, model: Rig, plant, reference: Reference, trials: int = 20, seed: int = 0,
+                     index: int = 0) -> np.ndarray:
+    """The learned signal :math:`u_\\infty` that ``law`` reaches on one reference, from zero.
+
+    One campaign of ``trials`` trials (:func:`nnilc_opt.loop.run_campaign`, paper Sec. V: ILC run to
+    convergence per reference) seeded with ``seed + 1000 * index``, so that reference ``index`` of a
+    training set gets the same noise whichever process or worker computes it; returns the last
+    record's ``u_next`` (a copy). :func:`converged_efforts` is this over a list of references.
+    """
+    c = run_campaign(law, model, plant, Schedule.single(reference, trials), seed=seed + 1000 * int(index))
+    return c.records[-1].u_next.copy()
 
 
 def converged_efforts(law, model: Rig, plant, references: Sequence[Reference], trials: int = 20,
                       seed: int = 0, progress: bool = False) -> list[np.ndarray]:
-    """Run ``law`` to convergence on each reference (from zero) and return the learned signals u_∞.
+    """Run ``law`` to convergence on each reference (from zero) and return the learned signals u_∞:
+    ``[converged_effort(law, model, plant, r_i, trials, seed, i) for i, r_i in enumerate(references)]``.
 
     ``progress``: a tqdm bar over the campaigns (only when stderr is a terminal).
     """
@@ -35,8 +50,7 @@ def converged_efforts(law, model: Rig, plant, references: Sequence[Reference], t
     out = []
     bar = progress_bar(len(references), "convergence campaigns", progress, unit="reference")
     for i, ref in enumerate(references):
-        c = run_campaign(law, model, plant, Schedule.single(ref, trials), seed=seed + 1000 * i)
-        out.append(c.records[-1].u_next.copy())
+        out.append(converged_effort(law, model, plant, ref, trials, seed, i))
         if bar is not None:
             bar.update(1)
     if bar is not None:
