@@ -295,6 +295,13 @@ def test_state_restored_when_training_raises() -> None:
     assert torch.get_num_threads() == prev and not torch.are_deterministic_algorithms_enabled()
 
 
+def _run_python(code: str) -> None:
+    """Run ``code`` in a fresh interpreter with the repository on the path; fails on a non-zero exit."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root)
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=root, timeout=120)
+
+
 def test_import_has_no_global_side_effects() -> None:
     code = (
         "import torch; n = torch.get_num_threads(); s = torch.random.get_rng_state();"
@@ -302,9 +309,7 @@ def test_import_has_no_global_side_effects() -> None:
         "assert torch.get_num_threads() == n; assert torch.equal(torch.random.get_rng_state(), s);"
         "assert not torch.are_deterministic_algorithms_enabled()"
     )
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=root)
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=root, timeout=60)
+    _run_python(code)
 
 
 def test_import_and_linear_seeding_do_not_import_torch_until_a_network_is_used() -> None:
@@ -321,9 +326,7 @@ def test_import_and_linear_seeding_do_not_import_torch_until_a_network_is_used()
         "nn.fit([r], [np.tanh(np.gradient(r))], rig.ts, s)\n"
         "assert 'torch' in sys.modules\n"
     )
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=root)
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=root, timeout=120)
+    _run_python(code)
 
 
 # --------------------------------------------------------------------------- fine-tuning
