@@ -1,7 +1,7 @@
 """Helpers shared by the modules of :mod:`nnilc_opt.stability`: JSON-safe values and argument checks.
 
-The three argument checks (``as_int``, ``as_float``, ``check_ts``) are the ones the check always
-had; they move into the package-wide validation module when that exists (issue 14).
+``as_int`` and ``as_float`` are :mod:`nnilc_opt.validation`'s checks with the check's own error type;
+``check_ts`` compares a sampling time with the model's.
 """
 
 from __future__ import annotations
@@ -13,24 +13,18 @@ from typing import Any
 import numpy as np
 
 from ..errors import SamplingTimeError, StabilityConfigError
+from ..validation import integer, real
 
 
 def as_int(name: str, v: Any, lo: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or int(v) < lo:
-        raise StabilityConfigError(f"{name}: expected an integer >= {lo}, got {v!r}")
-    return int(v)
+    """An integer >= ``lo`` (:func:`nnilc_opt.validation.integer`), else :class:`StabilityConfigError`."""
+    return integer(name, v, lo=lo, error=StabilityConfigError)
 
 
 def as_float(name: str, v: Any, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None,
-              hi_open: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(float(v)):
-        raise StabilityConfigError(f"{name}: expected a finite number, got {v!r}")
-    v = float(v)
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise StabilityConfigError(f"{name}: expected a value {'>' if lo_open else '>='} {lo:g}, got {v!r}")
-    if hi is not None and (v > hi or (hi_open and v == hi)):
-        raise StabilityConfigError(f"{name}: expected a value {'<' if hi_open else '<='} {hi:g}, got {v!r}")
-    return v
+             hi_open: bool = False) -> float:
+    """A finite number in the range (:func:`nnilc_opt.validation.real`), else :class:`StabilityConfigError`."""
+    return real(name, v, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, error=StabilityConfigError)
 
 
 def check_ts(name: str, ts: float, expected: float) -> None:
