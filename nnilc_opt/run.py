@@ -192,7 +192,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
         Continue the incomplete run in ``out``.
     """
     from .plotting import plot_mse, plot_trial
-    from .rig.logformat import write_campaign
+    from .io import write_campaign
     from .rig.next_trial import campaign_to_log
 
     if cfg.schedule is None:
@@ -218,7 +218,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     files = ["run.json", "metrics.json", "mse.png"]
     model_file = out / "effort_model.nnilc"
     if seeders is None and any(v.seeding for v in cfg.variants):
-        from .nn_workflow import build_seeders, obtain_effort_model, parse_nn
+        from .nn.workflow import build_seeders, obtain_effort_model, parse_nn
 
         spec = parse_nn(cfg)
         if spec is None:

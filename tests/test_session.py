@@ -141,7 +141,7 @@ def test_eight_emulated_rig_trials_one_process_each_equal_the_in_process_campaig
                                     tmp_path).stdout))
     _run(["run", "cfg.toml", "--out", "inproc", "--quiet"], tmp_path)
     m = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
-    from nnilc_opt.rig.logformat import read_campaign
+    from nnilc_opt.io import read_campaign
 
     a, b = read_campaign(tmp_path / "rig.h5"), read_campaign(tmp_path / "inproc" / "emu.h5" if
                                                                 (tmp_path / "inproc" / "emu.h5").exists() else
@@ -199,7 +199,7 @@ def _kill_resume(tmp_path, kills: int, trials: int = 20):
     a = json.loads((tmp_path / "ref" / "metrics.json").read_text())
     b = json.loads((out / "metrics.json").read_text())
     assert _strip_timing(a) == _strip_timing(b)
-    from nnilc_opt.rig.logformat import read_campaign
+    from nnilc_opt.io import read_campaign
 
     la, lb = read_campaign(tmp_path / "ref" / "constrained-noilc.h5"), read_campaign(out / "constrained-noilc.h5")
     assert len(la.trials) == len(lb.trials) == trials
@@ -240,7 +240,7 @@ def test_start_signal_of_a_new_reference_is_projected_onto_the_limits_for_every_
     prediction leaves the limits it is projected; the margin follows the command prediction errors
     of earlier start trials; every seeded trial after the first requests a command within ±1.5 V;
     the stroke is respected throughout."""
-    from nnilc_opt.augment import LinearPart
+    from nnilc_opt.nn import LinearPart
     from nnilc_opt.projection import LimitProjector
 
     rig = rig_preset("voice-coil", friction="default")

@@ -80,8 +80,8 @@ class LogCheck:
 
 
 def load_any_log(path, map_path=None, trials=None, include_partial: bool = False):
-    """A campaign log from HDF5, or ``.mat``/CSV with a MAP file (see :mod:`nnilc_opt.rig.load`)."""
-    from .load import load_log
+    """A campaign log from HDF5, or ``.mat``/CSV with a MAP file (see :mod:`nnilc_opt.io.load`)."""
+    from ..io.load import load_log
 
     return load_log(path, map_path, trials=trials, include_partial=include_partial)
 
@@ -286,7 +286,7 @@ def _build_session(cfg, variant, N: int, out_dir: Path | None, model_file=None):
     seeder = None
     if variant.seeding:
         from .. import nn
-        from ..nn_workflow import build_seeders, obtain_effort_model, parse_nn
+        from ..nn.workflow import build_seeders, obtain_effort_model, parse_nn
 
         spec = parse_nn(cfg)
         if spec is None:
@@ -450,7 +450,7 @@ def emulate_trial(session_path, signal_path, log_path, *, config_path=None) -> d
     """``nnilc-opt session emulate-trial``: run the issued trial on the simulator as if it were the rig,
     and append it to ``log_path`` (for dry runs of the whole real-rig path)."""
     from ..loop import SimulatedPlant
-    from .logformat import read_campaign, write_campaign
+    from ..io import read_campaign, write_campaign
     from .next_trial import campaign_to_log
 
     sess, cfg = _open_session(session_path, config_path)

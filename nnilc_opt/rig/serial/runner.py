@@ -387,7 +387,7 @@ def _session(cfg, v, N):
 
     seeder = None
     if v.seeding:
-        from ...nn_workflow import build_seeders, obtain_effort_model, parse_nn
+        from ...nn.workflow import build_seeders, obtain_effort_model, parse_nn
 
         spec = parse_nn(cfg)
         if spec is None:
@@ -408,7 +408,7 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     from ...atomic import atomic_write_text
     from ...run import LOG_REWRITE_BYTES, RunFolder
     from ...signals import Campaign, Trial
-    from ..logformat import write_campaign
+    from ...io import write_campaign
     from ..next_trial import campaign_to_log
 
     cfg = _schedule(cfg, trials)
