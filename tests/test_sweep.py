@@ -196,7 +196,7 @@ def test_member_parameters_depend_on_seed_and_index_only():
     ('[sweep]\nmembers = 4\n[sweep.params]\n"plant.M" = { dist = "uniform", low = 2.0, high = 1.0 }\n',
      r'sweep.params."plant.M".high: expected a value >= low = 2'),
     ('[sweep]\nmembers = 4\n[sweep.params]\n"plant.M" = { dist = "uniform", low = -1.0, high = 1.0 }\n',
-     r'sweep.params."plant.M": the value -1.0 is refused: .*actuator.M: expected a value > 0'),
+     r'sweep.params."plant.M": the value -1.0 is refused: .*actuator.M: expected .*> 0'),
     ('[sweep]\nmembers = 4\n[sweep.params]\n"plant.delay_samples" = { grid = [0, 1.5] }\n',
      r'sweep.params."plant.delay_samples".grid\[1\]: expected an integer'),
     ('[sweep]\nmembers = 4\n[sweep.params]\n"plant.friction.Fv" = { dist = "uniform", rel = 0.1 }\n',

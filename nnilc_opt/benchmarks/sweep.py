@@ -1,6 +1,6 @@
 """Benchmark of the sweep engine (group sweep): members per second on 2 local Dask workers against 1 worker.
 
-The same 32 members (24 with ``--quick``) of a small sweep (plant inversion on a 1 s trial, 6 trials,
+The same 32 members (24 with ``--quick``) of a small sweep (plant inversion on a 2 s trial, 10 trials,
 the check with ``lanczos_m = 24``; reference frequency, amplitude and the learning gain varied, so every
 member shares the nominal plant's compiled kernel) run on a ``LocalCluster`` of 1 worker and of 2 workers,
 both started and warmed up (configuration parsed, kernel loaded, one batch run) before the clock starts.
@@ -21,8 +21,8 @@ preset = "voice-coil"
 friction = "default"
 [task]
 reference = "sine:1.0:10"
-duration_s = 1.0
-trials = 6
+duration_s = 2.0
+trials = 10
 [law]
 type = "plant-inversion"
 beta = 0.8

@@ -254,7 +254,12 @@ def run_sweep(config, out, *, members: int | None = None, workers: int | None = 
     _, pq = _pa()
     with atomic_path(out / "members.parquet", "--out") as tmp:
         pq.write_table(table, tmp)
-    summary = summarize(table, spec)
+    summary = summarize(table, spec, cfg)
+    history: list = []
+    if resume and (out / "summary.json").exists():  # the runs before this one (a resumed or re-summarized sweep)
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            old = json.loads((out / "summary.json").read_text())
+            history = old.get("timing_history", []) + [old["timing"]]
     summary.update({
         "config": str(cfg.path), "members_requested": spec.members, "batch_size": bs,
         "workers": n_live, "scheduler": scheduler, "complete": not failed and table.num_rows == spec.members,
@@ -265,6 +270,7 @@ def run_sweep(config, out, *, members: int | None = None, workers: int | None = 
                    "members_per_s": (sum(t["stop"] - t["start"] for t in timings) / run_s) if timings else None,
                    "batch_wall_s_sum": sum(t["wall_s"] for t in timings),
                    "batch_cpu_s_sum": sum(t["cpu_s"] for t in timings)},
+        "timing_history": history,
     })
     if plots and table.num_rows:
         from .plots import plot_check_vs_simulation, plot_worst_members
@@ -286,12 +292,28 @@ def _finite(x) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def summarize(table, spec: SweepSpec, worst: int = 5) -> dict:
+def _first_violation(mse, tol: float):
+    """``(j, mse[j])`` of the first trial whose MSE exceeds ``(1 + tol)`` times the previous one, or None."""
+    for j in range(1, len(mse)):
+        if mse[j] > mse[j - 1] * (1.0 + tol):
+            return j, mse[j]
+    return None
+
+
+def _stats(xs) -> dict | None:
+    xs = sorted(xs)
+    return {"min": xs[0], "median": xs[len(xs) // 2], "max": xs[-1]} if xs else None
+
+
+def summarize(table, spec: SweepSpec, cfg=None, worst: int = 5) -> dict:
     """The figures of ``summary.json``: counts, fractions, agreement of check and simulation, worst members.
 
     Fractions are over the members whose status is ``ok``. ``agreement`` counts the members the check calls
     monotonic (a certified :math:`\\|T\\| + r < 1`) and how many of them the simulation finds monotonic;
-    ``worst_members`` are the lowest simulated dB reductions (then the highest check figure).
+    for the others it gives the trial of the first MSE increase beyond ``monotonic_tol`` and that MSE over
+    the member's sensor-noise variance :math:`\\sigma^2 = \\sigma_n^2 + \\mathrm{LSB}^2/12` (with ``cfg``:
+    the plant's sensor, ``param.plant.noise_std_mm`` when swept). ``worst_members`` are the lowest
+    simulated dB reductions (then the highest check figure).
     """
     rows = table.to_pylist()
     ok = [r for r in rows if r["status"] == "ok"]
@@ -325,12 +347,24 @@ def summarize(table, spec: SweepSpec, worst: int = 5) -> dict:
         },
     }
     if spec.check:
+        off = [r for r in cm if not r["sim_monotonic"]]
+        viol = [_first_violation(r["sim_mse_mm2"], spec.monotonic_tol) for r in off]
+        ratio = []
+        if cfg is not None:
+            sen = cfg.plant.sensor
+            for r, v in zip(off, viol):
+                sd = r.get("param.plant.noise_std_mm", sen.noise_std_mm)
+                var = sd ** 2 + sen.lsb_mm ** 2 / 12.0
+                if v is not None and var > 0:
+                    ratio.append(v[1] / var)
         doc["agreement"] = {
             "check_monotonic": len(cm),
-            "check_monotonic_and_simulation_monotonic": sum(1 for r in cm if r["sim_monotonic"]),
+            "check_monotonic_and_simulation_monotonic": len(cm) - len(off),
             "agreement_fraction": frac(lambda r: r["sim_monotonic"], cm),
             "check_not_monotonic_but_simulation_monotonic": sum(1 for r in ok if not r["check_monotonic"]
                                                                  and r["sim_monotonic"]),
+            "disagreeing_first_increase_trial": _stats([v[0] for v in viol if v is not None]),
+            "disagreeing_first_increase_mse_over_noise_variance": _stats(ratio),
         }
     keyf = (lambda r: (r["sim_reduction_dB"], -(r.get("check_frequency_sup") or 0.0)))
     doc["worst_members"] = [{k: v for k, v in r.items() if k != "sim_mse_mm2"} for r in sorted(ok, key=keyf)[:worst]]
