@@ -30,15 +30,11 @@ class TrainingContext:
 
 
 def converged_batch(ctx: TrainingContext, start: int, stop: int) -> list[tuple[int, np.ndarray]]:
-    """``(i, u_inf)`` for references ``start .. stop-1`` (as :func:`nnilc_opt.nn.converged_efforts`)."""
-    from ..loop import Schedule, run_campaign
+    """``(i, u_inf)`` for references ``start .. stop-1``: :func:`nnilc_opt.nn.data.converged_effort` of each."""
+    from ..nn.data import converged_effort
 
-    out = []
-    for i in range(start, stop):
-        c = run_campaign(ctx.law, ctx.model, ctx.plant, Schedule.single(ctx.references[i], ctx.trials),
-                         seed=ctx.seed + 1000 * i)
-        out.append((i, c.records[-1].u_next.copy()))
-    return out
+    return [(i, converged_effort(ctx.law, ctx.model, ctx.plant, ctx.references[i], ctx.trials, ctx.seed, i))
+            for i in range(start, stop)]
 
 
 def _warm_up(ctx: TrainingContext) -> None:
