@@ -45,7 +45,6 @@ EXTRA_HELP: dict[tuple[str, str], str] = {
     ("check", "--json"): "print the report as JSON (`docs/stability.md`, section 10) instead of the go/no-go text",
     ("check", "--plot"): "write the stability figures (Bode, Nyquist, singular values, robust) into DIR",
     ("check", "--variant"): "name of the variant to check (default: the first)",
-    ("check", "--N"): "trial length in samples (default: `[stability] N`, else the task's, else 6000)",
     ("check", "--no-robust"): "skip the uncertainty set: nominal and noise analysis only",
     ("reproduce", "--out"): "output folder: `REPORT.md`, figures, `metrics.json`",
     ("reproduce", "--quick"): "the reduced form of every study (what CI runs)",

@@ -27,6 +27,7 @@ def check_real(value: object, name: str) -> float:
 def check_matrix(
     value: object, shape: tuple[int, ...], name: str, exc: type[Exception] = ParameterError
 ) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape``; else ``exc`` naming ``name``."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -39,6 +40,7 @@ def check_matrix(
 
 
 def check_square(value: object, name: str) -> np.ndarray:
+    """A finite square float64 matrix; else ParameterError naming ``name``."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -49,6 +51,7 @@ def check_square(value: object, name: str) -> np.ndarray:
 
 
 def check_psd(value: object, name: str, n: int | None = None) -> np.ndarray:
+    """A symmetric positive semi-definite matrix (n x n when ``n`` is given), within round-off of the largest entry."""
     arr = check_square(value, name) if n is None else check_matrix(value, (n, n), name)
     scale = max(float(np.abs(arr).max()), 1e-300)
     if np.abs(arr - arr.T).max() > 1e-12 * scale:
@@ -84,6 +87,7 @@ def check_model(F: object, B: object, H: object, n: int | None = None) -> tuple[
 
 
 def check_signal(value: object, name: str) -> np.ndarray:
+    """A finite 1-D float64 signal; else SignalError naming ``name``."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -118,11 +122,13 @@ def check_inputs(u: object, N: int, m: int) -> np.ndarray:
 
 
 def make_readonly(*arrays: np.ndarray) -> None:
+    """Mark arrays read-only (the results of the filters are shared, never edited in place)."""
     for a in arrays:
         a.setflags(write=False)
 
 
 def check_gain_mode(gain: object) -> str:
+    """The gain mode: "time-varying" (optimal gains from P0) or "steady-state" (the DARE gain); else ParameterError."""
     if gain not in ("time-varying", "steady-state"):
         raise ParameterError(f"gain must be 'time-varying' or 'steady-state', got {gain!r}")
     return str(gain)

@@ -77,6 +77,7 @@ _SCHEDULES_MAX = 32
 
 
 def gain_schedule(F: np.ndarray, H: np.ndarray, Qn: np.ndarray, R: float, P0: np.ndarray, N: int, gain: str) -> GainSchedule:
+    """The Kalman gain and covariance sequence of (F, H, Qn, R, P0) over N samples (cached by value)."""
     key = (F.tobytes(), F.shape, H.tobytes(), Qn.tobytes(), float(R), P0.tobytes(), int(N), gain)
     hit = _SCHEDULES.get(key)
     if hit is not None:

@@ -30,6 +30,7 @@ __all__ = ["rms", "closed_loop_fits", "simulate_segments", "fit_report", "simula
 
 
 def rms(x: np.ndarray) -> float:
+    """Root mean square of ``x``."""
     return float(np.sqrt(np.mean(np.square(x))))
 
 
@@ -45,6 +46,7 @@ def closed_loop_fits(r: np.ndarray, q_meas: np.ndarray, q_sim: np.ndarray) -> di
 
 def simulate_segments(body: RigidBodyFriction, ctrl: CascadeController, segs: list[Segment],
                        architecture: str, options: IdentificationOptions) -> list[Any]:
+    """The closed loop of the identified body under the log's controller, one simulation per segment."""
     sims = []
     for seg in segs:
         dq, _ = filtered_derivatives(seg.q_m, ctrl.ts, options)
@@ -56,6 +58,7 @@ def simulate_segments(body: RigidBodyFriction, ctrl: CascadeController, segs: li
 
 
 def fit_report(body: RigidBodyFriction, campaign: _lf.CampaignLog, options: IdentificationOptions) -> dict[str, Any]:
+    """How well the identified body reproduces the log in closed loop: position and error-trace fits per segment."""
     ctrl = controller_from_log(campaign.controller, campaign.ts, campaign.command_limits)
     segs = split_segments(campaign, options, ctrl.gtau)
     sims = simulate_segments(body, ctrl, segs, campaign.architecture, options)

@@ -34,6 +34,7 @@ class Segment:
 
 
 def split_segments(campaign: _lf.CampaignLog, options: IdentificationOptions, gtau: float) -> list[Segment]:
+    """The log cut into continuous segments (consecutive trials join), positions in m, learned signal scaled."""
     scale = unit_scale(campaign.position_unit, "m")
     assert scale is not None
     learned_scale = scale if campaign.architecture == "serial" else 1.0
