@@ -144,7 +144,7 @@ def test_stability_settings_validate_themselves():
 
 
 def test_check_config_reads_the_typed_stability_settings():
-    from nnilc_opt.cli_extra import check_config
+    from nnilc_opt.cli.check import check_config
 
     cfg = C.parse_config({"law": {"type": "plant-inversion"},
                           "stability": {"N": 300, "uncertainty": {"method": "montecarlo", "n": 2, "seed": 3,

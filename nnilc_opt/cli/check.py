@@ -1,24 +1,8 @@
-"""Sub-commands built on the stability check, the NN, the rig-log tools and the reproduction."""
+"""``nnilc-opt check``: the stability check of a configured loop, and :func:`check_config` behind it."""
 
 from __future__ import annotations
 
 import json
-import sys
-
-
-def _cmd_identify(args) -> int:
-    from .errors import ConfigError
-    from .rig.identify import IdentificationOptions, identify_main
-    from .io.load import requires_map
-
-    for log, flag, given in ((args.log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
-        if log is not None and given is None and requires_map(log):
-            raise ConfigError(f"{log!r} needs a MAP file saying which variables are which channels: give it "
-                              f"with {flag} MAP (e.g. examples/emps_map.toml)")
-    opts = IdentificationOptions(friction=args.friction)
-    identify_main(args.log, args.map, json_out=args.json, validate_path=args.validate,
-                  validate_map=args.validate_map, options=opts)
-    return 0
 
 
 def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
@@ -28,8 +12,8 @@ def check_config(cfg, variant: str | None = None, N: int | None = None, robust: 
     the uncertainty set (see ``docs/stability.md``) and ``N``; ``N`` defaults to the task's trial
     length (6000 when the config has no task).
     """
-    from .errors import ConfigError
-    from .stability import UncertaintySet, check
+    from ..errors import ConfigError
+    from ..stability import UncertaintySet, check
 
     v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
     if v is None:
@@ -93,13 +77,13 @@ def _check_text(report) -> str:
 
 
 def _cmd_check(args) -> int:
-    from .config import load_config
+    from ..config import load_config
 
     cfg = load_config(args.config)
     report = check_config(cfg, variant=args.variant, N=args.N, robust=not args.no_robust)
     doc = report.to_json_dict()
     if args.plot:
-        from .stability import plot_report
+        from ..stability import plot_report
 
         doc["plots"] = [str(p) for p in plot_report(report, args.plot)]
     if args.json:
@@ -109,83 +93,16 @@ def _cmd_check(args) -> int:
     return 0
 
 
-def _horizon(text: str) -> int:
-    """Argument type of ``check --N``: an integer in [2, N_MAX]."""
-    import argparse
-
-    from .config import N_MAX
-
-    try:
-        v = int(text, 10)
-    except ValueError:
-        v = 0
-    if not 2 <= v <= N_MAX:
-        raise argparse.ArgumentTypeError(f"expected an integer number of samples in [2, {N_MAX}], got {text!r}")
-    return v
-
-
-def _jobs(text: str) -> int:
-    """Argument type of ``--jobs``: an integer in [1, 64]."""
-    import argparse
-
-    try:
-        v = int(text, 10)
-    except ValueError:
-        v = 0
-    if not 1 <= v <= 64:
-        raise argparse.ArgumentTypeError(f"expected an integer in [1, 64], got {text!r}")
-    return v
-
-
-def _cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
-
-    reproduce(args.out, quick=args.quick, only=args.only, jobs=args.jobs)
-    return 0
-
-
-def _cmd_train_nn(args) -> int:
-    from .nn.workflow import train_main
-
-    doc = train_main(args.config, args.out, quiet=args.quiet, workers=args.workers)
-    print(json.dumps(doc, indent=2, default=float))
-    return 0
-
-
 def register(sub) -> None:
-    """Add the extra sub-commands to the ``nnilc-opt`` parser."""
-    p = sub.add_parser("identify", help="identify a rigid-body + friction model from a campaign log")
-    p.add_argument("log")
-    p.add_argument("--map", default=None, help="MAP.toml for .mat / CSV logs")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--friction", default="symmetric", choices=["symmetric", "asymmetric", "stribeck"])
-    p.add_argument("--validate", default=None, help="second log for cross-validation")
-    p.add_argument("--validate-map", default=None)
-    p.set_defaults(func=_cmd_identify)
+    """Add ``check``."""
+    from .types import horizon
 
     p = sub.add_parser("check", help="stability check of a configured loop (lifted, frequency, robust)")
     p.add_argument("config")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", default=None, metavar="DIR")
     p.add_argument("--variant", default=None)
-    p.add_argument("--N", type=_horizon, default=None,
+    p.add_argument("--N", type=horizon, default=None,
                    help="horizon of the lifted check, samples (default: the task's trial length, or stability.N, or 6000)")
     p.add_argument("--no-robust", action="store_true")
     p.set_defaults(func=_cmd_check)
-
-    p = sub.add_parser("reproduce", help="run every study; write REPORT.md, figures and metrics.json")
-    p.add_argument("--out", default="results")
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--only", default=None, help="run only studies whose name contains this text")
-    p.add_argument("--jobs", type=_jobs, default=None,
-                   help="processes to run the studies in (default: the CPUs available, at most 4; 1: in order, in "
-                        "this process); the numbers are the same for any value")
-    p.set_defaults(func=_cmd_reproduce)
-
-    p = sub.add_parser("train-nn", help="train the effort network on converged ILC efforts (TOML config)")
-    p.add_argument("config")
-    p.add_argument("--out", required=True)
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--workers", type=_jobs, default=None, help="converge the training references on this many Dask "
-                   "workers (nnilc-opt sweep's engine; the same training set)")
-    p.set_defaults(func=_cmd_train_nn)

@@ -38,9 +38,9 @@ def _warn(campaign) -> None:
 
 
 def _cmd_convert(args) -> int:
-    from .errors import ConfigError
-    from .io.load import load_log, select_trials, summary_line
-    from .io import write_campaign
+    from ..errors import ConfigError
+    from ..io.load import load_log, select_trials, summary_line
+    from ..io import write_campaign
 
     src, out = Path(args.input), Path(args.out)
     if _same_file(src, out):
@@ -61,11 +61,26 @@ def _cmd_convert(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .io.load import load_log, summary_line
+    from ..io.load import load_log, summary_line
 
     campaign = load_log(args.log, args.map, include_partial=True)
     _warn(campaign)
     print(f"ok {summary_line(campaign, args.log)}")
+    return 0
+
+
+def _cmd_identify(args) -> int:
+    from ..errors import ConfigError
+    from ..rig.identify import IdentificationOptions, identify_main
+    from ..io.load import requires_map
+
+    for log, flag, given in ((args.log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
+        if log is not None and given is None and requires_map(log):
+            raise ConfigError(f"{log!r} needs a MAP file saying which variables are which channels: give it "
+                              f"with {flag} MAP (e.g. examples/emps_map.toml)")
+    opts = IdentificationOptions(friction=args.friction)
+    identify_main(args.log, args.map, json_out=args.json, validate_path=args.validate,
+                  validate_map=args.validate_map, options=opts)
     return 0
 
 
@@ -86,3 +101,12 @@ def register(sub) -> None:
     v.add_argument("log", metavar="LOG")
     v.add_argument("--map", default=None, help="MAP.toml for .mat / foreign CSV logs")
     v.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("identify", help="identify a rigid-body + friction model from a campaign log")
+    p.add_argument("log")
+    p.add_argument("--map", default=None, help="MAP.toml for .mat / CSV logs")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--friction", default="symmetric", choices=["symmetric", "asymmetric", "stribeck"])
+    p.add_argument("--validate", default=None, help="second log for cross-validation")
+    p.add_argument("--validate-map", default=None)
+    p.set_defaults(func=_cmd_identify)

@@ -8,8 +8,8 @@ import sys
 
 
 def _cmd_run(args) -> int:
-    from .config import load_config
-    from .rig.serial.runner import LinkSettings, run_rig_campaign
+    from ..config import load_config
+    from ..rig.serial.runner import LinkSettings, run_rig_campaign
 
     cfg = load_config(args.config)
     st = LinkSettings(timeout_s=args.timeout, max_lag_s=args.max_lag)
@@ -24,13 +24,13 @@ def _cmd_emulate(args) -> int:
     import signal
     import threading
 
-    from .atomic import atomic_write_text
-    from .errors import ConfigError
-    from .plant import rig_preset
-    from .rig.serial.emulator import FaultPlan, RigEmulator, open_pty
+    from ..atomic import atomic_write_text
+    from ..errors import ConfigError
+    from ..plant import rig_preset
+    from ..rig.serial.emulator import FaultPlan, RigEmulator, open_pty
 
     if args.config is not None:
-        from .config import load_config
+        from ..config import load_config
 
         cfg = load_config(args.config)
         rig, seed = cfg.plant, cfg.seed if args.seed is None else args.seed
@@ -59,8 +59,8 @@ def _cmd_emulate(args) -> int:
 
 def register(sub) -> None:
     """Add ``rig run`` and ``rig emulate`` to the ``nnilc-opt`` parser."""
-    from .cli import output_dir, seed
-    from .rig.serial.emulator import FAULT_KINDS
+    from .types import output_dir, seed
+    from ..rig.serial.emulator import FAULT_KINDS
 
     p = sub.add_parser("rig", help="drive a rig over the serial protocol (run), or emulate one on a pty (emulate)")
     rs = p.add_subparsers(dest="rig_cmd", required=True)

@@ -6,7 +6,7 @@ import json
 
 
 def _check(args):
-    from .rig.session_io import LogCheck
+    from ..rig.session_io import LogCheck
 
     return LogCheck(consistency_tol_V=args.consistency_tol)
 
@@ -17,26 +17,26 @@ def _print(doc) -> int:
 
 
 def _cmd_init(args) -> int:
-    from .rig.session_io import session_init
+    from ..rig.session_io import session_init
 
     return _print(session_init(args.config, args.session, args.out, variant=args.variant, force=args.force))
 
 
 def _cmd_next(args) -> int:
-    from .rig.session_io import session_next
+    from ..rig.session_io import session_next
 
     return _print(session_next(args.log, args.session, args.out, config_path=args.config, variant=args.variant,
                                map_path=args.map, allow_violation=args.allow_violation, check=_check(args)))
 
 
 def _cmd_emulate(args) -> int:
-    from .rig.session_io import emulate_trial
+    from ..rig.session_io import emulate_trial
 
     return _print(emulate_trial(args.session, args.signal, args.log, config_path=args.config))
 
 
 def _cmd_show(args) -> int:
-    from .session import read_state_file
+    from ..session import read_state_file
 
     st = read_state_file(args.session, "session")
     ws = st["workspace"]
@@ -48,7 +48,7 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_replay(args) -> int:
-    from .rig.session_io import replay_once
+    from ..rig.session_io import replay_once
 
     if args.session:  # with a session, replay is `session next`
         return _cmd_next(args)

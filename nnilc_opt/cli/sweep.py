@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 
-def _positive(text: str) -> int:
-    try:
-        v = int(text, 10)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
 def _cmd_sweep(args) -> int:
-    from .sweep import run_sweep
+    from ..sweep import run_sweep
 
     res = run_sweep(args.config, args.out, members=args.members, workers=args.workers, scheduler=args.scheduler,
                     batch_size=args.batch_size, quiet=args.quiet, resume=args.resume)
@@ -34,20 +23,20 @@ def _cmd_sweep(args) -> int:
 
 def register(sub) -> None:
     """Add ``nnilc-opt sweep`` to the parser."""
-    from .cli import output_dir
+    from .types import output_dir, positive_int
 
     p = sub.add_parser("sweep", help="Monte Carlo sweep of the check and a simulated campaign over plants, "
                                      "references and law settings (Dask)")
     p.add_argument("config", help="run configuration with a [sweep] table (docs/sweep.md)")
     p.add_argument("--out", required=True, type=output_dir,
                    help="output folder: members.parquet, summary.json, plots, parts/")
-    p.add_argument("--members", type=_positive, default=None, help="number of members (default: sweep.members)")
+    p.add_argument("--members", type=positive_int, default=None, help="number of members (default: sweep.members)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=_positive, default=None,
+    g.add_argument("--workers", type=positive_int, default=None,
                    help="local worker processes of a new LocalCluster (default: the CPUs available)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask scheduler, e.g. tcp://HOST:8786 (its workers run the sweep)")
-    p.add_argument("--batch-size", type=_positive, default=None,
+    p.add_argument("--batch-size", type=positive_int, default=None,
                    help="members per Dask task (default: sweep.batch_size, else about 4 tasks per worker)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--resume", action="store_true", help="continue the killed sweep in --out (finished batches kept)")

@@ -1,0 +1,97 @@
+"""``nnilc-opt simulate | run | bench``: one trial of a preset, a configured campaign, the benchmarks."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .types import duration_s, output_dir, seed
+
+
+def _cmd_simulate(args) -> int:
+    from ..plant import rig_preset
+    from ..plotting import plot_trial
+    from ..signals import Reference
+    from ..sim import simulate_trial
+
+    rig = rig_preset(args.preset, args.friction, args.architecture)
+    ref = Reference.parse(args.reference, args.duration)
+    r = ref.samples(rig.ts)
+    tr = simulate_trial(rig, r, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    # peak velocity of the sine, m/s
+    diag = rig.diagnostic(velocity_scale_m_s=2 * 3.141592653589793 * ref.frequency_hz * ref.amplitude_mm * 1e-3,
+                          stroke_mm=ref.amplitude_mm)
+    m = {
+        "preset": args.preset,
+        "friction": rig.friction.kind if args.friction is None else args.friction,
+        "architecture": rig.architecture,
+        "reference": ref.label,
+        "rmse_mm": tr.rmse_mm,
+        "mse_mm2": tr.mse_mm2,
+        "max_abs_command_V": tr.max_abs_command_V,
+        "max_abs_applied_command_V": float(abs(tr.v_applied).max()),
+        "saturated_fraction": tr.saturated_fraction,
+        "position_range_mm": float(tr.y_true.max() - tr.y_true.min()),
+        "sim_time_s": tr.meta["sim_time_s"],
+        "friction_diagnostic": diag.to_dict(),
+    }
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts,
+               limits=(rig.v_min, rig.v_max))
+    print(json.dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))
+    for w in diag.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from ..config import load_config
+    from ..run import run_config
+
+    cfg = load_config(args.config)
+    doc = run_config(cfg, args.out, quiet=args.quiet, resume=args.resume)
+    summary = {k: v["mse_mm2"][-1] for k, v in doc["variants"].items()} if "variants" in doc else {doc["law"]: doc["mse_mm2"][-1]}
+    print(json.dumps({"final_mse_mm2": summary, "out": str(args.out)}))
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from ..benchmarks import run_benchmarks
+
+    cases = run_benchmarks(quick=args.quick, only=args.only)
+    if args.json:
+        print(json.dumps(cases, indent=2))
+    else:
+        for c in cases:
+            print(f"{c['name']:<48} n={c['n']:<6} {c['median_s'] * 1e3:10.3f} ms   vs {c['baseline']:<36}"
+                  f" {c['baseline_median_s'] * 1e3:10.3f} ms   ratio {c['ratio']:.1f}x")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``simulate``, ``run`` and ``bench``."""
+    s = sub.add_parser("simulate", help="one PI-only trial of a rig preset on the nonlinear simulator")
+    s.add_argument("--preset", default="voice-coil")
+    s.add_argument("--friction", default=None, help="none | paper-table1 | default | static")
+    s.add_argument("--architecture", default="serial", choices=["serial", "parallel"])
+    s.add_argument("--reference", default="sine:0.5:20", help="sine:FREQ_HZ:AMP_MM")
+    s.add_argument("--duration", type=duration_s, default=6.0)
+    s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--out", required=True, type=output_dir)
+    s.set_defaults(func=_cmd_simulate)
+
+    r = sub.add_parser("run", help="run a TOML configuration (every variant) and write metrics.json")
+    r.add_argument("config")
+    r.add_argument("--out", required=True, type=output_dir)
+    r.add_argument("--quiet", action="store_true")
+    r.add_argument("--resume", action="store_true", help="continue the killed (incomplete) run in --out")
+    r.set_defaults(func=_cmd_run)
+
+    b = sub.add_parser("bench", help="benchmarks, each with its ratio against a baseline measured in the same run")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.add_argument("--only", default=None, help="run only benchmarks whose name contains this text")
+    b.set_defaults(func=_cmd_bench)
