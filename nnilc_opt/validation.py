@@ -25,17 +25,20 @@ from .errors import ParameterError
 __all__ = ["real", "integer", "sampling_time", "range_text"]
 
 
-def range_text(lo=None, hi=None, lo_open: bool = False, hi_open: bool = False) -> str:
-    """``"in [lo, hi)"``, ``"> lo"``, ``"<= hi"`` or ``""``: the admissible range in words."""
-    def f(x):
-        return f"{x:g}" if isinstance(x, float) else str(x)
+def _number(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
 
+
+def range_text(lo=None, hi=None, lo_open: bool = False, hi_open: bool = False, *, number=_number, ge: str = ">=",
+               le: str = "<=") -> str:
+    """``"in [lo, hi)"``, ``"> lo"``, ``"<= hi"`` or ``""``: the admissible range in words (``number`` formats
+    the bounds; ``ge``/``le`` are the non-strict signs, e.g. ``"≥"`` in the docs)."""
     if lo is not None and hi is not None:
-        return f"in {'(' if lo_open else '['}{f(lo)}, {f(hi)}{')' if hi_open else ']'}"
+        return f"in {'(' if lo_open else '['}{number(lo)}, {number(hi)}{')' if hi_open else ']'}"
     if lo is not None:
-        return f"{'>' if lo_open else '>='} {f(lo)}"
+        return f"{'>' if lo_open else ge} {number(lo)}"
     if hi is not None:
-        return f"{'<' if hi_open else '<='} {f(hi)}"
+        return f"{'<' if hi_open else le} {number(hi)}"
     return ""
 
 

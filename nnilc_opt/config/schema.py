@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import ConfigError
+from ..validation import range_text
 from .values import MISSING, as_bool, as_float, as_floats, as_int, as_str, join
 
 __all__ = ["Key", "Table", "register_table", "registered_tables", "doc_number", "doc_range", "md_cell"]
@@ -44,13 +45,7 @@ def doc_number(x: Any) -> str:
 
 def doc_range(lo: Any, hi: Any, lo_open: bool, hi_open: bool) -> str:
     """``in [lo, hi)``, ``> lo``, ``≥ lo``, ``≤ hi`` or ``""`` (the docs' form of a range)."""
-    if lo is not None and hi is not None:
-        return f"in {'(' if lo_open else '['}{doc_number(lo)}, {doc_number(hi)}{')' if hi_open else ']'}"
-    if lo is not None:
-        return f"{'>' if lo_open else '≥'} {doc_number(lo)}"
-    if hi is not None:
-        return f"{'<' if hi_open else '≤'} {doc_number(hi)}"
-    return ""
+    return range_text(lo, hi, lo_open, hi_open, number=doc_number, ge="≥", le="≤")
 
 
 def md_cell(text: str) -> str:

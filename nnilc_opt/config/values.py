@@ -19,6 +19,7 @@ import math
 from typing import Any
 
 from ..errors import ConfigError, NnilcError
+from ..validation import range_text
 
 __all__ = ["MISSING", "describe", "fmt", "range_text", "bad", "as_int", "as_float", "as_str", "as_bool",
            "as_list", "as_floats", "take", "join", "rewrap"]
@@ -48,17 +49,6 @@ def describe(v: Any) -> str:
 def fmt(x: float) -> str:
     """A bound as the messages print it: ``%g`` for floats, ``str`` for integers."""
     return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-def range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
-    """``in [lo, hi)``, ``> lo``, ``<= hi`` or ``""``: the range part of an expected-value text."""
-    if lo is not None and hi is not None:
-        return f"in {'(' if lo_open else '['}{fmt(lo)}, {fmt(hi)}{')' if hi_open else ']'}"
-    if lo is not None:
-        return f"{'>' if lo_open else '>='} {fmt(lo)}"
-    if hi is not None:
-        return f"{'<' if hi_open else '<='} {fmt(hi)}"
-    return ""
 
 
 def bad(where: str, expected: str, v: Any, why: str = "") -> ConfigError:
