@@ -319,6 +319,7 @@ def test_runner_checks_every_table_before_upload():
 # --------------------------------------------------------------------------- the CLI in subprocesses
 def _emulate(tmp_path, cfg_path, *extra):
     port_file = tmp_path / "port.txt"
+    port_file.unlink(missing_ok=True)  # a second emulator in the same folder: never read the first one's port
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     p = subprocess.Popen([sys.executable, "-m", "nnilc_opt.cli", "rig", "emulate", "--port-file", str(port_file),
                           "--config", str(cfg_path), "--speed", "0", "--state-file", str(tmp_path / "st.json"), *extra],

@@ -23,10 +23,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from nnilc_opt.errors import ConfigError, ParameterError, SignalError
+from nnilc_opt.errors import ConfigError, ParameterError
 from nnilc_opt.plant import Controller
 from nnilc_opt.sim.stickslip import MM_PER_M, RigidBodyFriction, simulate_stickslip
 from nnilc_opt.validation import real
+from nnilc_opt.signals import as_signal
 
 __all__ = [
     "CascadeController",
@@ -169,25 +170,14 @@ def simulate_loop(
     """
     if not isinstance(controller, CascadeController):
         raise ParameterError(f"controller is {type(controller).__name__}, expected a CascadeController")
-    r = _signal("reference_m", reference_m, None)
+    r = as_signal(reference_m, "reference_m", None)
     q0 = real("q0_m", q0_m)
     v0 = real("v0_m_per_s", v0_m_per_s)
-    uff = None if feedforward_V is None else _signal("feedforward_V", feedforward_V, r.size)
-    dist = None if disturbance_N is None else _signal("disturbance_N", disturbance_N, r.size)
+    uff = None if feedforward_V is None else as_signal(feedforward_V, "feedforward_V", r.size)
+    dist = None if disturbance_N is None else as_signal(disturbance_N, "disturbance_N", r.size)
     s = simulate_stickslip(body, controller.controller, r * MM_PER_M, gain_N_per_V=controller.gtau,
                            v_min=controller.u_min, v_max=controller.u_max, x0_mm=q0 * MM_PER_M,
                            v0_mm_per_s=v0 * MM_PER_M, controller_state=controller.state_at(q0, v0), v_add=uff,
                            disturbance_N=dist, method=method, substeps=substeps)
     return LoopSimulation(q_m=s.y / MM_PER_M, v_m_per_s=s.velocity_mm_per_s / MM_PER_M, command_V=s.v_applied,
                           force_N=s.force_N)
-
-
-def _signal(name: str, x: Any, n: int | None) -> np.ndarray:
-    a = np.asarray(x, dtype=np.float64)
-    if a.ndim != 1 or a.size == 0:
-        raise SignalError(f"{name} has shape {a.shape}, expected a non-empty 1-D array")
-    if n is not None and a.size != n:
-        raise SignalError(f"{name} has {a.size} samples, expected {n} like reference_m")
-    if not np.all(np.isfinite(a)):
-        raise SignalError(f"{name} contains NaN or inf, expected finite values")
-    return a

@@ -54,14 +54,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
-from ..errors import ParameterError, SignalError
+from ..errors import ParameterError
 from ..friction import StaticFriction, stribeck
 from ..plant import Controller, Rig
 from ..validation import real
+from ..signals import as_signal
 
 __all__ = ["RigidBodyFriction", "StickSlipTrial", "simulate_stickslip"]
 
@@ -274,10 +275,10 @@ def simulate_stickslip(
         raise ParameterError(f"body is {type(body).__name__}, expected a RigidBodyFriction")
     if not isinstance(controller, Controller):
         raise ParameterError(f"controller is {type(controller).__name__}, expected a nnilc_opt.plant.Controller")
-    r = _signal("r_mm", r_mm, None)
+    r = as_signal(r_mm, "r_mm", None)
     n = r.size
-    uff = np.zeros(n) if v_add is None else _signal("v_add", v_add, n)
-    dist = np.zeros(n) if disturbance_N is None else _signal("disturbance_N", disturbance_N, n)
+    uff = np.zeros(n) if v_add is None else as_signal(v_add, "v_add", n)
+    dist = np.zeros(n) if disturbance_N is None else as_signal(disturbance_N, "disturbance_N", n)
     gtau = real("gain_N_per_V", gain_N_per_V, lo=0.0, lo_open=True)
     lo, hi = real("v_min", v_min), real("v_max", v_max)
     if not lo < hi:
@@ -350,14 +351,3 @@ def simulate_stickslip(
             q = q + 0.5 * h * (v + vn)
             v = vn
     return StickSlipTrial(y=qs, velocity_mm_per_s=vs, v=vr, v_applied=us, force_N=fs, saturated=(vr > hi) | (vr < lo))
-
-
-def _signal(name: str, x: Any, n: int | None) -> np.ndarray:
-    a = np.asarray(x, dtype=np.float64)
-    if a.ndim != 1 or a.size == 0:
-        raise SignalError(f"{name} has shape {a.shape}, expected a non-empty 1-D array")
-    if n is not None and a.size != n:
-        raise SignalError(f"{name} has {a.size} samples, expected {n} like the reference")
-    if not np.all(np.isfinite(a)):
-        raise SignalError(f"{name} contains NaN or inf, expected finite values")
-    return a
