@@ -275,10 +275,13 @@ class BandedPDASSolver:
 
         # a warm start whose own warm PDAS failed (PDAS wanders on that problem family, e.g.
         # slew-limited commands, where consecutive trials' active sets differ in ~500 of 1000
-        # rows) goes to the crossover directly: another warm attempt would fail again after
-        # 4-9 iterations and make warm slower than cold
+        # rows) goes to the crossover directly: another warm attempt would likely fail again
+        # after 4-9 iterations. Only for one solve: from a crossover answer, warm PDAS is tried
+        # again (a skip that carried on forever made every later solve pay the piqp crossover,
+        # 0.13 s against 0.02-0.04 s for a warm PDAS of 1-3 iterations: constrained NOILC on the
+        # Fig. 10 task, N = 6000, 8.4 s -> 3.9 s per 30-trial campaign, the same answers)
         skip = (self.fallback and warm_start is not None and warm_start.backend == self.backend
-                and ("warm PDAS: " in warm_start.message or _SKIP_NOTE in warm_start.message))
+                and "warm PDAS: " in warm_start.message)
         if skip:
             notes.append(_SKIP_NOTE)
             out = None
