@@ -211,3 +211,22 @@ def test_workspace_state_is_plain_data():
     for k in names:
         assert plain(getattr(ws, k)), k
     assert ws.v_pred is not None and ws.pred_errors
+
+
+def test_pass_one_answer_is_reused_only_when_it_is_the_pass_two_minimizer(monkeypatch):
+    """When the trust-radius QP (pass 2) only tightens rows that pass 1's minimizer already meets, the
+    law takes pass 1's answer instead of solving again: the same learned signals (the minimizer is
+    unique) as a run that always solves pass 2, on a reference whose margins do not bind."""
+    rig = _rig()
+    sched = Schedule.single(Reference(kind="smooth-sine", frequency_hz=0.5, amplitude_mm=10.0, duration_s=N * TS), 6)
+    law = ConstrainedNormOptimalILC()
+    reuse = run_campaign(law, rig, LinearPlant(rig, N), sched)
+    used = [rec.info.get("pass1_reused", False) for rec in reuse.records]
+    assert sum(used) >= 2, used
+    monkeypatch.setattr(ConstrainedNormOptimalILC, "_pass1_solves", lambda self, *a: False)
+    solved = run_campaign(law, rig, LinearPlant(rig, N), sched)
+    assert not any(rec.info.get("pass1_reused", False) for rec in solved.records)
+    for a, b in zip(reuse.records, solved.records):
+        scale = 1.0 + float(np.max(np.abs(b.u_next)))
+        assert float(np.max(np.abs(a.u_next - b.u_next))) <= 1e-6 * scale
+        assert a.status == b.status

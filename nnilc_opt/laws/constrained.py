@@ -451,6 +451,27 @@ class ConstrainedNormOptimalILC:
             return None
         return ws.solver.solve(data, warm_start=warm)
 
+    def _pass1_solves(self, ws, u_b, e_b, v_b, res1, pass1, pass2) -> bool:
+        r"""Whether pass 1's minimizer is also the minimizer of the pass-2 QP ``(m, d, m_s)``, so that
+        solving it again can be skipped.
+
+        Pass 2 only tightens pass 1's rows (a margin :math:`m \ge m_1`, a slew margin
+        :math:`m_s \ge m_{s,1}`, a finite radius ``d``; the same objective), so its feasible set lies in
+        pass 1's; a minimizer over the larger set that is feasible in the smaller one (to ``1e-9``,
+        checked on the QP's own rows with :func:`nnilc_opt.qp.check_solution`) minimizes over it too, and
+        the strictly convex objective makes it *the* minimizer. The step is then verified like any other.
+        """
+        from .. import qp
+
+        (m1, ms1), (m, d, m_s) = pass1, pass2
+        if not (m >= m1 and m_s >= ms1 and np.isfinite(d)):
+            return False
+        try:
+            data = self.qp_data(ws, u_b, e_b, v_b, margin=m, radius=d, slew_margin=m_s)
+        except SignalError:
+            return False
+        return qp.check_solution(ws.structure, data, res1.w, tol=1e-9) == 0.0
+
     # ------------------------------------------------------------------ update
     def update(self, ws: Workspace, u: np.ndarray, e: np.ndarray, trial=None) -> Update:
         if trial is None:
@@ -567,13 +588,17 @@ class ConstrainedNormOptimalILC:
         for d in cands:
             m = self.margin_for(ws, d)
             m_s = self.margin_for(ws, d, slew=True) if self.slew_V_per_sample is not None else 0.0
-            res = self._solve(ws, u_b, e_b, v_b, m, d, m_s, res1)
-            if res is None:
-                tried.append((d, "infeasible", None))
-                continue
-            solves += 1
-            info["qp_solve_time_s"] += res.solve_time_s
-            info["qp_iterations"] += res.iterations
+            if self._pass1_solves(ws, u_b, e_b, v_b, res1, (m1, ms1), (m, d, m_s)):
+                res = res1
+                info["pass1_reused"] = True
+            else:
+                res = self._solve(ws, u_b, e_b, v_b, m, d, m_s, res1)
+                if res is None:
+                    tried.append((d, "infeasible", None))
+                    continue
+                solves += 1
+                info["qp_solve_time_s"] += res.solve_time_s
+                info["qp_iterations"] += res.iterations
             tried.append((d, res.status, float(res.objective) if np.isfinite(res.objective) else None))
             if res.status != "optimal" or not np.all(np.isfinite(res.w)):
                 continue
