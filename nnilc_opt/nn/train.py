@@ -32,7 +32,7 @@ except ImportError as _exc:  # torch is the optional extra ``nn``
 
 __all__ = ["DTYPE", "CHUNK", "activation_function", "torch_session", "param_shapes", "n_params", "layer_views",
            "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "run_epochs",
-           "AutogradStep", "train_autograd",
+           "AutogradStep", "adam_stepper", "train_autograd",
            "run", "predict_rows", "to_module", "torch_version"]
 
 DTYPE = torch.float64
@@ -267,6 +267,36 @@ def _fused_adam(param: torch.Tensor, state: TrainState, lr: float) -> torch.opti
     return adam
 
 
+def adam_stepper(adam: torch.optim.Adam) -> Callable[[], None]:
+    """``adam.step()`` as ``torch.optim.adam.adam``, the functional form that ``step`` itself calls,
+    with the optimizer's own hyperparameters, parameter, gradient and state tensors (fixed for the
+    whole run), so the same arithmetic, bit for bit (tested). What it leaves out is ``step``'s
+    per-call bookkeeping (hooks, profiler range, re-gathering the state), about 25 us of a 200 us
+    step on the paper's network.
+    """
+    from torch.optim.adam import adam as adam_fn
+
+    (group,) = adam.param_groups
+    params = list(group["params"])
+    state = [adam.state[p] for p in params]
+    grads = [p.grad for p in params]
+    if any(g is None for g in grads):
+        raise RuntimeError("adam_stepper: every parameter needs its (fixed) gradient buffer")
+    beta1, beta2 = group["betas"]
+    args = (params, grads, [s["exp_avg"] for s in state], [s["exp_avg_sq"] for s in state], [],
+            [s["step"] for s in state])
+    kw = dict(amsgrad=group["amsgrad"], has_complex=False, beta1=beta1, beta2=beta2, lr=group["lr"],
+              weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"],
+              foreach=group["foreach"], capturable=group["capturable"], differentiable=group["differentiable"],
+              fused=group["fused"], grad_scale=None, found_inf=None,
+              decoupled_weight_decay=group["decoupled_weight_decay"])
+
+    def step() -> None:
+        adam_fn(*args, **kw)
+
+    return step
+
+
 class AutogradStep:
     """One training step of the default path: forward, autograd backward, ``torch.optim.Adam``.
 
@@ -301,6 +331,7 @@ class AutogradStep:
             b.grad = gb
             self.layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
         self.adam = _fused_adam(self.theta, state, lr)
+        self._adam_step = adam_stepper(self.adam)
 
     def loss(self, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:
         """Forward pass and batch MSE (needs grad mode)."""
@@ -317,8 +348,8 @@ class AutogradStep:
         loss.backward()
 
     def update(self) -> None:
-        """One ``torch.optim.Adam`` step on ``theta``."""
-        self.adam.step()
+        """One ``torch.optim.Adam`` step on ``theta`` (through :func:`adam_stepper`)."""
+        self._adam_step()
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
         loss = self.loss(xb, yb)
