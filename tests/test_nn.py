@@ -247,6 +247,58 @@ def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
     assert torch.equal(model.state.m, m_plain)
 
 
+LOCKSTEP_VARIANTS = (
+    dict(),
+    dict(third_activation="linear"),
+    dict(features=("position", "velocity", "sign_velocity")),
+    dict(features=("position", "velocity", "acceleration"), seed=3),
+)
+
+
+def test_fit_many_trains_each_network_as_fit_does() -> None:
+    """Lock-step training is fit's algorithm per network (own initialization, own permutations, own
+    batch-mean gradient, padded inputs that stay zero): after two epochs every network equals its own
+    fit to rounding (measured 1e-15), while networks of other seeds or inputs differ by orders more; the
+    training record (steps, epochs, curve, final loss) is fit's."""
+    refs, tgts = small_data(3, 700)
+    base = nn.NNSettings(epochs=2, batch_size=64)
+    settings = [dataclasses.replace(base, **kw) for kw in LOCKSTEP_VARIANTS]
+    many = nn.fit_many(refs, tgts, TS, settings, labels=["a", "b", "c"])
+    alone = [nn.fit(refs, tgts, TS, s, labels=["a", "b", "c"]) for s in settings]
+    assert [m.features for m in many] == [s.features for s in settings]
+    for m, a in zip(many, alone):
+        assert m.state.params.shape == a.state.params.shape
+        assert float((m.state.params - a.state.params).abs().max()) < 1e-12
+        assert float((m.state.v - a.state.v).abs().max()) < 1e-12
+        assert (m.training.steps, m.training.epochs_run) == (a.training.steps, a.training.epochs_run)
+        assert m.training.loss_curve == pytest.approx(a.training.loss_curve, rel=1e-10)
+        assert m.training.final_loss == pytest.approx(a.training.final_loss, rel=1e-10)
+        assert m.domain.references == a.domain.references == ("a", "b", "c")
+        assert np.allclose(m.predict(refs[0], TS), a.predict(refs[0], TS), rtol=0, atol=1e-12)
+    # the networks really are different networks (a shared permutation or weight would not show this)
+    assert float((many[0].state.params[:10] - many[3].state.params[:10]).abs().max()) > 1e-3
+    d01 = np.max(np.abs(many[0].predict(refs[0], TS) - many[1].predict(refs[0], TS)))
+    assert d01 > 1e-6
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(epochs=3), "epochs"), (dict(batch_size=32), "batch_size"), (dict(learning_rate=1e-2), "learning_rate"),
+    (dict(hidden=(8, 8, 8)), "hidden"), (dict(trainer="manual"), "trainer"),
+    (dict(activation="tanh"), "activations"),
+])
+def test_fit_many_refuses_a_group_that_cannot_train_together(change, field) -> None:
+    refs, tgts = small_data(1, 200)
+    base = nn.NNSettings(epochs=2, batch_size=64)
+    try:
+        other = dataclasses.replace(base, **change)
+    except (ConfigError, ParameterError, TypeError):  # a field this NNSettings spells otherwise
+        pytest.skip(f"NNSettings has no {field} of that form")
+    with pytest.raises(ParameterError, match=rf"settings\[1\]\.{field}"):
+        nn.fit_many(refs, tgts, TS, [base, other])
+    with pytest.raises(ParameterError, match="at least one"):
+        nn.fit_many(refs, tgts, TS, [])
+
+
 def test_minibatch_semantics_partial_batch_kept() -> None:
     refs, tgts = small_data(1, 130)  # 130 rows, batch 64 -> 64, 64, 2
     m = nn.fit(refs, tgts, TS, nn.NNSettings(epochs=2, batch_size=64))

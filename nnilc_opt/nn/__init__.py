@@ -13,7 +13,8 @@ The package, by concept (the data flow runs top to bottom):
 * :mod:`~nnilc_opt.nn.data` -- training data: converged ILC efforts and their nonlinear parts;
 * :mod:`~nnilc_opt.nn.train` -- the training loop (autograd, ``torch.optim.Adam``); the only torch importer,
   with :mod:`~nnilc_opt.nn.manual` (the hand-written path, kept while it is >= 2x faster);
-* :mod:`~nnilc_opt.nn.model` -- :func:`fit` and :class:`TrainedEffortModel` (predict, assess, fine-tune);
+* :mod:`~nnilc_opt.nn.lockstep` -- several networks trained together at about the cost of one (:func:`fit_many`);
+* :mod:`~nnilc_opt.nn.model` -- :func:`fit`, :func:`fit_many` and :class:`TrainedEffortModel` (predict, assess, fine-tune);
 * :mod:`~nnilc_opt.nn.records` -- :class:`TrainingRun`, :class:`TrainingRecord` (the training curve);
 * :mod:`~nnilc_opt.nn.domain` -- :class:`TrainingDomain`: where the network was trained (coverage);
 * :mod:`~nnilc_opt.nn.io` -- the model file (``.npz`` + JSON header + SHA-256);
@@ -30,11 +31,11 @@ without it that raises :class:`~nnilc_opt.errors.MissingExtraError` with one lin
 
 from __future__ import annotations
 
-from .data import converged_effort, converged_efforts, split_efforts, train_effort_model
+from .data import converged_effort, converged_efforts, split_efforts, train_effort_model, train_effort_models
 from .domain import DOMAIN_BINS, TrainingDomain
 from .features import Normalizer, reference_features
 from .io import FORMAT_NAME, FORMAT_VERSION
-from .model import TrainedEffortModel, fit, require_torch
+from .model import TrainedEffortModel, fit, fit_many, require_torch
 from .records import TrainingRecord, TrainingRun
 from .seeding import DOMAIN_POLICIES, LinearPart, NNSeeder, OnlineNNSeeder, law_q
 from .settings import ACTIVATIONS, ADAM_BETAS, ADAM_EPS, FEATURES, PAPER_SETTINGS, NNSettings
@@ -56,6 +57,7 @@ __all__ = [
     "PAPER_SETTINGS",
     "reference_features",
     "fit",
+    "fit_many",
     "LinearPart",
     "NNSeeder",
     "OnlineNNSeeder",
@@ -65,5 +67,6 @@ __all__ = [
     "converged_efforts",
     "split_efforts",
     "train_effort_model",
+    "train_effort_models",
     "require_torch",
 ]

@@ -22,7 +22,7 @@ from ..plant import Rig
 from ..signals import Reference
 from .seeding import LinearPart
 
-__all__ = ["converged_effort", "converged_efforts", "split_efforts", "train_effort_model"]
+__all__ = ["converged_effort", "converged_efforts", "split_efforts", "train_effort_model", "train_effort_models"]
 
 
 def converged_effort(law, model: Rig, plant, reference: Reference, trials: int = 20, seed: int = 0,
@@ -81,6 +81,22 @@ def train_effort_model(model: Rig, references: Sequence[np.ndarray], efforts: Se
 
     _, un = split_efforts(model, references, efforts, q=q)
     m = fit(list(references), un, model.ts, settings, labels=labels, progress=progress)
+    return _with_lifted_residual(model, references, un, m)
+
+
+def train_effort_models(model: Rig, references: Sequence[np.ndarray], efforts: Sequence[np.ndarray], settings,
+                        q=None, labels: Sequence[str] | None = None, progress: bool = False) -> list:
+    """:func:`train_effort_model` for several network settings on the same data, trained in lock-step
+    by :func:`~nnilc_opt.nn.fit_many` (about the cost of one; equal to separate training to rounding)."""
+    from .model import fit_many
+
+    _, un = split_efforts(model, references, efforts, q=q)
+    ms = fit_many(list(references), un, model.ts, list(settings), labels=labels, progress=progress)
+    return [_with_lifted_residual(model, references, un, m) for m in ms]
+
+
+def _with_lifted_residual(model: Rig, references, un, m):
+    """``m`` with ``lifted_residual_ratio`` and ``linear_friction_mse_mm2`` in its domain (see :func:`train_effort_model`)."""
     num = den = 0.0
     loops: dict[int, LiftedLoop] = {}
     for r, t in zip(references, un):

@@ -27,7 +27,7 @@ from .settings import NNSettings, is_int, is_real
 if TYPE_CHECKING:  # pragma: no cover
     from .train import TrainState
 
-__all__ = ["TrainedEffortModel", "fit", "require_torch"]
+__all__ = ["TrainedEffortModel", "fit", "fit_many", "require_torch"]
 
 
 def require_torch() -> None:
@@ -332,6 +332,13 @@ def _record_run(
 
     res, final_loss = run(state, normalizer.normalize_features(x_raw), normalizer.normalize_targets(y_raw), settings,
                           epochs, deadline, progress)
+    return _model_from_run(kind, settings, normalizer, ts, state, x_raw, y_raw, segments, epochs, time_budget_s, n_new,
+                           t0, previous_runs, previous_epochs, domain, res, final_loss)
+
+
+def _model_from_run(kind, settings, normalizer, ts, state, x_raw, y_raw, segments, epochs, time_budget_s, n_new, t0,
+                    previous_runs, previous_epochs, domain, res, final_loss) -> TrainedEffortModel:
+    """The model holding a finished run's :class:`TrainingRecord` (see :func:`_record_run`)."""
     n = int(x_raw.shape[0])
     record = TrainingRecord(
         n_references=len(segments),
@@ -431,3 +438,50 @@ def fit(
         "fit", settings, normalizer, ts, new_state(settings.layer_sizes(), settings.seed), x_raw, y_raw, segments, settings.epochs,
         None, None, x_raw.shape[0], t0, (), 0, domain, progress,
     )
+
+
+def fit_many(
+    references: Sequence[np.ndarray] | np.ndarray,
+    targets: Sequence[np.ndarray] | np.ndarray,
+    ts: float,
+    settings: Sequence[NNSettings],
+    labels: Sequence[str] | None = None,
+    progress: bool = False,
+) -> list[TrainedEffortModel]:
+    """Train one network per ``settings`` on the same data, in lock-step (one thread, about the cost
+    of one :func:`fit`); see :mod:`nnilc_opt.nn.lockstep`.
+
+    Each network follows :func:`fit`'s algorithm (its own initialization and permutations from its
+    own ``seed``, its own batch-mean loss, Adam); the arithmetic is batched, so the weights equal
+    ``fit``'s to rounding, not bit for bit. The settings may differ in ``features``, ``seed`` and
+    the hidden layers' activation (``relu``/``linear``, e.g. ``third_activation``); they must share
+    the hidden sizes, epochs, batch size, learning rate and threads.
+
+    Raises
+    ------
+    ParameterError
+        If the settings cannot train in lock-step (the message names the field), or their
+        features give different numbers of training rows.
+    SignalError, ConfigError
+        As :func:`fit`.
+    """
+    from .lockstep import check_group, train_lockstep
+    from .train import new_state
+
+    t0 = time.perf_counter()
+    settings = list(settings)
+    check_group(settings)
+    ts = check_ts(ts)
+    prepared = []
+    for s in settings:
+        x_raw, y_raw, segments = training_rows(references, targets, ts, s, allow_empty=False)
+        if labels is not None and len(labels) != len(segments):
+            raise SignalError(f"labels must name every reference: got {len(labels)} labels for {len(segments)} references")
+        normalizer = Normalizer.from_data(x_raw, y_raw)
+        domain = TrainingDomain.from_rows(s.features, x_raw, labels if labels is not None else ())
+        prepared.append((s, x_raw, y_raw, segments, normalizer, domain, new_state(s.layer_sizes(), s.seed)))
+    runs = train_lockstep([p[6] for p in prepared], [p[4].normalize_features(p[1]) for p in prepared],
+                          [p[4].normalize_targets(p[2]) for p in prepared], settings, progress)
+    return [_model_from_run("fit", s, normalizer, ts, state, x_raw, y_raw, segments, s.epochs, None, x_raw.shape[0], t0,
+                            (), 0, domain, res, final_loss)
+            for (s, x_raw, y_raw, segments, normalizer, domain, state), (res, final_loss) in zip(prepared, runs)]
