@@ -24,6 +24,7 @@ import importlib
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -108,10 +109,13 @@ def write_report(results: list[dict], out: Path, quick: bool, timings: dict, wal
     return p
 
 
-#: Scheduling hint only (the order in which ``jobs > 1`` starts the studies): wall time of each study in
-#: the last full run on 2 cores, s, rounded. Studies not listed start last.
-EXPECTED_S = {"nn_features": 200, "fig10_nn_augmented": 130, "nn_generalization": 50, "laws_compared": 40,
-              "kalman_bandwidth": 30, "emps_nn": 20, "fig6_reference_change": 7}
+#: Scheduling hint only (the order in which ``jobs > 1`` hands the studies to the processes; studies not
+#: listed come last). From the 2-core run: ``nn_features`` trains the Fig. 10 network group (about 70 s of
+#: its 82 s), which ``fig10_nn_augmented`` (45 s after it), ``laws_compared`` (19 s) and ``stress`` (9 s)
+#: need, so the independent long studies (kalman 36 s, nn_generalization 32 s, emps_nn 11 s) run beside
+#: it and the three that need the group start when it is about to be ready, not waiting on its lock.
+SCHEDULE = ("nn_features", "kalman_bandwidth", "nn_generalization", "emps_nn", "fig10_nn_augmented", "laws_compared",
+            "stress", "robustness", "fig6_reference_change")
 
 
 def _run_study(name: str, out: Path, quick: bool, cache_root: Path | None, cache=None) -> tuple[dict, float]:
@@ -129,34 +133,9 @@ def _run_study(name: str, out: Path, quick: bool, cache_root: Path | None, cache
     return res, time.perf_counter() - t0
 
 
-def default_jobs() -> int:
-    """The processes ``reproduce`` uses by default: the CPUs this process may run on, at most 4."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(4, n))
-
-
-def reproduce(out: str | Path = "results", quick: bool = False, only: str | None = None,
-              jobs: int | None = None) -> dict:
-    """Run the studies listed in :data:`STUDIES` (or those whose name contains ``only``).
-
-    ``jobs``: processes to run them in (default :func:`default_jobs`); 1 runs them in this process, in
-    order. A study that raises :class:`~nnilc_opt.errors.MissingExtraError` (an optional extra such as
-    ``nnilc_opt[nn]`` is not installed) is recorded as skipped with that one-line reason.
-    """
+def _run_all(names: list[str], done: dict, out: Path, quick: bool, jobs: int, cache_root: Path) -> None:
+    """Run ``names`` (in this process when ``jobs == 1``, else in a pool), filling ``done``."""
     from .studycache import StudyCache
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = default_jobs() if jobs is None else int(jobs)
-    if jobs < 1:
-        raise ValueError(f"jobs: expected an integer >= 1, got {jobs}")
-    cache_root = out / ".cache"
-    names = [n for n in STUDIES if not only or only in n]
-    done: dict[str, tuple[dict, float]] = {}
-    t_start = time.perf_counter()
 
     def report(name: str) -> None:
         res, dt = done[name]
@@ -174,13 +153,51 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        order = sorted(names, key=lambda n: -EXPECTED_S.get(n, 0))
+        order = sorted(names, key=lambda n: SCHEDULE.index(n) if n in SCHEDULE else len(SCHEDULE))
         print(f"running {len(names)} studies in {jobs} processes", file=sys.stderr, flush=True)
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
             futs = {pool.submit(_run_study, n, out, quick, cache_root): n for n in order}
             for f in as_completed(futs):
                 done[futs[f]] = f.result()
                 report(futs[f])
+
+
+def default_jobs() -> int:
+    """The processes ``reproduce`` uses by default: the CPUs this process may run on, at most 4."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))
+
+
+def reproduce(out: str | Path = "results", quick: bool = False, only: str | None = None,
+              jobs: int | None = None) -> dict:
+    """Run the studies listed in :data:`STUDIES` (or those whose name contains ``only``).
+
+    ``jobs``: processes to run them in (default :func:`default_jobs`); 1 runs them in this process, in
+    order. A study that raises :class:`~nnilc_opt.errors.MissingExtraError` (an optional extra such as
+    ``nnilc_opt[nn]`` is not installed) is recorded as skipped with that one-line reason. The studies
+    share one :class:`~nnilc_opt.studycache.StudyCache` in ``OUT/.cache``, emptied before and removed after
+    the run.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ValueError(f"jobs: expected an integer >= 1, got {jobs}")
+    # the cache lives for one run: its keys are the inputs, not the code, so a later run (after a change
+    # of the code) must not read this run's networks
+    cache_root = out / ".cache"
+    shutil.rmtree(cache_root, ignore_errors=True)
+    names = [n for n in STUDIES if not only or only in n]
+    done: dict[str, tuple[dict, float]] = {}
+    t_start = time.perf_counter()
+    try:
+        _run_all(names, done, out, quick, jobs, cache_root)
+    finally:
+        shutil.rmtree(cache_root, ignore_errors=True)
+
     results = [done[n][0] for n in names]
     timings = {done[n][0]["name"]: done[n][1] for n in names}
     wall = time.perf_counter() - t_start

@@ -1,7 +1,7 @@
 """A content-addressed cache shared by the studies of one ``nnilc-opt reproduce`` run.
 
-Several studies train the same effort network on the same converged efforts (the Fig. 10 network is
-also the default variant of ``nn_features`` and the seed of ``laws_compared``). :class:`StudyCache`
+Several studies share expensive artefacts: the Fig. 10 network is also the seed of ``laws_compared`` and
+``stress``, and ``nn_features`` and ``nn_generalization`` share their converged efforts. :class:`StudyCache`
 makes each such artefact once per run: its key is the SHA-256 of everything that determines it (settings
 reprs and array bytes), its value lives in memory and, when the cache has a folder, on disk, so studies
 that run in other processes (``reproduce --jobs 2``) find it too. A file lock per key makes a second

@@ -3,30 +3,52 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 
+#: The variants of the Fig. 10 network that ``nn_features`` compares (NNSettings fields over the ``[nn]``
+#: table's); they train in lock-step with it, so the Fig. 10 network costs about nothing extra.
+FEATURE_VARIANTS = {
+    "pos+vel, linear 3rd layer": {"third_activation": "linear"},
+    "pos+vel+sign(v)": {"features": ("position", "velocity", "sign_velocity")},
+    "pos+vel+acc": {"features": ("position", "velocity", "acceleration")},
+}
+
+
+def effort_group(cfg, spec, cache=None):
+    """The ``[nn]`` table's network (``spec``, a training table) and its :data:`FEATURE_VARIANTS`, trained
+    in lock-step (:func:`nnilc_opt.nn.fit_many`) on the table's converged efforts, exactly as
+    :func:`~nnilc_opt.nn.workflow.obtain_effort_model` makes them (the table's law, ``seed + 7919``, its
+    Q-filter); returns ``(models, info)``, ``models[0]`` the table's network, made once per run."""
+    import dataclasses
+    import time
+
+    from nnilc_opt.config import build_law
+    from nnilc_opt.nn import NNSettings, law_q
+
+    ts = cfg.model.ts
+    law = build_law(spec.train_law, ts, "nn.train_law")
+    base = NNSettings(**spec.settings)
+    settings = [base] + [dataclasses.replace(base, **kw) for kw in FEATURE_VARIANTS.values()]
+    t0 = time.perf_counter()
+    eff = efforts(cache, law, cfg.model, cfg.plant, spec.references, trials=spec.trials, seed=cfg.seed + 7919)
+    t1 = time.perf_counter()
+    R = [ref.samples(ts) for ref in spec.references]
+    labels = [r.label for r in spec.references]
+    models = trained_many(cache, cfg.model, R, eff, settings, q=law_q(law, ts), labels=labels)
+    m = models[0]
+    info = {"source": "trained (in lock-step with the nn_features variants)", "references": labels,
+            "convergence_s": t1 - t0, "training_s": time.perf_counter() - t1, "settings": base.to_dict(),
+            "final_loss": m.training.final_loss, "final_rmse": m.training.final_rmse,
+            "domain": {k: v for k, v in m.domain.to_dict().items() if k in ("features", "lo", "hi", "bins", "extra")}}
+    return models, info
+
+
 def effort_model(cfg, spec, cache=None):
-    """``obtain_effort_model(cfg, spec)`` (``(model, info)``), made once per training design and settings."""
-    from nnilc_opt.nn.workflow import obtain_effort_model
-
-    if cache is None:
-        return obtain_effort_model(cfg, spec)
-
-    def save(value, path: Path) -> None:
-        model, info = value
-        path.mkdir(parents=True, exist_ok=True)
-        model.save(path / "model.npz")
-        (path / "info.json").write_text(json.dumps(info, default=float))
-
-    def load(path: Path):
-        from nnilc_opt import nn
-
-        return nn.TrainedEffortModel.load(path / "model.npz"), json.loads((path / "info.json").read_text())
-
-    key = (spec, cfg.model, cfg.plant, cfg.seed)
-    return cache.get("effort-model", key, lambda: obtain_effort_model(cfg, spec), save=save, load=load)
+    """``(model, info)``: the ``[nn]`` table's network of :func:`effort_group` (Fig. 10, ``laws_compared``,
+    ``stress``)."""
+    models, info = effort_group(cfg, spec, cache)
+    return models[0], info
 
 
 def efforts(cache, law, model, plant, refs, trials: int, seed: int):
@@ -44,20 +66,26 @@ def efforts(cache, law, model, plant, refs, trials: int, seed: int):
     return [row.copy() for row in arr]
 
 
-def trained(cache, model, R, eff, settings, **kw):
-    """``train_effort_model(model, R, eff, settings, **kw)``, made once per run for the same data and settings."""
-    from nnilc_opt.nn import train_effort_model
+def trained_many(cache, model, R, eff, settings, **kw):
+    """``train_effort_models(model, R, eff, settings, **kw)`` (networks trained in lock-step), made once per
+    run for the same data and settings; one cache entry per network, keyed by the whole group."""
+    from nnilc_opt.nn import train_effort_models
+
+    settings = list(settings)
 
     def make():
-        return train_effort_model(model, R, eff, settings, **kw)
+        return train_effort_models(model, R, eff, settings, **kw)
 
     if cache is None:
         return make()
+    from nnilc_opt import nn
+
+    def save(ms, path: Path) -> None:
+        path.mkdir(parents=True, exist_ok=True)
+        for i, m in enumerate(ms):
+            m.save(path / f"network{i}.npz")
 
     def load(path: Path):
-        from nnilc_opt import nn
+        return [nn.TrainedEffortModel.load(path / f"network{i}.npz") for i in range(len(settings))]
 
-        return nn.TrainedEffortModel.load(path)
-
-    return cache.get("effort-network", (model, list(R), eff, settings, kw), make,
-                     save=lambda m, p: m.save(p), load=load, suffix=".npz")
+    return cache.get("effort-networks-lockstep", (model, list(R), eff, settings, kw), make, save=save, load=load)

@@ -293,11 +293,9 @@ def main(out: Path, quick: bool = False, cache=None) -> dict:
     lp_tr = LinearPart(rig, n_len)
     targets = [u - q.apply(lp_tr(x)) for u, x in zip(efforts, refs)]
     masks = regions(r, ts)
-    models, un_nn = [], []
-    for s in nn_seeds:
-        m = nn.fit(refs, targets, ts, nn.NNSettings(epochs=epochs, seed=s))
-        models.append(m)
-        un_nn.append(q.apply(m.predict(r, ts)))
+    # one network per seed, trained in lock-step (nnilc_opt.nn.fit_many: about the cost of one)
+    models = nn.fit_many(refs, targets, ts, [nn.NNSettings(epochs=epochs, seed=s) for s in nn_seeds])
+    un_nn = [q.apply(m.predict(r, ts)) for m in models]
     seeds = {"no seed": np.zeros(N), "linear part u_l (library, no Q)": u_l_raw, "linear part Q u_l": u_l}
     for s, un in zip(nn_seeds, un_nn):
         seeds[f"Q(u_l + NN) seed {s}"] = u_l + un

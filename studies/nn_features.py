@@ -2,7 +2,8 @@
 
 Question: the paper feeds the network the reference's position and velocity and names ReLU for the
 first two hidden layers only. On the Fig. 10 task (plant-inversion ILC, default rig), with the same
-converged efforts of 30 training references, compare the first-trial MSE of NN-seeded trials on the
+converged efforts of 30 training references (the Fig. 10 ``[nn]`` table: the default below *is* the
+Fig. 10 network; the four train in lock-step), compare the first-trial MSE of NN-seeded trials on the
 Fig. 10 references (0.6/0.7/0.8 Hz, 20 mm) and on unseen ones (0.65/0.75/0.85 Hz, 15 mm) for:
 position + velocity (ReLU third layer, our default), the same with a linear third layer, and the
 documented extra features (+ smoothed sign of velocity, + acceleration).
@@ -13,45 +14,39 @@ from pathlib import Path
 
 import numpy as np
 
-from nnilc_opt import nn
-from nnilc_opt.nn import NNSeeder
-from nnilc_opt.filters import QFilter
-from nnilc_opt.laws import PlantInversionILC
+from nnilc_opt.config import build_law, load_config
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
-from nnilc_opt.nn.workflow import training_references
-from nnilc_opt.plant import rig_preset
+from nnilc_opt.nn import NNSeeder
+from nnilc_opt.nn.workflow import parse_nn
+from nnilc_opt.resources import example_path
 from nnilc_opt.signals import Reference
 
-from ._nn import efforts, trained
+from ._nn import FEATURE_VARIANTS, effort_group
 
 CLAIM = "(design choice) the network's inputs (position, velocity) and the third hidden layer's activation."
 
-VARIANTS = {
-    "pos+vel, ReLU (default)": dict(features=("position", "velocity"), third_activation="relu"),
-    "pos+vel, linear 3rd layer": dict(features=("position", "velocity"), third_activation="linear"),
-    "pos+vel+sign(v)": dict(features=("position", "velocity", "sign_velocity"), third_activation="relu"),
-    "pos+vel+acc": dict(features=("position", "velocity", "acceleration"), third_activation="relu"),
-}
+DEFAULT = "pos+vel, ReLU (default)"
 
 
 def main(out: Path, quick: bool = False, cache=None) -> dict:
-    rig = rig_preset(friction="default")
+    cfg = load_config(example_path("multi_task_nn.toml"))  # the Fig. 10 [nn] table: its network is the default
     dur = 3.0 if quick else 6.0
-    spec = {"train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6 if quick else 30}, "train_amplitude_mm": 20.0}
-    refs = training_references(spec, dur)
-    law = PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts))
-    eff = efforts(cache, law, rig, rig, refs, trials=8 if quick else 15, seed=7919)
-    R = [r.samples(rig.ts) for r in refs]
+    if quick:  # the quick Fig. 10 network (the same training design and settings: made once per run)
+        cfg = cfg.with_(raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
+                                                "epochs": 20, "train_trials": 8}})
+    spec = parse_nn(cfg)
+    # the Fig. 10 network and its variants, trained in lock-step on the same converged efforts
+    models, _ = effort_group(cfg, spec, cache)
+    rig, law = cfg.model, build_law(spec.train_law, cfg.model.ts, "nn.train_law")
     tests = {
         "fig10": Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), 1) for f in (0.6, 0.7, 0.8))),
         "unseen": Schedule(tuple((Reference(frequency_hz=f, amplitude_mm=15.0, duration_s=dur), 1) for f in (0.65, 0.75, 0.85))),
     }
     table = {}
-    for name, kw in VARIANTS.items():
-        model = trained(cache, rig, R, eff, nn.NNSettings(epochs=20 if quick else 100, seed=0, **kw))
+    for name, model in zip([DEFAULT, *FEATURE_VARIANTS], models):
         row = {"final_training_loss": getattr(model.training.runs[-1], "final_loss", None)}
         for tname, sched in tests.items():
-            c = run_campaign(law, rig, SimulatedPlant(rig), sched, seeder=NNSeeder(rig, model, "linear+nn"))
+            c = run_campaign(law, rig, SimulatedPlant(cfg.plant), sched, seeder=NNSeeder(rig, model, "linear+nn"))
             row[f"first_trial_mse_{tname}"] = [float(x) for x in c.series("mse_mm2")]
         table[name] = row
     lines = ["| network | first-trial MSE, Fig. 10 refs [mm²] | first-trial MSE, unseen refs [mm²] |", "|---|---|---|"]
@@ -61,7 +56,7 @@ def main(out: Path, quick: bool = False, cache=None) -> dict:
         lines.append(f"| {k} | {f} | {u} |")
     mean = {k: float(np.mean(r["first_trial_mse_fig10"] + r["first_trial_mse_unseen"])) for k, r in table.items()}
     best = min(mean, key=mean.get)
-    summary = "\n\n" + "\n".join(lines) + f"\n\nLowest mean first-trial MSE: {best} ({mean[best]:.3g} mm²; default {mean['pos+vel, ReLU (default)']:.3g} mm²)."
+    summary = "\n\n" + "\n".join(lines) + f"\n\nLowest mean first-trial MSE: {best} ({mean[best]:.3g} mm²; default {mean[DEFAULT]:.3g} mm²)."
     return {"name": "nn_features", "claim": CLAIM, "reproduced": None, "summary": summary, "figures": [],
             "metrics": {"table": table, "mean_first_trial_mse_mm2": mean}, "deviations": []}
 

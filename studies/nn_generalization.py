@@ -31,7 +31,7 @@ from nnilc_opt.nn.workflow import wide_training_references
 from nnilc_opt.plant import rig_preset
 from nnilc_opt.signals import Reference
 
-from ._nn import efforts, trained
+from ._nn import efforts, trained_many
 
 CLAIM = ("(design choice, issue: amplitude extrapolation) the default NN seeding's first trial on held-out "
          "references is never worse than the linear-part seed or no seed; which training design generalizes.")
@@ -96,11 +96,15 @@ def main(out: Path, quick: bool = False, cache=None, nn_seed: int = 0, designs_o
         base[ref.label] = {"zero": _first_trial(law, rig, ref, NNSeeder(rig, None, "zero")),
                            "linear": _first_trial(law, rig, ref, NNSeeder(rig, None, "linear"))}
     table, models = {}, {}
-    for dname, (tset, feats) in designs.items():
+    for tset in dict.fromkeys(t for t, _ in designs.values()):  # the designs of one training set train in lock-step
+        names = [d for d, (t, _) in designs.items() if t == tset]
         R = [r.samples(rig.ts) for r in sets[tset]]
-        settings = nn.NNSettings(features=feats, epochs=epochs, seed=nn_seed)
-        m = trained(cache, rig, R, eff[tset], settings, q=q, labels=[r.label for r in sets[tset]])
-        models[dname] = m
+        group = trained_many(cache, rig, R, eff[tset], [nn.NNSettings(features=designs[d][1], epochs=epochs, seed=nn_seed)
+                                                         for d in names], q=q, labels=[r.label for r in sets[tset]])
+        models.update(zip(names, group))
+    for dname, (tset, feats) in designs.items():
+        R = sets[tset]
+        m = models[dname]
         rows = {}
         for ref in tests:
             row = dict(base[ref.label])
