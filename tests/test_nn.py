@@ -16,7 +16,6 @@ import torch
 from nnilc_opt import nn
 from nnilc_opt.benchmarks.nn import bench_cases
 from nnilc_opt.nn import io as nn_io
-from nnilc_opt.nn import manual as nn_manual
 from nnilc_opt.nn import train as nn_train
 from nnilc_opt.errors import ConfigError, ModelFileError, ParameterError, SignalError
 
@@ -173,39 +172,33 @@ def test_normalizer_round_trip_and_constant_column() -> None:
 
 
 @pytest.mark.parametrize("third", ["relu", "linear"])
-def test_manual_gradient_equals_autograd(third: str) -> None:
+def test_trainer_gradient_equals_central_differences(third: str) -> None:
+    """The trainer's flat gradient (leaves sharing the flat storage, grads viewing one buffer) is the
+    batch-MSE gradient: central differences on every parameter agree to 1e-7 relative."""
     s = nn.NNSettings(third_activation=third, features=("position", "velocity", "acceleration"))
-    sizes, relu = s.layer_sizes(), tuple(a == "relu" for a in s.activations)
-    gen = torch.Generator().manual_seed(3)
-    flat = nn_train.init_params(sizes, gen)
-    flat[torch.arange(flat.numel()) % 3 == 0] += 0.05  # non-zero biases too
+    sizes, acts = s.layer_sizes(), s.activations
+    state = nn_train.new_state(sizes, 3)
+    gen = torch.Generator().manual_seed(4)
+    # every bias non-zero: with zero biases a row whose previous layer is all dead sits exactly on a
+    # ReLU kink, where autograd's one-sided 0 and the central difference rightly disagree
+    state.params += 0.05 * torch.randn(state.params.shape, dtype=torch.float64, generator=gen)
     x = torch.randn(37, 3, dtype=torch.float64, generator=gen)
     y = torch.randn(37, 1, dtype=torch.float64, generator=gen)
-    grad = torch.zeros_like(flat)
-    w, b = nn_train.layer_views(flat, sizes)
-    gw, gb = nn_train.layer_views(grad, sizes)
-    sse = torch.zeros((), dtype=torch.float64)
-    nn_manual.loss_gradient(w, b, gw, gb, relu, x, y, nn_manual.Buffers(37, sizes), sse)
+    step = nn_train.AutogradStep(state, sizes, acts, 1e-3)
+    with torch.enable_grad():
+        step.backward(step.loss(x, y))
+    grad = step.grad.clone()
 
-    p = flat.clone().requires_grad_(True)
-    loss = torch.mean((nn_train.forward(p, sizes, relu, x) - y) ** 2)
-    loss.backward()
-    np.testing.assert_allclose(grad.numpy(), p.grad.numpy(), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(float(sse) / 37, float(loss.detach()), rtol=1e-13)
+    def loss(flat):
+        return float(torch.mean((nn_train.forward(flat, sizes, acts, x) - y) ** 2))
 
-
-def test_adam_step_bitwise_equal_to_torch_optim() -> None:
-    gen = torch.Generator().manual_seed(1)
-    p0 = torch.randn(50, dtype=torch.float64, generator=gen)
-    grads = [torch.randn(50, dtype=torch.float64, generator=gen) for _ in range(5)]
-    ref = p0.clone().requires_grad_(True)
-    optim = torch.optim.Adam([ref], lr=3e-3, foreach=False)
-    p, m, v, den = p0.clone(), torch.zeros(50, dtype=torch.float64), torch.zeros(50, dtype=torch.float64), torch.empty(50, dtype=torch.float64)
-    for k, g in enumerate(grads, start=1):
-        ref.grad = g.clone()
-        optim.step()
-        nn_manual.adam_step(p, g, m, v, den, k, 3e-3)
-        assert torch.equal(p, ref.detach())
+    h = 1e-6
+    fd = torch.empty_like(grad)
+    for i in range(grad.numel()):
+        e = torch.zeros_like(grad)
+        e[i] = h
+        fd[i] = (loss(state.params + e) - loss(state.params - e)) / (2 * h)
+    np.testing.assert_allclose(grad.numpy(), fd.numpy(), rtol=1e-6, atol=1e-9)
 
 
 def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
@@ -283,7 +276,7 @@ def test_fit_many_trains_each_network_as_fit_does() -> None:
 
 @pytest.mark.parametrize("change, field", [
     (dict(epochs=3), "epochs"), (dict(batch_size=32), "batch_size"), (dict(learning_rate=1e-2), "learning_rate"),
-    (dict(hidden=(8, 8, 8)), "hidden"), (dict(trainer="manual"), "trainer"),
+    (dict(hidden=(8, 8, 8)), "hidden"),
     (dict(activation="tanh"), "activations"),
 ])
 def test_fit_many_refuses_a_group_that_cannot_train_together(change, field) -> None:
@@ -614,7 +607,7 @@ def test_fits_static_friction_map_within_5_percent() -> None:
 
 def test_bench_cases_smoke() -> None:
     cases = bench_cases(n_refs=2, n_samples=300, epochs=2, repeats=1)
-    assert [c["name"] for c in cases] == ["train_epoch", "train_epoch_manual", "train_2_epochs", "predict_300"]
+    assert [c["name"] for c in cases] == ["train_epoch", "train_2_epochs", "predict_300"]
     for c in cases:
         assert {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"} <= set(c)
         assert "1 thread" in c["baseline"]

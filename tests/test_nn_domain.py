@@ -199,17 +199,24 @@ def test_seeder_settings_validated(small, kw, match):
 # --------------------------------------------------------------------------- training with torch's tools
 
 
-def test_autograd_and_manual_paths_agree_to_rounding():
+def test_model_file_of_the_retired_trainer_setting_still_loads(tmp_path):
+    """Files written while NNSettings had ``trainer`` (autograd or the removed hand-written path, which
+    trained the same network) load; the setting itself is gone from NNSettings and the [nn] table."""
+    import json as _json
+    import zipfile as _zip
+
     refs = [15.0 * np.sin(2 * np.pi * f * np.arange(600) * TS) for f in (0.7, 1.3)]
-    tgts = [friction_map(r) for r in refs]
-    s = nn.NNSettings(epochs=3, batch_size=64, seed=2)
-    a = nn.fit(refs, tgts, TS, s)
-    b = nn.fit(refs, tgts, TS, dataclasses.replace(s, trainer="manual"))
-    assert a.settings.trainer == "autograd"
-    np.testing.assert_allclose(a.training.loss_curve, b.training.loss_curve, rtol=1e-9)
-    for k, v in a.state_dict().items():
-        np.testing.assert_allclose(v, b.state_dict()[k], rtol=1e-8, atol=1e-12)
-    assert a.training.steps == b.training.steps == 3 * 19
+    m = nn.fit(refs, [friction_map(r) for r in refs], TS, nn.NNSettings(epochs=2, batch_size=64))
+    d = m.settings.to_dict()
+    assert "trainer" not in d
+    assert nn.NNSettings.from_dict({**d, "trainer": "manual"}) == m.settings
+    with pytest.raises(TypeError):
+        nn.NNSettings(trainer="autograd")
+    with pytest.raises(ConfigError, match="unknown NNSettings fields"):
+        nn.NNSettings.from_dict({**d, "trainr": "autograd"})
+    from nnilc_opt.nn.table import NN
+
+    assert "trainer" not in NN.allowed()
 
 
 def test_other_activation_trains_and_module_agrees():
@@ -224,8 +231,6 @@ def test_other_activation_trains_and_module_agrees():
     with torch.no_grad():
         out = m.normalizer.denormalize_targets(m.to_module()(z).numpy()[:, 0])
     np.testing.assert_allclose(out, m.predict(refs[0], TS), rtol=1e-10, atol=1e-12)
-    with pytest.raises(ConfigError, match="trainer='manual'"):
-        nn.NNSettings(activation="tanh", trainer="manual")
     with pytest.raises(ConfigError, match="activation must be one of"):
         nn.NNSettings(activation="swish2")
 

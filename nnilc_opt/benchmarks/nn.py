@@ -7,13 +7,10 @@ Every case runs on one intra-op thread against a baseline on one thread in the s
    ``DataLoader(TensorDataset(x, y), batch_size=128, shuffle=True, num_workers=0)`` +
    ``nn.Sequential`` + autograd + ``torch.optim.Adam`` (float64, ``zero_grad()``, ``loss.backward()``,
    ``step()``), same data, batch size and seed;
-2. ``train_epoch_manual``: one epoch of the hand-written path (``trainer="manual"``) against the default
-   path's epoch, measured alternately with it (``ratio`` = how much faster the hand-written path is; it
-   is kept in the package only while this is >= 2);
-3. ``train_{epochs}_epochs``: the full default :func:`~nnilc_opt.nn.fit` (measured, target 20 s for the
+2. ``train_{epochs}_epochs``: the full default :func:`~nnilc_opt.nn.fit` (measured, target 20 s for the
    paper's 100 epochs on 180,000 rows) against ``epochs`` x the baseline epoch (extrapolated);
    The ``train_epoch`` case also carries ``step_us``, the per-step breakdown of :func:`step_breakdown`;
-4. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
+3. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
    of 200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
 
 Training cases also record ``cpu_s``, the thread's CPU time (``time.thread_time``), which a loaded
@@ -135,20 +132,15 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     refs, tgts = synthetic_campaign(n_refs, n_samples, ts)
     paper = NNSettings(epochs=epochs, num_threads=1)
     one = dataclasses.replace(paper, epochs=1)
-    manual = dataclasses.replace(one, trainer="manual")
     fit(refs[:1], tgts[:1], ts, one)  # warm-up: torch's first-call initialization
-    fit(refs[:1], tgts[:1], ts, manual)
 
-    times: dict[str, list[float]] = {"autograd": [], "manual": []}
-    cpu: dict[str, list[float]] = {"autograd": [], "manual": []}
-    for _ in range(repeats):  # alternately, so that a change of load hits both paths alike
-        for name, s in (("autograd", one), ("manual", manual)):
-            t0, c0 = time.perf_counter(), time.thread_time()
-            fit(refs, tgts, ts, s)
-            times[name].append(time.perf_counter() - t0)
-            cpu[name].append(time.thread_time() - c0)
-    ours_epoch, manual_epoch = statistics.median(times["autograd"]), statistics.median(times["manual"])
-    ours_cpu, manual_cpu = statistics.median(cpu["autograd"]), statistics.median(cpu["manual"])
+    times, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        fit(refs, tgts, ts, one)
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+    ours_epoch, ours_cpu = statistics.median(times), statistics.median(cpu)
 
     x_raw, y_raw, _ = training_rows(refs, tgts, ts, paper, allow_empty=False)
     norm = Normalizer.from_data(x_raw, y_raw)
@@ -194,11 +186,6 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
         {"name": "train_epoch", "n": n_rows, "median_s": ours_epoch, "baseline": baseline + ", 1 epoch",
          "baseline_median_s": base_epoch, "ratio": base_epoch / ours_epoch, "path": path,
          "step_us": {k: round(v, 1) for k, v in breakdown.items()}, "cpu_s": ours_cpu, "baseline_cpu_s": base_cpu},
-        {"name": "train_epoch_manual", "n": n_rows, "median_s": manual_epoch,
-         "baseline": "the default path's epoch (autograd + torch.optim.Adam, 1 thread)",
-         "baseline_median_s": ours_epoch, "ratio": ours_epoch / manual_epoch,
-         "path": "hand-written backward + Adam on preallocated buffers, 1 thread", "cpu_s": manual_cpu,
-         "cpu_ratio": ours_cpu / manual_cpu},
         {"name": f"train_{epochs}_epochs", "n": n_rows, "median_s": ours_full,
          "baseline": f"{epochs} x the DataLoader baseline epoch (1 thread, extrapolated)",
          "baseline_median_s": epochs * base_epoch, "ratio": epochs * base_epoch / ours_full, "path": path,

@@ -30,8 +30,8 @@ __all__ = ["check_group", "train_lockstep"]
 
 def check_group(settings: Sequence[NNSettings]) -> None:
     """Raise :class:`~nnilc_opt.errors.ParameterError` unless ``settings`` can train in lock-step:
-    at least one; the same hidden sizes, epochs, batch size, learning rate and threads; the
-    autograd trainer; hidden activations ``relu`` or ``linear``."""
+    at least one; the same hidden sizes, epochs, batch size, learning rate and threads; hidden
+    activations ``relu`` or ``linear``."""
     from ..errors import ParameterError
 
     if not settings:
@@ -44,8 +44,6 @@ def check_group(settings: Sequence[NNSettings]) -> None:
             if getattr(s, name) != getattr(first, name):
                 raise ParameterError(f"fit_many: settings[{i}].{name}: expected {getattr(first, name)!r} "
                                      f"(the same as settings[0] for lock-step training), got {getattr(s, name)!r}")
-        if s.trainer != "autograd":
-            raise ParameterError(f"fit_many: settings[{i}].trainer: expected 'autograd', got {s.trainer!r}")
         bad = [a for a in s.activations[:-1] if a not in ("relu", "linear")]
         if bad:
             raise ParameterError(f"fit_many: settings[{i}].activations: expected 'relu' or 'linear' hidden layers "

@@ -64,6 +64,12 @@ def check_features(features: object, name: str = "features") -> tuple[str, ...]:
     return feats
 
 
+#: Fields of model files written by earlier versions that no longer exist: ``trainer`` chose between
+#: autograd and a hand-written backward pass, removed when the bench measured it below 2x faster
+#: (both trained the same network); such files still load.
+RETIRED_FIELDS = frozenset({"trainer"})
+
+
 @dataclass(frozen=True)
 class NNSettings:
     """Architecture and training settings of the effort network.
@@ -106,12 +112,6 @@ class NNSettings:
         Activation of the hidden layers, one of :data:`ACTIVATIONS` (the
         paper: ReLU).  ``third_activation="linear"`` still makes the third
         hidden layer linear; ``"relu"`` there means "the same as the others".
-    trainer : {"autograd", "manual"}, default "autograd"
-        ``"autograd"``: torch autograd and ``torch.optim.Adam`` (any
-        activation, any layer sizes).  ``"manual"``: the hand-written
-        backward pass and Adam update on preallocated buffers (ReLU/linear
-        only), kept for the speed comparison in ``nnilc-opt bench``; the two
-        agree to rounding (tested), not bit for bit.
 
     Raises
     ------
@@ -124,7 +124,6 @@ class NNSettings:
     third_activation: Literal["relu", "linear"] = "relu"
     features: tuple[str, ...] = ("position", "velocity")
     activation: str = "relu"
-    trainer: Literal["autograd", "manual"] = "autograd"
     v_smooth_mm_s: float = 1.0
     epochs: int = 100
     batch_size: int = 128
@@ -143,11 +142,6 @@ class NNSettings:
             raise ConfigError(f"third_activation must be 'relu' or 'linear', got {self.third_activation!r}")
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
-        if self.trainer not in ("autograd", "manual"):
-            raise ConfigError(f"trainer must be 'autograd' or 'manual', got {self.trainer!r}")
-        if self.trainer == "manual" and self.activation != "relu":
-            raise ConfigError(f"trainer='manual' (the hand-written backward pass) supports activation='relu' only, "
-                              f"got activation={self.activation!r}; use trainer='autograd'")
         if self.third_activation == "linear" and len(self.hidden) < 3:
             raise ConfigError(
                 f"third_activation='linear' needs at least 3 hidden layers, got hidden={self.hidden!r}"
@@ -191,6 +185,7 @@ class NNSettings:
     def from_dict(cls, d: dict[str, Any]) -> NNSettings:
         """Inverse of :meth:`to_dict`; unknown or missing keys raise ConfigError."""
         names = {f.name for f in dataclasses.fields(cls)}
+        d = {k: v for k, v in d.items() if k not in RETIRED_FIELDS}
         extra = sorted(set(d) - names)
         if extra:
             raise ConfigError(f"unknown NNSettings fields {extra}; expected a subset of {sorted(names)}")

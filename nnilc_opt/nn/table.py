@@ -58,7 +58,5 @@ NN = register_table(Table("nn", (
     Key("seed", "int", 0, SEED_MAX, hi_open=True, default="0", meaning="torch generator seed"),
     Key("num_threads", "int", 1, 256, default="1", meaning="torch threads"),
     Key("activation", "str", choices=("relu", "tanh", "sigmoid", "gelu", "silu", "elu", "softplus"),
-        default='`"relu"`', meaning="hidden-layer activation"),
-    Key("trainer", "str", choices=("autograd", "manual"), default='`"autograd"`',
-        meaning="torch autograd + `torch.optim.Adam`, or the hand-written backward pass (ReLU only)")),
+        default='`"relu"`', meaning="hidden-layer activation")),
     doc="how the effort network is obtained"))

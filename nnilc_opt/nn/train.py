@@ -1,8 +1,8 @@
 """The training loop, and every other use of torch in the package (the only torch importer).
 
 Parameters live in one flat float64 vector, layer by layer (``W_1`` (out x in, row-major), ``b_1``,
-``W_2``, ...), which is also the model file's layout. :func:`train_autograd` is the default path
-(autograd and ``torch.optim.Adam``); the hand-written path is :mod:`nnilc_opt.nn.manual`. Every
+``W_2``, ...), which is also the model file's layout. :func:`train_autograd` is the trainer
+(autograd and ``torch.optim.Adam``); :mod:`nnilc_opt.nn.lockstep` trains several networks at once. Every
 function that runs torch is called inside :func:`torch_session` (fixed threads, deterministic
 algorithms, no autograd except inside the training loop), which restores the caller's state.
 
@@ -210,7 +210,7 @@ def run_epochs(
     desc: str,
     progress: bool = False,
 ) -> RunResult:
-    """The epoch loop both trainers share; ``step(xb, yb, sse)`` takes one Adam step on a mini-batch
+    """The epoch loop of the trainer; ``step(xb, yb, sse)`` takes one Adam step on a mini-batch
     and adds its sum of squared errors to the tensor ``sse`` (before the step, as Keras reports it).
 
     Every epoch draws one permutation from ``state.gen`` (``torch.randperm``), gathers the shuffled
@@ -386,20 +386,14 @@ def train_autograd(
 
 def run(state: TrainState, x: np.ndarray, y: np.ndarray, settings: NNSettings, epochs: int, deadline: float | None,
         progress: bool = False) -> tuple[RunResult, float]:
-    """Train ``state`` on normalized rows ``x`` (n, F), ``y`` (n,) with ``settings.trainer``; returns the
+    """Train ``state`` on normalized rows ``x`` (n, F), ``y`` (n,) with :func:`train_autograd`; returns the
     run and the final loss, the mean squared error over all rows after training (no autograd)."""
     sizes, acts = settings.layer_sizes(), settings.activations
     xt = torch.from_numpy(np.ascontiguousarray(x))
     yt = torch.from_numpy(np.ascontiguousarray(y).reshape(-1, 1))
     with torch_session(settings.num_threads):
-        if settings.trainer == "manual":
-            from .manual import train_manual
-
-            res = train_manual(state, xt, yt, sizes, tuple(a == "relu" for a in acts), settings.batch_size,
-                               settings.learning_rate, epochs, deadline, progress)
-        else:
-            res = train_autograd(state, xt, yt, sizes, acts, settings.batch_size, settings.learning_rate, epochs,
-                                 deadline, progress)
+        res = train_autograd(state, xt, yt, sizes, acts, settings.batch_size, settings.learning_rate, epochs,
+                             deadline, progress)
         resid = forward(state.params, sizes, acts, xt) - yt
         final_loss = float(torch.dot(resid.view(-1), resid.view(-1))) / xt.shape[0]
     return res, final_loss

@@ -10,7 +10,7 @@ train_amplitude_mm = 20.0
 train_trials = 15                 # trials to convergence per training reference
 epochs = 100                      # NNSettings fields: epochs, batch_size, learning_rate, seed,
 third_activation = "relu"         #   third_activation, features, hidden, v_smooth_mm_s, num_threads,
-                                  #   activation ("relu", "tanh", ...), trainer ("autograd", "manual")
+                                  #   activation ("relu", "tanh", ...)
 
 [variants.NAME.seeding]
 mode = "linear+nn"                # "linear+nn" (paper), "linear" (ablation), "nn", "zero"
@@ -47,7 +47,7 @@ __all__ = ["PRESETS", "wide_training_references", "NNSpec", "parse_nn", "validat
            "plot_training_curve"]
 
 _NN_SETTINGS = {"epochs", "batch_size", "learning_rate", "seed", "third_activation", "features", "hidden",
-                "v_smooth_mm_s", "num_threads", "activation", "trainer"}
+                "v_smooth_mm_s", "num_threads", "activation"}
 _TRAIN_KEYS = {"train_law", "train_frequencies_hz", "train_references", "train_amplitude_mm", "train_trials",
                "exclude_frequencies_hz", "exclude_width_hz"}
 _KEYS = {"model", "preset"} | _TRAIN_KEYS | _NN_SETTINGS
