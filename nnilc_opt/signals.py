@@ -34,7 +34,7 @@ __all__ = [
 Architecture = Literal["serial", "parallel"]
 
 
-def as_signal(x, name: str, n: int | None = None, *, allow_batch: bool = False) -> np.ndarray:
+def as_signal(x, name: str, n: int | None = None, *, allow_batch: bool = False, min_n: int = 1) -> np.ndarray:
     """Validate and convert ``x`` to a float64 signal.
 
     Parameters
@@ -47,6 +47,8 @@ def as_signal(x, name: str, n: int | None = None, *, allow_batch: bool = False) 
         Required length (last axis).
     allow_batch : bool
         Accept a 2-D ``(B, N)`` batch as well as a 1-D signal.
+    min_n : int
+        Fewest samples accepted (default 1: non-empty).
 
     Raises
     ------
@@ -65,6 +67,8 @@ def as_signal(x, name: str, n: int | None = None, *, allow_batch: bool = False) 
         raise SignalError(f"{name}: expected length {n}, got {a.shape[-1]}")
     if a.shape[-1] == 0:
         raise SignalError(f"{name}: expected a non-empty signal")
+    if a.shape[-1] < min_n:
+        raise SignalError(f"{name}: expected at least {min_n} samples, got {a.shape[-1]}")
     if not np.all(np.isfinite(a)):
         bad = int(np.flatnonzero(~np.isfinite(a.reshape(-1)))[0]) % a.shape[-1]
         raise SignalError(f"{name}: expected finite values, found NaN or inf at sample {bad}")

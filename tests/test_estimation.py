@@ -291,12 +291,12 @@ def test_smoother_beats_filter_beats_measurement(model) -> None:
 @pytest.mark.parametrize(
     "y,u,match",
     [
-        (np.ones((3, 2)), np.ones(3), r"^y must be 1-D"),
+        (np.ones((3, 2)), np.ones(3), r"^y: expected a 1-D signal, got shape \(3, 2\)"),
         (np.ones(3), np.ones((3, 2)), r"^u must be 1-D of shape \(N,\) or \(N, 1\)"),
         (np.ones(3), np.ones(4), "same length"),
-        (np.array([1.0, np.nan]), np.ones(2), r"^y must be finite"),
+        (np.array([1.0, np.nan]), np.ones(2), r"^y: expected finite values, found NaN or inf at sample 1"),
         (np.ones(2), np.array([np.inf, 0.0]), r"^u must be finite"),
-        (np.ones(0), np.ones(0), r"^y must have at least one"),
+        (np.ones(0), np.ones(0), r"^y: expected a non-empty signal"),
     ],
 )
 def test_bad_signals(model, y, u, match) -> None:

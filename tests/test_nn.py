@@ -141,10 +141,10 @@ def test_feature_column_order_follows_settings() -> None:
 @pytest.mark.parametrize(
     ("r", "ts", "features", "exc", "match"),
     [
-        (np.zeros((3, 5)), TS, ("position",), SignalError, r"r must be 1-D of shape \(N,\)"),
-        (np.zeros(3), TS, ("position",), SignalError, "at least 4 samples"),
-        (np.array([0.0, 1.0, np.nan, 2.0, 3.0]), TS, ("position",), SignalError, "sample 2 is nan"),
-        (["a", "b", "c", "d"], TS, ("position",), SignalError, "r must be a 1-D array of floats"),
+        (np.zeros((3, 5)), TS, ("position",), SignalError, r"r: expected a 1-D signal, got shape \(3, 5\)"),
+        (np.zeros(3), TS, ("position",), SignalError, "r: expected at least 4 samples, got 3"),
+        (np.array([0.0, 1.0, np.nan, 2.0, 3.0]), TS, ("position",), SignalError, "NaN or inf at sample 2"),
+        (["a", "b", "c", "d"], TS, ("position",), SignalError, "r: expected a real numeric array, got list"),
         (np.zeros(10), 0.0, ("position",), ParameterError, "ts must be a finite sampling time > 0"),
         (np.zeros(10), TS, ("speed",), ConfigError, "features contains 'speed'"),
     ],
@@ -547,7 +547,7 @@ def test_predict_batch_matches_predict(small_model) -> None:
         np.testing.assert_allclose(out[j], small_model.predict(batch[j], TS), rtol=1e-12, atol=1e-14)
     with pytest.raises(SignalError, match=r"references must be 2-D of shape \(B, N\)"):
         small_model.predict_batch(batch[0], TS)
-    with pytest.raises(SignalError, match="r must be finite"):
+    with pytest.raises(SignalError, match="r: expected finite values"):
         small_model.predict(np.full(10, np.inf), TS)
 
 
@@ -568,7 +568,7 @@ def test_to_module_agrees_with_predict(small_model) -> None:
         ([], [], "at least one trial"),
         ([np.zeros(10)], [], "one entry per reference: got 0 targets for 1"),
         ([np.zeros(10)], [np.zeros(9)], r"targets\[0\] has length 9, expected 10"),
-        ([np.zeros(10), np.zeros((2, 2))], [np.zeros(10), np.zeros(4)], r"references\[1\] must be 1-D"),
+        ([np.zeros(10), np.zeros((2, 2))], [np.zeros(10), np.zeros(4)], r"references\[1\]: expected a 1-D signal"),
         (np.zeros(10), np.zeros(10), "must be a list of 1-D arrays or a 2-D array"),
     ],
 )

@@ -87,19 +87,10 @@ def check_model(F: object, B: object, H: object, n: int | None = None) -> tuple[
 
 
 def check_signal(value: object, name: str) -> np.ndarray:
-    """A finite 1-D float64 signal; else SignalError naming ``name``."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise SignalError(f"{name} must be a real 1-D float array of shape (N,): {e}") from None
-    if arr.ndim != 1:
-        raise SignalError(f"{name} must be 1-D of shape (N,), got shape {arr.shape}")
-    if arr.size < 1:
-        raise SignalError(f"{name} must have at least one sample")
-    if not np.all(np.isfinite(arr)):
-        n_bad = int(arr.size - np.count_nonzero(np.isfinite(arr)))
-        raise SignalError(f"{name} must be finite, got {n_bad} NaN/inf value(s)")
-    return arr
+    """A finite 1-D float64 signal; else SignalError naming ``name`` (:func:`nnilc_opt.signals.as_signal`)."""
+    from ..signals import as_signal
+
+    return as_signal(value, name)
 
 
 def check_inputs(u: object, N: int, m: int) -> np.ndarray:

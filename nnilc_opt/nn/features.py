@@ -32,19 +32,10 @@ def check_ts(ts: object) -> float:
 
 
 def as_signal(x: object, name: str) -> np.ndarray:
-    """1-D finite float64 copy of ``x`` with at least ``MIN_SAMPLES`` samples."""
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise SignalError(f"{name} must be a 1-D array of floats, got {type(x).__name__} ({exc})") from None
-    if a.ndim != 1:
-        raise SignalError(f"{name} must be 1-D of shape (N,), got shape {a.shape}")
-    if a.shape[0] < MIN_SAMPLES:
-        raise SignalError(f"{name} must have at least {MIN_SAMPLES} samples, got {a.shape[0]}")
-    if not np.all(np.isfinite(a)):
-        bad = int(np.flatnonzero(~np.isfinite(a))[0])
-        raise SignalError(f"{name} must be finite; sample {bad} is {float(a[bad])}")
-    return a
+    """1-D finite float64 copy of ``x`` with at least ``MIN_SAMPLES`` samples (:func:`nnilc_opt.signals.as_signal`)."""
+    from ..signals import as_signal as signal
+
+    return np.array(signal(x, name, min_n=MIN_SAMPLES))
 
 
 def _velocity(r: np.ndarray, ts: float) -> np.ndarray:
