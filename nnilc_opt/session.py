@@ -146,15 +146,10 @@ def write_state_file(path: str | Path, obj, kind: str, what: str = "session") ->
 
 def read_state_file(path: str | Path, kind: str, what: str = "session"):
     """Read a file written by :func:`write_state_file`; every defect raises :class:`SessionFileError`."""
+    from .validation import read_bytes
+
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise SessionFileError(f"{what}: {p}: no such file") from None
-    except IsADirectoryError:
-        raise SessionFileError(f"{what}: {p} is a directory, expected a {kind} file") from None
-    except OSError as exc:
-        raise SessionFileError(f"{what}: {p}: cannot be read ({exc.strerror or exc})") from None
+    raw = read_bytes(p, SessionFileError, f"{what}: ", f"{kind} file")
     if not raw.startswith(SESSION_MAGIC):
         raise SessionFileError(f"{what}: {p} is not a nnilc_opt {kind} file (bad header)")
     rest = raw[len(SESSION_MAGIC):]

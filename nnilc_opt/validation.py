@@ -71,3 +71,22 @@ def integer(name: str, value: Any, *, lo: int | None = None, hi: int | None = No
 def sampling_time(value: Any, name: str = "ts", error: type[Exception] = ParameterError) -> float:
     """A sampling time: a finite number > 0, seconds."""
     return real(name, value, lo=0.0, lo_open=True, unit="s", error=error)
+
+
+def read_bytes(path: Any, error: type[Exception], prefix: str, kind: str) -> bytes:
+    """The bytes of the file ``path``; a missing file, a directory, no permission or another OS error
+    raises ``error`` whose message starts with ``prefix`` (e.g. ``"session: "``), names the path and
+    says what was expected (``kind``, e.g. ``"TOML configuration file"``), never an ``OSError``."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise error(f"{prefix}{p}: no such {kind}") from None
+    except IsADirectoryError:
+        raise error(f"{prefix}{p}: is a directory, expected a {kind}") from None
+    except PermissionError:
+        raise error(f"{prefix}{p}: permission denied (cannot read the {kind})") from None
+    except OSError as exc:
+        raise error(f"{prefix}{p}: cannot read the {kind} ({exc.strerror or exc})") from None

@@ -54,7 +54,7 @@ def test_state_file_round_trip_and_every_corruption_is_refused(tmp_path):
             read_state_file(q, "session")
     with pytest.raises(SessionFileError, match="expected 'trial'"):
         read_state_file(p, "trial")
-    with pytest.raises(SessionFileError, match="no such file"):
+    with pytest.raises(SessionFileError, match="missing: no such session file"):
         read_state_file(tmp_path / "missing", "session")
     with pytest.raises(SessionFileError, match="directory"):
         read_state_file(tmp_path, "session")

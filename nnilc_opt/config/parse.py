@@ -334,17 +334,10 @@ def load_config(path: str | Path) -> RunConfig:
         The file is missing, a directory, unreadable, not UTF-8 text, empty, not valid TOML, or its
         content is invalid; the message names the file and, for content, the key.
     """
+    from ..validation import read_bytes
+
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such configuration file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: is a directory, expected a TOML configuration file") from None
-    except PermissionError:
-        raise ConfigError(f"{p}: permission denied (cannot read the configuration file)") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the configuration file ({exc.strerror or exc})") from None
+    data = read_bytes(p, ConfigError, "", "configuration file")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
