@@ -33,6 +33,14 @@ def _fig(w=7.0, h=4.5):
     return fig
 
 
+def _save(fig, ax, path: Path, paths: list[Path], which: str = "both") -> None:
+    """Grid, legend, write ``path`` and add it to ``paths`` (every figure of :func:`plot_report` ends so)."""
+    ax.grid(True, which=which, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.savefig(path)
+    paths.append(path)
+
+
 def _ylim(ax, *curves, floor=1e-4, cap=1e4):
     """Clip the magnitude axis to the region that matters for |.| < 1 (low-pass curves fall to 1e-70)."""
     vals = np.concatenate([np.ravel(np.asarray(c, float)) for c in curves])
@@ -90,11 +98,7 @@ def plot_report(report, out_dir) -> list[Path]:
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("magnitude")
     ax.set_title(f"{title}\nsup|Q(1-LG)| = {fr.frequency_sup:.4g} at {fr.worst_frequency_hz:.4g} Hz")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    p = out / "stability_bode.png"
-    fig.savefig(p)
-    paths.append(p)
+    _save(fig, ax, out / "stability_bode.png", paths)
 
     # --- Nyquist of Q(1 - LG) with the unit circle
     fig = _fig(5.5, 5.5)
@@ -108,11 +112,7 @@ def plot_report(report, out_dir) -> list[Path]:
     ax.set_xlabel("Re")
     ax.set_ylabel("Im")
     ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    p = out / "stability_nyquist.png"
-    fig.savefig(p)
-    paths.append(p)
+    _save(fig, ax, out / "stability_nyquist.png", paths, which="major")
 
     # --- singular values of T
     fig = _fig()
@@ -130,11 +130,7 @@ def plot_report(report, out_dir) -> list[Path]:
     ax.set_xlabel("index")
     ax.set_ylabel("singular value")
     ax.set_title(f"{title}\n||T|| = {lf.lifted_norm:.6g}, rho(T) = {lf.spectral_radius:.6g} ({lf.spectral_radius_method})")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    p = out / "stability_singular_values.png"
-    fig.savefig(p)
-    paths.append(p)
+    _save(fig, ax, out / "stability_singular_values.png", paths)
 
     # --- robust worst case
     rb = report.robust
@@ -153,9 +149,5 @@ def plot_report(report, out_dir) -> list[Path]:
                      f"sup = {rb.worst_frequency_sup:.4g}", fontsize=9)
         ax.set_xlabel("frequency [Hz]")
         ax.set_ylabel("|Q(1 - LG)|")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        p = out / "stability_robust.png"
-        fig.savefig(p)
-        paths.append(p)
+        _save(fig, ax, out / "stability_robust.png", paths)
     return paths
