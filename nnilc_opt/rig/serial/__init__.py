@@ -1,8 +1,9 @@
 """The serial rig: the binary protocol of ``docs/rig-protocol.md`` (v1), an emulator of a rig that
 speaks it, and the campaign runner that drives a rig through it.
 
-* :mod:`nnilc_opt.rig.serial.protocol` — the codec: COBS framing, CRC-32, the message structs,
-  a frame parser that survives garbage and truncation.
+* :mod:`nnilc_opt.rig.serial.framing` — COBS framing, CRC-32 and a frame parser that survives
+  garbage and truncation;
+* :mod:`nnilc_opt.rig.serial.protocol` — the message structs on those frames (re-exports the framing).
 * :mod:`nnilc_opt.rig.serial.emulator` — a rig on a pseudo-terminal: the firmware's state
   machine in Python around the compiled nonlinear simulator, with fault injection
   (``nnilc-opt rig emulate``).
