@@ -38,7 +38,9 @@ def effort_group(cfg, spec, cache=None):
     models = trained_many(cache, cfg.model, R, eff, settings, q=law_q(law, ts), labels=labels)
     m = models[0]
     info = {"source": "trained (in lock-step with the nn_features variants)", "references": labels,
-            "convergence_s": t1 - t0, "training_s": time.perf_counter() - t1, "settings": base.to_dict(),
+            # times to obtain them in this study: made here, or read from the run's cache when another
+            # study made them first (then about 0 s)
+            "obtain_efforts_s": t1 - t0, "obtain_networks_s": time.perf_counter() - t1, "settings": base.to_dict(),
             "final_loss": m.training.final_loss, "final_rmse": m.training.final_rmse,
             "domain": {k: v for k, v in m.domain.to_dict().items() if k in ("features", "lo", "hi", "bins", "extra")}}
     return models, info
