@@ -81,7 +81,7 @@ def train_effort_model(model: Rig, references: Sequence[np.ndarray], efforts: Se
 
     _, un = split_efforts(model, references, efforts, q=q)
     m = fit(list(references), un, model.ts, settings, labels=labels, progress=progress)
-    return _with_lifted_residual(model, references, un, m)
+    return _with_lifted_residuals(model, references, un, [m])[0]
 
 
 def train_effort_models(model: Rig, references: Sequence[np.ndarray], efforts: Sequence[np.ndarray], settings,
@@ -92,17 +92,23 @@ def train_effort_models(model: Rig, references: Sequence[np.ndarray], efforts: S
 
     _, un = split_efforts(model, references, efforts, q=q)
     ms = fit_many(list(references), un, model.ts, list(settings), labels=labels, progress=progress)
-    return [_with_lifted_residual(model, references, un, m) for m in ms]
+    return _with_lifted_residuals(model, references, un, ms)
 
 
-def _with_lifted_residual(model: Rig, references, un, m):
-    """``m`` with ``lifted_residual_ratio`` and ``linear_friction_mse_mm2`` in its domain (see :func:`train_effort_model`)."""
-    num = den = 0.0
+def _with_lifted_residuals(model: Rig, references, un, models) -> list:
+    """Each of ``models`` with ``lifted_residual_ratio`` and ``linear_friction_mse_mm2`` in its domain (see
+    :func:`train_effort_model`); one lifted loop per reference length and one ``G u_n`` per reference
+    serve all of them."""
     loops: dict[int, LiftedLoop] = {}
+    g_un, den = [], 0.0
     for r, t in zip(references, un):
-        L = loops.setdefault(len(r), LiftedLoop.from_rig(model, len(r)))
-        g_un = L.G @ t
-        num += float(np.sum((g_un - L.G @ m.predict(r, model.ts)) ** 2))
-        den += float(np.sum(g_un ** 2))
-    return m.with_domain(lifted_residual_ratio=num / den if den > 0 else 1.0,
-                         linear_friction_mse_mm2=den / sum(len(r) for r in references))
+        if len(r) not in loops:
+            loops[len(r)] = LiftedLoop.from_rig(model, len(r))
+        g_un.append(loops[len(r)].G @ t)
+        den += float(np.sum(g_un[-1] ** 2))
+    out = []
+    for m in models:
+        num = sum(float(np.sum((g - loops[len(r)].G @ m.predict(r, model.ts)) ** 2)) for r, g in zip(references, g_un))
+        out.append(m.with_domain(lifted_residual_ratio=num / den if den > 0 else 1.0,
+                                 linear_friction_mse_mm2=den / sum(len(r) for r in references)))
+    return out

@@ -22,8 +22,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from .settings import NNSettings
-from .train import (DTYPE, RunResult, TrainState, _fused_adam, adam_stepper, forward, layer_views, progress_bar, torch,
-                    torch_session)
+from .train import (DTYPE, RunResult, TrainState, _fused_adam, adam_stepper, layer_views, mean_squared_error,
+                    progress_bar, torch, torch_session)
 
 __all__ = ["check_group", "train_lockstep"]
 
@@ -199,8 +199,7 @@ def train_lockstep(states: Sequence[TrainState], xs: Sequence, ys: Sequence, set
         step.finish(batches)
         out = []
         for k, st in enumerate(states):
-            resid = forward(st.params, sizes[k], acts[k], xt[k]) - yt[k]
-            final = float(torch.dot(resid.view(-1), resid.view(-1))) / n
+            final = mean_squared_error(st, sizes[k], acts[k], xt[k], yt[k])
             out.append((RunResult(s0.epochs, batches, False, None if epoch_loss is None else epoch_loss[k],
                                   tuple(curves[k])), final))
     return out

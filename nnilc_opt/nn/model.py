@@ -427,17 +427,23 @@ def fit(
     if not isinstance(settings, NNSettings):
         raise ConfigError(f"settings must be an NNSettings, got {type(settings).__name__}")
     ts = check_ts(ts)
-    x_raw, y_raw, segments = training_rows(references, targets, ts, settings, allow_empty=False)
-    normalizer = Normalizer.from_data(x_raw, y_raw)
-    if labels is not None and len(labels) != len(segments):
-        raise SignalError(f"labels must name every reference: got {len(labels)} labels for {len(segments)} references")
-    domain = TrainingDomain.from_rows(settings.features, x_raw, labels if labels is not None else ())
+    x_raw, y_raw, segments, normalizer, domain = _training_set(references, targets, ts, settings, labels)
     from .train import new_state
 
     return _record_run(
         "fit", settings, normalizer, ts, new_state(settings.layer_sizes(), settings.seed), x_raw, y_raw, segments, settings.epochs,
         None, None, x_raw.shape[0], t0, (), 0, domain, progress,
     )
+
+
+def _training_set(references, targets, ts: float, settings: NNSettings, labels):
+    """The rows of one network's training set: ``(x_raw, y_raw, segments, normalizer, domain)``."""
+    x_raw, y_raw, segments = training_rows(references, targets, ts, settings, allow_empty=False)
+    normalizer = Normalizer.from_data(x_raw, y_raw)
+    if labels is not None and len(labels) != len(segments):
+        raise SignalError(f"labels must name every reference: got {len(labels)} labels for {len(segments)} references")
+    domain = TrainingDomain.from_rows(settings.features, x_raw, labels if labels is not None else ())
+    return x_raw, y_raw, segments, normalizer, domain
 
 
 def fit_many(
@@ -474,12 +480,7 @@ def fit_many(
     ts = check_ts(ts)
     prepared = []
     for s in settings:
-        x_raw, y_raw, segments = training_rows(references, targets, ts, s, allow_empty=False)
-        if labels is not None and len(labels) != len(segments):
-            raise SignalError(f"labels must name every reference: got {len(labels)} labels for {len(segments)} references")
-        normalizer = Normalizer.from_data(x_raw, y_raw)
-        domain = TrainingDomain.from_rows(s.features, x_raw, labels if labels is not None else ())
-        prepared.append((s, x_raw, y_raw, segments, normalizer, domain, new_state(s.layer_sizes(), s.seed)))
+        prepared.append((s, *_training_set(references, targets, ts, s, labels), new_state(s.layer_sizes(), s.seed)))
     runs = train_lockstep([p[6] for p in prepared], [p[4].normalize_features(p[1]) for p in prepared],
                           [p[4].normalize_targets(p[2]) for p in prepared], settings, progress)
     return [_model_from_run("fit", s, normalizer, ts, state, x_raw, y_raw, segments, s.epochs, None, x_raw.shape[0], t0,

@@ -394,9 +394,15 @@ def run(state: TrainState, x: np.ndarray, y: np.ndarray, settings: NNSettings, e
     with torch_session(settings.num_threads):
         res = train_autograd(state, xt, yt, sizes, acts, settings.batch_size, settings.learning_rate, epochs,
                              deadline, progress)
-        resid = forward(state.params, sizes, acts, xt) - yt
-        final_loss = float(torch.dot(resid.view(-1), resid.view(-1))) / xt.shape[0]
+        final_loss = mean_squared_error(state, sizes, acts, xt, yt)
     return res, final_loss
+
+
+def mean_squared_error(state: TrainState, sizes: Sequence[int], acts: Sequence[str], x: torch.Tensor,
+                       y: torch.Tensor) -> float:
+    """MSE of the network ``state`` over all normalized rows (``x`` (n, F), ``y`` (n, 1)): a run's final loss."""
+    resid = forward(state.params, sizes, acts, x) - y
+    return float(torch.dot(resid.view(-1), resid.view(-1))) / x.shape[0]
 
 
 def predict_rows(state: TrainState, settings: NNSettings, z: np.ndarray) -> np.ndarray:
