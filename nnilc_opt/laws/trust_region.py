@@ -1,4 +1,4 @@
-"""The step planning of constrained norm-optimal ILC (:class:`~nnilc_opt.laws.ConstrainedNormOptimalILC`):
+r"""The step planning of constrained norm-optimal ILC (:class:`~nnilc_opt.laws.ConstrainedNormOptimalILC`):
 the prediction-error model (margins that follow the observed prediction error), the QP of one step on
 the total command, and the trust-region line search that shrinks the step until its predicted command
 is verified within the limits.
