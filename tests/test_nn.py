@@ -201,13 +201,24 @@ def test_trainer_gradient_equals_central_differences(third: str) -> None:
     np.testing.assert_allclose(grad.numpy(), fd.numpy(), rtol=1e-6, atol=1e-9)
 
 
-def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
+@pytest.mark.parametrize("activation", ["relu", "tanh", "gelu"])
+@pytest.mark.parametrize("path", ["scripted", "eager kernel", "python step"])
+def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise(activation, path, monkeypatch) -> None:
     """The default trainer (one flat leaf whose storage the layers share, gradients accumulated into one
-    buffer, one fused Adam) is an implementation detail: it gives bit for bit the weights of the loop
-    a user would write with separate leaves, ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)``
-    on the same permutations; a wrong gradient view or a skipped zeroing would not."""
+    buffer, one fused Adam, the mini-batch loop in TorchScript seeded with the MSE's output gradient) is
+    an implementation detail: it gives bit for bit the weights of the loop a user would write with
+    separate leaves, ``mse_loss(...).backward()``, ``zero_grad(set_to_none=True)`` and
+    ``Adam(fused=True).step()`` on the same permutations, for any activation; so do the same loop run
+    eagerly (no TorchScript) and the one-step-from-Python path; a wrong gradient view, seed or a skipped
+    zeroing would not. Each epoch ends with a partial batch (2 x 300 rows in batches of 64)."""
+    from nnilc_opt.nn import epoch as nn_epoch
+
+    if path == "eager kernel":
+        monkeypatch.setattr(nn_epoch, "kernel", lambda scripted=True: nn_epoch.batches)
+    elif path == "python step":
+        monkeypatch.setattr(nn_train, "_kernel_runs", lambda group: False)
     refs, tgts = small_data(2, 300)
-    s = nn.NNSettings(epochs=2, batch_size=64)
+    s = nn.NNSettings(epochs=2, batch_size=64, activation=activation)
     model = nn.fit(refs, tgts, TS, s)
     x = torch.from_numpy(model.normalizer.normalize_features(model.train_features))
     y = torch.from_numpy(model.normalizer.normalize_targets(model.train_targets)).reshape(-1, 1)
@@ -227,7 +238,7 @@ def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
                 for l in range(len(sizes) - 1):
                     h = torch.nn.functional.linear(h, leaves[2 * l], leaves[2 * l + 1])
                     if l < len(sizes) - 2:
-                        h = torch.relu(h)
+                        h = nn_train.activation_function(activation)(h)
                 loss = torch.nn.functional.mse_loss(h, ys[i : i + s.batch_size])
                 adam.zero_grad(set_to_none=True)
                 loss.backward()
@@ -238,6 +249,7 @@ def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise() -> None:
     assert torch.equal(model.state.params, expected)
     m_plain = torch.cat([adam.state[p]["exp_avg"].reshape(-1) for p in leaves])
     assert torch.equal(model.state.m, m_plain)
+    assert model.training.steps == s.epochs * 10 == int(adam.state[leaves[0]]["step"])
 
 
 LOCKSTEP_VARIANTS = (

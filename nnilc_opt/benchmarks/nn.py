@@ -82,11 +82,16 @@ def _baseline_epoch(x: Any, y: Any, settings: Any, cap_s: float = 60.0) -> tuple
 
 
 def step_breakdown(x: Any, y: Any, settings: Any, steps: int = 1407) -> dict[str, float]:
-    """Where one default training step's time goes, in microseconds (median over ``steps`` steps on one
-    thread): ``forward`` (``addmm`` per layer, activations, ``mse_loss``), ``backward`` (zeroing the flat
-    gradient and ``loss.backward()``), ``adam`` (``torch.optim.Adam.step``, fused), ``total`` (the whole
-    step as the trainer runs it: the three, the loss accumulation and the batch slicing), measured with
-    ``time.perf_counter`` around the phases of the trainer's own :class:`~nnilc_opt.nn.train.AutogradStep`.
+    """Where one default training step's time goes, in microseconds on one thread.
+
+    ``kernel``: a step as the trainer takes it, in the TorchScript loop of :mod:`nnilc_opt.nn.epoch`
+    (``steps`` steps in one call, divided by ``steps``, median of three calls). The other keys time the
+    same step taken from Python (:meth:`~nnilc_opt.nn.train.AutogradStep.__call__`'s arithmetic with an
+    ``mse_loss`` node; median over ``steps`` steps): ``forward`` (``addmm`` per layer, activations,
+    ``mse_loss``), ``backward`` (zeroing the flat gradient and ``loss.backward()``), ``adam``
+    (``torch.optim.Adam``'s fused step), ``python_total`` (the three, plus the batch slicing), measured
+    with ``time.perf_counter`` around the phases of the trainer's own
+    :class:`~nnilc_opt.nn.train.AutogradStep`.
     """
     import torch
 
@@ -95,10 +100,9 @@ def step_breakdown(x: Any, y: Any, settings: Any, steps: int = 1407) -> dict[str
     sizes, acts, b = settings.layer_sizes(), settings.activations, settings.batch_size
     n = x.shape[0]
     clock = time.perf_counter
-    parts: dict[str, list[float]] = {"forward": [], "backward": [], "adam": [], "total": []}
+    parts: dict[str, list[float]] = {"forward": [], "backward": [], "adam": [], "python_total": []}
     with torch_session(1), torch.enable_grad():
         step = AutogradStep(new_state(sizes, settings.seed), sizes, acts, settings.learning_rate)
-        sse = torch.zeros((), dtype=torch.float64)
         for k in range(2 * steps):
             i = (k * b) % max(n - b, 1)
             t0 = clock()
@@ -110,14 +114,21 @@ def step_breakdown(x: Any, y: Any, settings: Any, steps: int = 1407) -> dict[str
             t3 = clock()
             step.update()
             t4 = clock()
-            sse.add_(loss.detach(), alpha=b)
-            t5 = clock()
             if k >= steps:  # the first half warms up
                 parts["forward"].append(t2 - t1)
                 parts["backward"].append(t3 - t2)
                 parts["adam"].append(t4 - t3)
-                parts["total"].append(t5 - t0)
-    return {k: 1e6 * statistics.median(v) for k, v in parts.items()}
+                parts["python_total"].append(t4 - t0)
+        stop = min(steps, max(n // b, 1)) * b
+        res = torch.empty_like(y)
+        kernel = []
+        for _ in range(4):
+            t0 = clock()
+            done = step.batches(x, y, res, 0, stop, b)
+            kernel.append((clock() - t0) / done)
+    out = {k: 1e6 * statistics.median(v) for k, v in parts.items()}
+    out["kernel"] = 1e6 * statistics.median(kernel[1:])  # the first call warms up
+    return out
 
 
 def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repeats: int = 3) -> list[dict[str, Any]]:
@@ -180,7 +191,7 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     finally:
         torch.set_num_threads(prev)
     n_rows = x_raw.shape[0]
-    path = "autograd + torch.optim.Adam (fused, one flat leaf), 1 thread"
+    path = "autograd + torch.optim.Adam (fused, one flat leaf), TorchScript batch loop, 1 thread"
     baseline = f"DataLoader(TensorDataset, num_workers=0) + nn.Sequential + autograd + torch.optim.Adam, 1 thread{base_note}"
     return [
         {"name": "train_epoch", "n": n_rows, "median_s": ours_epoch, "baseline": baseline + ", 1 epoch",

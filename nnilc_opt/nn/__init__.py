@@ -12,6 +12,7 @@ The package, by concept (the data flow runs top to bottom):
 * :mod:`~nnilc_opt.nn.features` -- :func:`reference_features` (the inputs) and :class:`Normalizer`;
 * :mod:`~nnilc_opt.nn.data` -- training data: converged ILC efforts and their nonlinear parts;
 * :mod:`~nnilc_opt.nn.train` -- the training loop (autograd, ``torch.optim.Adam``); the only torch importer;
+* :mod:`~nnilc_opt.nn.epoch` -- its mini-batch loop, one TorchScript function;
 * :mod:`~nnilc_opt.nn.lockstep` -- several networks trained together at about the cost of one (:func:`fit_many`);
 * :mod:`~nnilc_opt.nn.model` -- :func:`fit`, :func:`fit_many` and :class:`TrainedEffortModel` (predict, assess, fine-tune);
 * :mod:`~nnilc_opt.nn.records` -- :class:`TrainingRun`, :class:`TrainingRecord` (the training curve);

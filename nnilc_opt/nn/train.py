@@ -2,7 +2,8 @@
 
 Parameters live in one flat float64 vector, layer by layer (``W_1`` (out x in, row-major), ``b_1``,
 ``W_2``, ...), which is also the model file's layout. :func:`train_autograd` is the trainer
-(autograd and ``torch.optim.Adam``); :mod:`nnilc_opt.nn.lockstep` trains several networks at once. Every
+(autograd and ``torch.optim.Adam``; its mini-batch loop is the TorchScript function of
+:mod:`nnilc_opt.nn.epoch`); :mod:`nnilc_opt.nn.lockstep` trains several networks at once. Every
 function that runs torch is called inside :func:`torch_session` (fixed threads, deterministic
 algorithms, no autograd except inside the training loop), which restores the caller's state.
 
@@ -32,7 +33,7 @@ except ImportError as _exc:  # torch is the optional extra ``nn``
 
 __all__ = ["DTYPE", "CHUNK", "activation_function", "torch_session", "param_shapes", "n_params", "layer_views",
            "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "run_epochs",
-           "AutogradStep", "adam_stepper", "train_autograd",
+           "AutogradStep", "adam_stepper", "train_autograd", "DEADLINE_BATCHES",
            "run", "predict_rows", "to_module", "torch_version"]
 
 DTYPE = torch.float64
@@ -199,6 +200,10 @@ def progress_bar(total: int, desc: str, enabled: bool) -> Any:
     return bar(total, desc, enabled, unit="epoch")
 
 
+#: Mini-batches per kernel call when a deadline is given (the clock is read between calls).
+DEADLINE_BATCHES = 8
+
+
 def run_epochs(
     state: TrainState,
     x: torch.Tensor,
@@ -206,23 +211,25 @@ def run_epochs(
     batch_size: int,
     epochs: int,
     deadline: float | None,
-    step: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], None],
+    step: AutogradStep,
     desc: str,
     progress: bool = False,
 ) -> RunResult:
-    """The epoch loop of the trainer; ``step(xb, yb, sse)`` takes one Adam step on a mini-batch
-    and adds its sum of squared errors to the tensor ``sse`` (before the step, as Keras reports it).
+    """The epoch loop of the trainer; ``step.batches(xs, ys, res, start, stop, batch_size)`` takes the
+    Adam steps on the mini-batches starting in ``[start, stop)`` and writes their residuals (before each step) to
+    ``res``.
 
     Every epoch draws one permutation from ``state.gen`` (``torch.randperm``), gathers the shuffled
     rows once into preallocated buffers (``index_select(out=)``) and takes mini-batches as
-    contiguous slices, the last partial batch kept. Stops before the first mini-batch that starts at
-    or after ``deadline`` (a ``time.perf_counter`` value), if given; the loss is read from its tensor
-    once per epoch (no ``.item()`` per step).
+    contiguous slices, the last partial batch kept. The epoch's loss is the mean squared residual
+    over its rows (each row's residual before its batch's step, as Keras reports it), read once per
+    epoch. With a ``deadline`` (a ``time.perf_counter`` value) the batches run
+    :data:`DEADLINE_BATCHES` at a time and training stops before the first group that would start
+    at or after it.
     """
     n = x.shape[0]
-    xs, ys = torch.empty_like(x), torch.empty_like(y)
-    sse = torch.zeros((), dtype=DTYPE)
-    starts = range(0, n, batch_size)
+    xs, ys, res = torch.empty_like(x), torch.empty_like(y), torch.empty_like(y)
+    span = n if deadline is None else DEADLINE_BATCHES * batch_size
     epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
     bar = progress_bar(epochs, desc, progress)
     try:
@@ -230,18 +237,16 @@ def run_epochs(
             perm = torch.randperm(n, generator=state.gen)
             torch.index_select(x, 0, perm, out=xs)
             torch.index_select(y, 0, perm, out=ys)
-            sse.zero_()
             rows = 0
-            for i in starts:
+            for i in range(0, n, span):
                 if deadline is not None and time.perf_counter() >= deadline:
                     stopped = True
                     break
-                xb, yb = xs[i : i + batch_size], ys[i : i + batch_size]
-                step(xb, yb, sse)
-                batches += 1
-                rows += xb.shape[0]
+                rows = min(i + span, n)
+                batches += step.batches(xs, ys, res, i, rows, batch_size)
             if rows:
-                epoch_loss = float(sse) / rows
+                r = res[:rows].view(-1)
+                epoch_loss = float(torch.dot(r, r)) / rows
             if stopped:
                 break
             epochs_done += 1
@@ -298,7 +303,7 @@ def adam_stepper(adam: torch.optim.Adam) -> Callable[[], None]:
 
 
 class AutogradStep:
-    """One training step of the default path: forward, autograd backward, ``torch.optim.Adam``.
+    """The default path's training step: forward, autograd backward, ``torch.optim.Adam``.
 
     Loss of a batch ``B``:
     :math:`J = \\frac{1}{|B|} \\sum_{k \\in B} (f_\\theta(\\tilde x_k) - \\tilde u_k)^2`, Adam
@@ -312,11 +317,18 @@ class AutogradStep:
     zeroing it is one ``zero_``. Same arithmetic, operation for operation, as separate leaves with
     ``zero_grad(set_to_none=True)`` and ``Adam(fused=True)`` (tested bit for bit); the Adam moments
     are ``state.m``/``state.v`` themselves and :meth:`finish` writes the weights and step count
-    back, so a later fine-tune continues exactly. The phases are methods so that
-    :func:`nnilc_opt.benchmarks.nn.step_breakdown` can time them on this very object.
+    back, so a later fine-tune continues exactly.
+
+    :meth:`batches` runs many steps in the TorchScript loop of :mod:`nnilc_opt.nn.epoch` (the
+    trainer's path); :meth:`__call__` is one step from Python, the same arithmetic, and its phases
+    :meth:`loss`, :meth:`backward`, :meth:`update` are what
+    :func:`nnilc_opt.benchmarks.nn.step_breakdown` times.
     """
 
-    def __init__(self, state: TrainState, sizes: Sequence[int], acts: Sequence[str], lr: float) -> None:
+    def __init__(self, state: TrainState, sizes: Sequence[int], acts: Sequence[str], lr: float,
+                 scripted: bool = True) -> None:
+        from .epoch import activation_codes, kernel
+
         self.state = state
         self.theta = state.params.clone().requires_grad_(True)
         self.grad = torch.zeros_like(self.theta)
@@ -324,7 +336,8 @@ class AutogradStep:
         weights, biases = layer_views(self.theta.detach(), sizes)
         gweights, gbiases = layer_views(self.grad, sizes)
         self.layers = []
-        for w, b, gw, gb, a in zip(weights, biases, gweights, gbiases, _act_names(acts)):
+        names = _act_names(acts)
+        for w, b, gw, gb, a in zip(weights, biases, gweights, gbiases, names):
             wt = w.t().requires_grad_(True)
             wt.grad = gw.t()
             b.requires_grad_(True)
@@ -332,15 +345,28 @@ class AutogradStep:
             self.layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
         self.adam = _fused_adam(self.theta, state, lr)
         self._adam_step = adam_stepper(self.adam)
+        (group,) = self.adam.param_groups
+        adam_state = self.adam.state[self.theta]
+        self._kernel = kernel(scripted) if _kernel_runs(group) else None
+        self._kernel_args = (
+            [wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], activation_codes(names), [self.theta],
+            [self.grad], [adam_state["exp_avg"]], [adam_state["exp_avg_sq"]], [adam_state["step"]],
+            float(group["lr"]), float(group["betas"][0]), float(group["betas"][1]), float(group["weight_decay"]),
+            float(group["eps"]), bool(group["maximize"]),
+        )
 
-    def loss(self, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:
-        """Forward pass and batch MSE (needs grad mode)."""
+    def output(self, xb: torch.Tensor) -> torch.Tensor:
+        """The network's output on ``xb``, differentiable in the leaves (needs grad mode)."""
         h = xb
         for wt, b, f in self.layers:
             h = torch.addmm(b, h, wt)
             if f is not None:
                 h = f(h)
-        return torch.nn.functional.mse_loss(h, yb)
+        return h
+
+    def loss(self, xb: torch.Tensor, yb: torch.Tensor) -> torch.Tensor:
+        """Forward pass and batch MSE (needs grad mode)."""
+        return torch.nn.functional.mse_loss(self.output(xb), yb)
 
     def backward(self, loss: torch.Tensor) -> None:
         """Zero the flat gradient, back-propagate ``loss`` into it."""
@@ -351,16 +377,36 @@ class AutogradStep:
         """One ``torch.optim.Adam`` step on ``theta`` (through :func:`adam_stepper`)."""
         self._adam_step()
 
-    def __call__(self, xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
-        loss = self.loss(xb, yb)
-        self.backward(loss)
+    def __call__(self, xb: torch.Tensor, yb: torch.Tensor, res: torch.Tensor) -> None:
+        """One step from Python on ``xb``, ``yb``, as the kernel takes it (the MSE's output gradient
+        ``2 (f - u) / |B|`` seeds the backward pass); writes the residual (before the step) to ``res``."""
+        h = self.output(xb)
+        d = torch.sub(h.detach(), yb, out=res)
+        self.grad.zero_()
+        h.backward(d * (2.0 / d.numel()))
         self.update()
-        sse.add_(loss.detach(), alpha=xb.shape[0])
+
+    def batches(self, xs: torch.Tensor, ys: torch.Tensor, res: torch.Tensor, start: int, stop: int, b: int) -> int:
+        """Adam steps on the mini-batches ``xs[i:i+b]``, ``ys[i:i+b]`` for ``i`` in ``range(start, stop, b)``,
+        in the TorchScript loop; each batch's residual (before its step) goes to ``res[i:i+b]``."""
+        if self._kernel is None:  # pragma: no cover - an optimizer the kernel does not reproduce
+            for i in range(start, stop, b):
+                self(xs[i : i + b], ys[i : i + b], res[i : i + b])
+            return len(range(start, stop, b))
+        with torch.jit.optimized_execution(False):
+            return int(self._kernel(xs, ys, res, start, stop, b, *self._kernel_args))
 
     def finish(self, batches: int) -> None:
         """Write the trained weights and the step count back into ``state``."""
         self.state.params.copy_(self.theta.detach())
         self.state.step += batches
+
+
+def _kernel_runs(group: dict) -> bool:
+    """Whether :func:`nnilc_opt.nn.epoch.batches` is this Adam group's ``step()``: fused, no AMSGrad,
+    no decoupled weight decay, not differentiable, a float learning rate."""
+    return (bool(group.get("fused")) and not group["amsgrad"] and not group.get("decoupled_weight_decay", False)
+            and not group["differentiable"] and isinstance(group["lr"], float))
 
 
 def train_autograd(
@@ -376,7 +422,7 @@ def train_autograd(
     progress: bool = False,
 ) -> RunResult:
     """Mini-batch training with torch autograd and ``torch.optim.Adam`` (the default path): the
-    epochs of :func:`run_epochs` with the step of :class:`AutogradStep`."""
+    epochs of :func:`run_epochs` with the steps of :class:`AutogradStep` (its TorchScript loop)."""
     step = AutogradStep(state, sizes, acts, lr)
     with torch.enable_grad():
         res = run_epochs(state, x, y, batch_size, epochs, deadline, step, "training", progress)
