@@ -214,7 +214,7 @@ def test_default_loop_takes_the_steps_of_a_plain_torch_loop_bitwise(activation, 
     from nnilc_opt.nn import epoch as nn_epoch
 
     if path == "eager kernel":
-        monkeypatch.setattr(nn_epoch, "kernel", lambda scripted=True: nn_epoch.batches)
+        monkeypatch.setattr(nn_epoch, "kernel", lambda scripted=True, name="batches": getattr(nn_epoch, name))
     elif path == "python step":
         monkeypatch.setattr(nn_train, "_kernel_runs", lambda group: False)
     refs, tgts = small_data(2, 300)
@@ -284,6 +284,23 @@ def test_fit_many_trains_each_network_as_fit_does() -> None:
     assert float((many[0].state.params[:10] - many[3].state.params[:10]).abs().max()) > 1e-3
     d01 = np.max(np.abs(many[0].predict(refs[0], TS) - many[1].predict(refs[0], TS)))
     assert d01 > 1e-6
+
+
+def test_fit_many_scripted_loop_equals_its_steps_from_python(monkeypatch) -> None:
+    """The lock-step trainer's TorchScript loop takes the steps of :meth:`LockstepStep.__call__` from
+    Python, bit for bit (weights, moments, loss curve), on a group with a masked ReLU layer and padded
+    inputs."""
+    from nnilc_opt.nn import lockstep
+
+    refs, tgts = small_data(3, 300)
+    base = nn.NNSettings(epochs=2, batch_size=64)
+    settings = [dataclasses.replace(base, **kw) for kw in LOCKSTEP_VARIANTS]
+    scripted = nn.fit_many(refs, tgts, TS, settings)
+    monkeypatch.setattr(lockstep, "_kernel_runs", lambda group: False)
+    stepped = nn.fit_many(refs, tgts, TS, settings)
+    for a, b in zip(scripted, stepped):
+        assert torch.equal(a.state.params, b.state.params) and torch.equal(a.state.v, b.state.v)
+        assert a.training.loss_curve == b.training.loss_curve and a.training.steps == b.training.steps == 30
 
 
 @pytest.mark.parametrize("change, field", [
@@ -619,7 +636,8 @@ def test_fits_static_friction_map_within_5_percent() -> None:
 
 def test_bench_cases_smoke() -> None:
     cases = bench_cases(n_refs=2, n_samples=300, epochs=2, repeats=1)
-    assert [c["name"] for c in cases] == ["train_epoch", "train_2_epochs", "predict_300"]
+    assert [c["name"] for c in cases] == ["train_epoch", "train_2_epochs", "fit_many_4_networks_2_epochs",
+                                          "predict_300"]
     for c in cases:
         assert {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"} <= set(c)
         assert "1 thread" in c["baseline"]

@@ -10,7 +10,10 @@ Every case runs on one intra-op thread against a baseline on one thread in the s
 2. ``train_{epochs}_epochs``: the full default :func:`~nnilc_opt.nn.fit` (measured, target 20 s for the
    paper's 100 epochs on 180,000 rows) against ``epochs`` x the baseline epoch (extrapolated);
    The ``train_epoch`` case also carries ``step_us``, the per-step breakdown of :func:`step_breakdown`;
-3. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
+3. ``fit_many_4_networks_2_epochs``: :func:`~nnilc_opt.nn.fit_many` of the four networks of
+   :data:`LOCKSTEP_GROUP` (2 epochs each, after a warm-up call) against the four ``fit`` one after
+   the other;
+4. ``predict_6000``: :meth:`~nnilc_opt.nn.TrainedEffortModel.predict` on a 6000-sample trial (median
    of 200) against features + normalization + ``nn.Sequential`` forward with autograd enabled.
 
 Training cases also record ``cpu_s``, the thread's CPU time (``time.thread_time``), which a loaded
@@ -29,7 +32,16 @@ import numpy as np
 
 from . import median_time
 
-__all__ = ["GROUPS", "bench_cases", "synthetic_campaign"]
+__all__ = ["GROUPS", "LOCKSTEP_GROUP", "bench_cases", "synthetic_campaign"]
+
+#: The networks of the lock-step case: the ``nn_features`` study's four (the paper's network and its
+#: three input/activation variants, ``studies/_nn.py``).
+LOCKSTEP_GROUP = (
+    {},
+    {"third_activation": "linear"},
+    {"features": ("position", "velocity", "sign_velocity")},
+    {"features": ("position", "velocity", "acceleration")},
+)
 
 
 def synthetic_campaign(n_refs: int, n_samples: int, ts: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -136,7 +148,7 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     "ratio", "path"}`` with ``ratio = baseline_median_s / median_s`` (a speed-up)."""
     import torch
 
-    from ..nn import NNSettings, Normalizer, fit, reference_features
+    from ..nn import NNSettings, Normalizer, fit, fit_many, reference_features
     from ..nn.features import training_rows
 
     ts = 1e-3
@@ -174,6 +186,16 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
     model = fit(refs, tgts, ts, paper)
     ours_full, full_cpu = time.perf_counter() - t0, time.thread_time() - c0
 
+    group = [dataclasses.replace(one, epochs=2, **kw) for kw in LOCKSTEP_GROUP]
+    fit_many(refs, tgts, ts, group[:1])  # warm-up: the lock-step loop's first call
+    t0 = time.perf_counter()
+    fit_many(refs, tgts, ts, group)
+    ours_many = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for s in group:
+        fit(refs, tgts, ts, s)
+    base_many = time.perf_counter() - t0
+
     r = refs[min(7, n_refs - 1)]
     module = model.to_module()
 
@@ -201,6 +223,9 @@ def bench_cases(n_refs: int = 30, n_samples: int = 6000, epochs: int = 100, repe
          "baseline": f"{epochs} x the DataLoader baseline epoch (1 thread, extrapolated)",
          "baseline_median_s": epochs * base_epoch, "ratio": epochs * base_epoch / ours_full, "path": path,
          "target_s": 20.0, "final_loss": model.training.final_loss, "cpu_s": full_cpu},
+        {"name": f"fit_many_{len(group)}_networks_2_epochs", "n": n_rows, "median_s": ours_many,
+         "baseline": f"{len(group)} x fit, one after the other, 1 thread", "baseline_median_s": base_many,
+         "ratio": base_many / ours_many, "path": "nn.fit_many: lock-step TorchScript loop, 1 thread"},
         {"name": f"predict_{r.shape[0]}", "n": r.shape[0], "median_s": ours_pred,
          "baseline": "features + nn.Sequential forward with autograd, 1 thread",
          "baseline_median_s": base_pred, "ratio": base_pred / ours_pred},

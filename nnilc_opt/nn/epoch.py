@@ -29,7 +29,7 @@ from typing import List
 
 from .train import torch  # the one torch import of the package, with its missing-extra error
 
-__all__ = ["ACTIVATION_CODES", "activation_codes", "batches", "kernel"]
+__all__ = ["ACTIVATION_CODES", "MASKED_RELU", "activation_codes", "batches", "kernel", "lockstep_batches"]
 
 #: The activation of a layer as the kernel's integer code (TorchScript takes no callables).
 ACTIVATION_CODES = {"linear": 0, "relu": 1, "tanh": 2, "sigmoid": 3, "gelu": 4, "silu": 5, "elu": 6, "softplus": 7}
@@ -83,15 +83,60 @@ def batches(x: torch.Tensor, y: torch.Tensor, res: torch.Tensor, start: int, sto
     return n_steps
 
 
-@functools.lru_cache(maxsize=2)
-def kernel(scripted: bool = True):
-    """:func:`batches`, compiled by ``torch.jit.script`` (its ``DeprecationWarning`` silenced), or the
-    Python function itself for ``scripted=False`` or where scripting fails."""
+#: The code of a lock-step layer that is ReLU for some networks and linear for the others.
+MASKED_RELU = 8
+
+
+def lockstep_batches(xs: torch.Tensor, ys: torch.Tensor, sse: torch.Tensor, start: int, stop: int, b: int,
+                     wts: List[torch.Tensor], bs: List[torch.Tensor], acts: List[int], masks: List[torch.Tensor],
+                     params: List[torch.Tensor], grads: List[torch.Tensor], exp_avgs: List[torch.Tensor],
+                     exp_avg_sqs: List[torch.Tensor], steps: List[torch.Tensor], lr: float, beta1: float,
+                     beta2: float, weight_decay: float, eps: float, maximize: bool) -> int:
+    """:func:`batches` for ``K`` stacked networks (:class:`~nnilc_opt.nn.lockstep.LockstepStep`).
+
+    ``xs`` (K, n, F), ``ys`` (K, n, 1); layer ``k`` is ``baddbmm(bs[k], h, wts[k])`` with ``wts[k]``
+    (K, in, out), ``bs[k]`` (K, 1, out), then ReLU (code 1), nothing (0) or, for :data:`MASKED_RELU`,
+    ``where(masks[k], relu(h), h)``. The loss is the sum over the networks of each one's batch MSE,
+    back-propagated from ``per.sum()``; each network's batch MSE times the batch's rows is added to
+    ``sse`` (K,). Adam as in :func:`batches`. Returns the number of steps taken.
+    """
+    n_steps = 0
+    for i in range(start, stop, b):
+        h = xs[:, i : i + b]
+        for k in range(len(wts)):
+            h = torch.baddbmm(bs[k], h, wts[k])
+            a = acts[k]
+            if a == 1:
+                h = torch.relu_(h)
+            elif a == 8:
+                h = torch.where(masks[k], torch.relu(h), h)
+        yb = ys[:, i : i + b]
+        per = (h - yb).square_().mean(dim=[1, 2])
+        for g in grads:
+            g.zero_()
+        per.sum().backward()
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, lr=lr, beta1=beta1, beta2=beta2,
+                           weight_decay=weight_decay, eps=eps, amsgrad=False, maximize=maximize)
+        sse.add_(per.detach(), alpha=yb.shape[1])
+        n_steps += 1
+    return n_steps
+
+
+_FUNCTIONS = {"batches": batches, "lockstep_batches": lockstep_batches}
+
+
+@functools.lru_cache(maxsize=4)
+def kernel(scripted: bool = True, name: str = "batches"):
+    """:func:`batches` (or the function ``name``, e.g. ``"lockstep_batches"``), compiled by
+    ``torch.jit.script`` (its ``DeprecationWarning`` silenced), or the Python function itself for
+    ``scripted=False`` or where scripting fails."""
+    fn = _FUNCTIONS[name]
     if not scripted:
-        return batches
+        return fn
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
-            return torch.jit.script(batches)
+            return torch.jit.script(fn)
     except Exception:  # pragma: no cover - a torch without TorchScript: same function, eagerly
-        return batches
+        return fn

@@ -5,7 +5,9 @@ A mini-batch step of the paper's 8-16-8 network on 128 rows costs dispatch overh
 ``K`` networks that share the hidden sizes, the batch size, the learning rate and the epochs are
 trained together at about the cost of one: every layer of all ``K`` is one ``torch.baddbmm`` on
 stacked weights, one backward pass serves them all, and one fused ``torch.optim.Adam`` step
-updates the stacked parameters.
+updates the stacked parameters. The mini-batch loop runs as one TorchScript function
+(:func:`nnilc_opt.nn.epoch.lockstep_batches`), the same operations as one step from Python
+(:meth:`LockstepStep.__call__`), bit for bit (tested).
 
 Each network follows :func:`~nnilc_opt.nn.fit`'s algorithm exactly: its own Glorot initialization
 and its own permutation per epoch, both from ``torch.Generator().manual_seed(settings.seed)``; its
@@ -21,9 +23,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from .epoch import MASKED_RELU, kernel
 from .settings import NNSettings
-from .train import (DTYPE, RunResult, TrainState, _fused_adam, adam_stepper, layer_views, mean_squared_error,
-                    progress_bar, torch, torch_session)
+from .train import (DTYPE, RunResult, TrainState, _fused_adam, _kernel_runs, adam_stepper, layer_views,
+                    mean_squared_error, progress_bar, torch, torch_session)
 
 __all__ = ["check_group", "train_lockstep"]
 
@@ -69,7 +72,7 @@ class LockstepStep:
     """
 
     def __init__(self, states: Sequence[TrainState], sizes: Sequence[Sequence[int]], acts: Sequence[Sequence[str]],
-                 lr: float) -> None:
+                 lr: float, scripted: bool = True) -> None:
         self.states, self.sizes = list(states), [tuple(s) for s in sizes]
         K, d_max = len(states), max(s[0] for s in sizes)
         shapes = [(K, n_out, d_max if j == 0 else n_in) for j, (n_in, n_out) in
@@ -96,7 +99,7 @@ class LockstepStep:
                     W, B = self._views[j][dst]
                     W[k, :, : w.shape[1]] = w
                     B[k, 0] = b
-        self.layers = []
+        self.layers, codes, masks = [], [], []
         for j, views in enumerate(self._views):
             (W, B), _, _, (gW, gB) = views
             wt = W.detach().transpose(1, 2).requires_grad_(True)
@@ -104,15 +107,19 @@ class LockstepStep:
             b = B.detach().requires_grad_(True)
             b.grad = gB
             names = {a[j] for a in acts}
+            mask = torch.zeros(0, dtype=torch.bool)
             if names == {"linear"}:
-                f = None
+                f, code = None, 0
             elif names == {"relu"}:
-                f = torch.relu_
+                f, code = torch.relu_, 1
             else:
                 # where(), not maximum(h, 0 or -inf): at h = 0 (a row whose inputs are all dead meets a zero
                 # bias, e.g. at the first step) maximum splits the gradient in half, ReLU passes none
-                f = _masked_relu(torch.tensor([a[j] == "relu" for a in acts]).view(K, 1, 1))
+                mask = torch.tensor([a[j] == "relu" for a in acts]).view(K, 1, 1)
+                f, code = _masked_relu(mask), MASKED_RELU
             self.layers.append((wt, b, f))
+            codes.append(code)
+            masks.append(mask)
         steps = {st.step for st in self.states}
         if len(steps) != 1:
             from ..errors import ParameterError
@@ -120,6 +127,15 @@ class LockstepStep:
             raise ParameterError(f"fit_many: the networks' Adam step counts differ ({sorted(steps)})")
         self.adam = _fused_adam(self.theta, TrainState(self.theta, self.m, self.v, steps.pop(), self.states[0].gen), lr)
         self._adam_step = adam_stepper(self.adam)
+        (group,) = self.adam.param_groups
+        adam_state = self.adam.state[self.theta]
+        self._kernel = kernel(scripted, "lockstep_batches") if _kernel_runs(group) else None
+        self._kernel_args = (
+            [wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], codes, masks, [self.theta], [self.grad],
+            [adam_state["exp_avg"]], [adam_state["exp_avg_sq"]], [adam_state["step"]], float(group["lr"]),
+            float(group["betas"][0]), float(group["betas"][1]), float(group["weight_decay"]), float(group["eps"]),
+            bool(group["maximize"]),
+        )
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
         h = xb
@@ -132,6 +148,17 @@ class LockstepStep:
         per.sum().backward()
         self._adam_step()
         sse.add_(per.detach(), alpha=xb.shape[1])
+
+    def batches(self, xs: torch.Tensor, ys: torch.Tensor, sse: torch.Tensor, start: int, stop: int, b: int) -> int:
+        """The steps on the mini-batches ``xs[:, i:i+b]``, ``ys[:, i:i+b]`` for ``i`` in ``range(start, stop, b)``,
+        in the TorchScript loop of :func:`nnilc_opt.nn.epoch.lockstep_batches` (the same operations as
+        :meth:`__call__`); adds each network's squared errors to ``sse``."""
+        if self._kernel is None:  # pragma: no cover - an optimizer the kernel does not reproduce
+            for i in range(start, stop, b):
+                self(xs[:, i : i + b], ys[:, i : i + b], sse)
+            return len(range(start, stop, b))
+        with torch.jit.optimized_execution(False):
+            return int(self._kernel(xs, ys, sse, start, stop, b, *self._kernel_args))
 
     def finish(self, batches: int) -> None:
         """Write each network's weights and Adam moments back into its state; add the step count."""
@@ -185,9 +212,7 @@ def train_lockstep(states: Sequence[TrainState], xs: Sequence, ys: Sequence, set
                         XS[k, :, : xt[k].shape[1]] = xt[k].index_select(0, perm)
                         torch.index_select(yt[k], 0, perm, out=YS[k])
                     sse.zero_()
-                    for i in range(0, n, b):
-                        step(XS[:, i: i + b], YS[:, i: i + b], sse)
-                        batches += 1
+                    batches += step.batches(XS, YS, sse, 0, n, b)
                     epoch_loss = (sse / n).tolist()
                     for k in range(K):
                         curves[k].append(epoch_loss[k])
