@@ -16,14 +16,30 @@ or the linear prediction before any trial), :math:`m` a margin for what the line
 misses and :math:`S` the stroke limit (half the sensor range). The QP is the structured
 one of :mod:`nnilc_opt.qp` (closed-loop states as variables, a banded KKT system, never an
 N×N matrix); every answer is verified with the lifted operators before it is used. When
-no projection is needed the candidate is returned unchanged.
+no projection is needed the candidate is returned unchanged. When the projection would change the
+candidate's predicted output more than the zero signal would, :math:`\|G(u^\star - u_c)\| >
+\|G u_c\|` (:func:`farther_than_zero`), the reference starts from the zero signal, feedback alone.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LimitProjector"]
+__all__ = ["LimitProjector", "farther_than_zero"]
+
+
+def farther_than_zero(loop, u: np.ndarray, u_c: np.ndarray) -> bool:
+    r"""Whether ``u``, a projection of the candidate ``u_c``, is predicted to change the output more than
+    the zero signal would: :math:`\|G (u - u_c)\| > \|G u_c\|` on the lifted model.
+
+    Where the limits, tightened by the margin, leave too little room for the candidate, its projection
+    can distort it so far that feedback alone (``u = 0``, what every campaign's first trial runs) is
+    closer to what the candidate would do; then the new reference starts from the zero signal.
+    The ``stress`` study of the report measures it on binding reference changes.
+    """
+    d = loop.G @ (np.asarray(u, float) - u_c)
+    z = loop.G @ np.asarray(u_c, float)
+    return float(d @ d) > float(z @ z)
 
 
 class LimitProjector:
@@ -69,8 +85,9 @@ class LimitProjector:
     def project(self, u_c, base_v, base_y, margin: float, tol: float = 1e-6) -> tuple[np.ndarray, str, dict]:
         """``(u, status, info)``: ``u_c`` if it is within the limits, else its projection.
 
-        Status ``"within-limits"``, ``"projected"``, or ``"projection-failed"`` / ``"no-room"``
-        (then ``u`` is the zero signal, feedback alone).
+        Status ``"within-limits"``, ``"projected"``, or ``"projection-failed"`` / ``"no-room"`` /
+        ``"fallback-zero"`` (the projection would change the predicted output more than the zero
+        signal, :func:`farther_than_zero`); then ``u`` is the zero signal, feedback alone.
         """
         from . import qp
 
@@ -97,4 +114,6 @@ class LimitProjector:
         if after > tol:
             return np.zeros(self.N), "projection-failed", info
         info["change_rms"] = float(np.sqrt(np.mean((res.w - u_c) ** 2)))
+        if farther_than_zero(self.loop, res.w, u_c):
+            return np.zeros(self.N), "fallback-zero", info
         return np.asarray(res.w, float), "projected", info

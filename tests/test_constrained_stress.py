@@ -230,3 +230,58 @@ def test_pass_one_answer_is_reused_only_when_it_is_the_pass_two_minimizer(monkey
         scale = 1.0 + float(np.max(np.abs(b.u_next)))
         assert float(np.max(np.abs(a.u_next - b.u_next))) <= 1e-6 * scale
         assert a.status == b.status
+
+
+@pytest.mark.parametrize("law_name", ["constrained-noilc", "plant-inversion"])
+def test_a_seed_the_limits_leave_no_room_for_starts_from_feedback_alone(law_name):
+    """Under binding limits a seed projected into limits tightened by a large margin can be distorted far
+    beyond what it was (measured when this rule came in, on four binding reference changes: seeded first
+    trials up to 37x the zero start's MSE, constrained NOILC still up to 40x after 10 trials). Where the projection would change the predicted
+    output more than the zero signal would, the reference starts from the zero signal: the seeded trial is
+    then the zero start's, bit for bit, and says so."""
+    from nnilc_opt.filters import QFilter
+    from nnilc_opt.laws import PlantInversionILC
+    from nnilc_opt.nn import NNSeeder
+
+    rig = rig_preset("voice-coil", friction="default").with_(v_min=-0.8, v_max=0.8)
+    sched = Schedule(((Reference(frequency_hz=0.8, amplitude_mm=30.0, duration_s=1.0), 2),
+                      (Reference(frequency_hz=0.6, amplitude_mm=40.0, duration_s=1.0), 1)))
+
+    def law():
+        return (ConstrainedNormOptimalILC() if law_name == "constrained-noilc"
+                else PlantInversionILC(beta=0.8, q=QFilter.butterworth(4, 70.0, rig.ts)))
+
+    seeded = run_campaign(law(), rig, SimulatedPlant(rig), sched, seeder=NNSeeder(rig, None, "linear"))
+    zero = run_campaign(law(), rig, SimulatedPlant(rig), sched, on_reference_change="zero")
+    rec = seeded.records[2]
+    how = rec.info.get("seed_status", rec.info.get("seed_projection"))
+    assert rec.seeded and how in ("seed-fallback-zero", "fallback-zero")
+    assert np.array_equal(rec.trial.v, zero.records[2].trial.v)
+    assert rec.trial.mse_mm2 == zero.records[2].trial.mse_mm2
+
+
+def test_a_seed_with_room_is_projected_not_dropped():
+    """The rule only drops a projection that the limits distort beyond the zero signal: the linear part of
+    a sine (a velocity step at t = 0, far beyond the limits there) is projected (nonzero, within the
+    tightened limits) while the limits leave room; only when the margin leaves less room than feedback
+    alone needs does the same kind of seed fall back to the zero signal."""
+    from nnilc_opt.nn import LinearPart
+    from nnilc_opt.projection import LimitProjector, farther_than_zero
+
+    rig = rig_preset("voice-coil", friction="default")
+    N = 1500
+    P = LimitProjector(rig, N)
+    L = P.loop
+    lp = LinearPart(rig, N)
+    for amplitude, margin, expected in ((10.0, 0.15, "projected"), (10.0, 1.3, "projected"),
+                                        (60.0, 0.15, "projected"), (60.0, 1.35, "fallback-zero")):
+        r = Reference(frequency_hz=1.0, amplitude_mm=amplitude, duration_s=1.5).samples(rig.ts)
+        u_c = lp(r)
+        base_v, base_y = L.T_vr @ r, L.T_yr @ r
+        out, st, info = P.project(u_c, base_v, base_y, margin)
+        assert info["violation_before"] > 0.2 and st == expected, (amplitude, margin, st)
+        if expected == "projected":
+            assert np.any(out != 0) and P.violation(out, base_v, base_y, margin) <= 1e-6
+            assert not farther_than_zero(L, out, u_c)
+        else:
+            assert not np.any(out)

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..plant import Rig
+from ..projection import farther_than_zero
 from .base import Update, Workspace, check_weight, model_loop
 from .linear import LinearUpdate
 from .trust_region import TrustRegionSteps
@@ -423,8 +424,12 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
         :math:`\max(` ``margin_V`` :math:`, \kappa (F_s + |F_{off}|)/K)`). It is not capped
         below these observations, only at 95% of the half range; then
         :math:`u = \arg\min \|u - u_c\|^2` s.t. the tightened limits. Used for NN seeds and
-        for a kept learned signal alike. A new reference restarts the safe-trial history
-        and ends a ``holding`` state.
+        for a kept learned signal alike. When that projection changes the candidate's predicted
+        output more than the zero signal would, :math:`\|G(u - u_c)\| > \|G u_c\|` (the limits,
+        tightened by a margin near the half range, leave too little room for the candidate),
+        the new reference starts from the zero signal, feedback alone, as a campaign's first
+        trial does (status ``seed-fallback-zero``). A new reference restarts the safe-trial
+        history and ends a ``holding`` state.
         """
         from .. import qp
 
@@ -464,6 +469,11 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
             ok, _, _ = self.verify(ws, base, res.w)
             w = res.w if ok else np.zeros(N)
             ws.seed_status = "seed-projected" if ok else "seed-fallback-unverified"
+            if ok and farther_than_zero(L, u_prev + w, u_c):
+                # the tightened limits leave so little room that the projection would change the predicted
+                # output more than dropping the signal does: start from feedback alone, as a first trial does
+                ws.seed_status = "seed-fallback-zero"
+                w = -u_prev
         ws.v_pred = base + ws.loop.T_vu @ w
         ws.last_result = None  # the active set of the old reference is no warm start for the new one
         ws.start_u = u_prev + w

@@ -53,6 +53,8 @@ class TrustRegionSteps:
     def observe(self, ws: Workspace, v_measured: np.ndarray) -> dict:
         """Record the prediction errors of the trial just run (command and slew) and their ratios."""
         out = {"prediction_error_V": None, "slew_prediction_error_V": None}
+        if ws.pending_seed and getattr(ws, "seed_status", None):
+            out["seed_status"] = ws.seed_status  # how this reference's first trial started
         if ws.v_pred is None:
             return out
         err = float(np.max(np.abs(v_measured - ws.v_pred)))
