@@ -25,8 +25,8 @@ from collections.abc import Sequence
 
 from .epoch import MASKED_RELU, kernel
 from .settings import NNSettings
-from .train import (DTYPE, RunResult, TrainState, _fused_adam, _kernel_runs, adam_stepper, layer_views,
-                    mean_squared_error, progress_bar, torch, torch_session)
+from .train import (DTYPE, RunResult, TrainState, _fused_adam, _kernel_runs, adam_kernel_args, adam_stepper,
+                    layer_views, mean_squared_error, progress_bar, torch, torch_session)
 
 __all__ = ["check_group", "train_lockstep"]
 
@@ -127,15 +127,9 @@ class LockstepStep:
             raise ParameterError(f"fit_many: the networks' Adam step counts differ ({sorted(steps)})")
         self.adam = _fused_adam(self.theta, TrainState(self.theta, self.m, self.v, steps.pop(), self.states[0].gen), lr)
         self._adam_step = adam_stepper(self.adam)
-        (group,) = self.adam.param_groups
-        adam_state = self.adam.state[self.theta]
-        self._kernel = kernel(scripted, "lockstep_batches") if _kernel_runs(group) else None
-        self._kernel_args = (
-            [wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], codes, masks, [self.theta], [self.grad],
-            [adam_state["exp_avg"]], [adam_state["exp_avg_sq"]], [adam_state["step"]], float(group["lr"]),
-            float(group["betas"][0]), float(group["betas"][1]), float(group["weight_decay"]), float(group["eps"]),
-            bool(group["maximize"]),
-        )
+        self._kernel = kernel(scripted, "lockstep_batches") if _kernel_runs(self.adam.param_groups[0]) else None
+        self._kernel_args = ([wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], codes, masks,
+                             *adam_kernel_args(self.adam))
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor, sse: torch.Tensor) -> None:
         h = xb

@@ -33,7 +33,7 @@ except ImportError as _exc:  # torch is the optional extra ``nn``
 
 __all__ = ["DTYPE", "CHUNK", "activation_function", "torch_session", "param_shapes", "n_params", "layer_views",
            "init_params", "forward", "TrainState", "RunResult", "new_state", "state_from_arrays", "run_epochs",
-           "AutogradStep", "adam_stepper", "train_autograd", "DEADLINE_BATCHES",
+           "AutogradStep", "adam_stepper", "adam_kernel_args", "train_autograd", "DEADLINE_BATCHES",
            "run", "predict_rows", "to_module", "torch_version"]
 
 DTYPE = torch.float64
@@ -345,15 +345,9 @@ class AutogradStep:
             self.layers.append((wt, b, None if a == "linear" else torch.relu_ if a == "relu" else _FUNCTIONS[a]))
         self.adam = _fused_adam(self.theta, state, lr)
         self._adam_step = adam_stepper(self.adam)
-        (group,) = self.adam.param_groups
-        adam_state = self.adam.state[self.theta]
-        self._kernel = kernel(scripted) if _kernel_runs(group) else None
-        self._kernel_args = (
-            [wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], activation_codes(names), [self.theta],
-            [self.grad], [adam_state["exp_avg"]], [adam_state["exp_avg_sq"]], [adam_state["step"]],
-            float(group["lr"]), float(group["betas"][0]), float(group["betas"][1]), float(group["weight_decay"]),
-            float(group["eps"]), bool(group["maximize"]),
-        )
+        self._kernel = kernel(scripted) if _kernel_runs(self.adam.param_groups[0]) else None
+        self._kernel_args = ([wt for wt, _, _ in self.layers], [b for _, b, _ in self.layers], activation_codes(names),
+                             *adam_kernel_args(self.adam))
 
     def output(self, xb: torch.Tensor) -> torch.Tensor:
         """The network's output on ``xb``, differentiable in the leaves (needs grad mode)."""
@@ -400,6 +394,18 @@ class AutogradStep:
         """Write the trained weights and the step count back into ``state``."""
         self.state.params.copy_(self.theta.detach())
         self.state.step += batches
+
+
+def adam_kernel_args(adam: torch.optim.Adam) -> tuple:
+    """The optimizer's part of the arguments of the TorchScript loops (:mod:`nnilc_opt.nn.epoch`): its
+    parameters, gradients, moments and step counts, then ``lr``, ``beta1``, ``beta2``, ``weight_decay``,
+    ``eps`` and ``maximize`` of its one group."""
+    (group,) = adam.param_groups
+    params = list(group["params"])
+    state = [adam.state[p] for p in params]
+    return (params, [p.grad for p in params], [st["exp_avg"] for st in state], [st["exp_avg_sq"] for st in state],
+            [st["step"] for st in state], float(group["lr"]), float(group["betas"][0]), float(group["betas"][1]),
+            float(group["weight_decay"]), float(group["eps"]), bool(group["maximize"]))
 
 
 def _kernel_runs(group: dict) -> bool:
