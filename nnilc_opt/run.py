@@ -164,7 +164,7 @@ class RunFolder:
         return state, records
 
 
-def _seeder_identities(seeders: dict, model_file: Path | None) -> None:
+def set_seeder_identities(seeders: dict, model_file: Path | None) -> None:
     if model_file is None or not model_file.exists():
         return
     ident = sha256_file(model_file)
@@ -239,7 +239,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
             raise ConfigError("--resume: online fine-tuning changes the network during the run; "
                               "such a run cannot be resumed (run it again without --resume)")
         files.append(model_file.name)
-        _seeder_identities(seeders, model_file)
+        set_seeder_identities(seeders, model_file)
     for v in cfg.variants:
         def prog(j, rec, name=v.name):
             if not quiet:

@@ -359,3 +359,42 @@ def test_cli_rig_run_and_emulate(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("nnilc-opt rig: error: stopped safely at trial 1: ")
     assert "CRC error" in lines[0] and "zero learned signal armed" in lines[0]
     assert json.loads((tmp_path / "st.json").read_text())["armed_learned_max_abs"] == 0.0
+
+
+def test_a_stopped_rig_run_resumes_from_its_journal(tmp_path):
+    """A run that stopped safely (here: a corrupt frame in trial 1) continues with ``resume=True`` from
+    its last completed trial on a fresh rig: the learned signals and measured MSEs equal those of the
+    campaign that never stopped, the earlier stop.json is kept as stop-1.json, and a resume of the
+    finished run returns its metrics without opening the port."""
+    from nnilc_opt.errors import ConfigError
+    from nnilc_opt.loop import SimulatedPlant, run_campaign
+    from nnilc_opt.rig.serial.emulator import FaultPlan
+    from nnilc_opt.rig.serial.runner import LinkSettings, run_rig_campaign
+
+    cfg = _cfg(tmp_path, dur=0.5, trials=4)
+    out = tmp_path / "out"
+    st = LinkSettings(timeout_s=0.3, stop_timeout_s=3.0)
+    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))
+    try:
+        with pytest.raises(RigStoppedError, match="stopped safely at trial 2"):
+            run_rig_campaign(cfg, rig.path, out, settings=st)
+    finally:
+        rig.close()
+    with pytest.raises(ConfigError, match="incomplete run"):  # no silent restart over a stopped run
+        run_rig_campaign(cfg, "/nonexistent-port", out, settings=st)
+    rig = _Rig(cfg, tmp_path)
+    try:
+        doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
+    finally:
+        rig.close()
+    assert len(rig.emu.armed_history) == 2  # trials 2 and 3 only
+    v = cfg.variants[0]
+    camp = run_campaign(v.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed, filter=v.filter,
+                        on_reference_change=v.on_reference_change)
+    assert doc["trials"] == 4
+    assert doc["mse_mm2"] == [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in camp.records]
+    for (u, _), rec in zip(rig.emu.armed_history, camp.records[2:]):
+        assert np.array_equal(u, rec.trial.u)
+    assert json.loads((out / "stop-1.json").read_text())["completed_trials"] == 2 and not (out / "stop.json").exists()
+    assert json.loads((out / "run.json").read_text())["complete"] is True
+    assert run_rig_campaign(cfg, "/nonexistent-port", out, settings=st, resume=True) == doc

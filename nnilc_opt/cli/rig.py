@@ -14,7 +14,7 @@ def _cmd_run(args) -> int:
     cfg = load_config(args.config)
     st = LinkSettings(timeout_s=args.timeout, max_lag_s=args.max_lag)
     doc = run_rig_campaign(cfg, args.port, args.out, trials=args.trials, variant=args.variant, settings=st,
-                           allow_violation=args.allow_violation, quiet=args.quiet)
+                           allow_violation=args.allow_violation, quiet=args.quiet, resume=args.resume)
     print(json.dumps({"final_mse_mm2": doc["mse_mm2"][-1], "trials": doc["trials"], "out": str(args.out)}))
     return 0
 
@@ -79,6 +79,8 @@ def register(sub) -> None:
     r.add_argument("--allow-violation", action="store_true",
                    help="upload a table whose predicted command leaves the limits (never a non-finite one)")
     r.add_argument("--quiet", action="store_true", help="do not print one line per trial")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the stopped or killed run in --out from its last completed trial")
     r.set_defaults(func=_cmd_run)
 
     e = rs.add_parser("emulate", help="serve the rig protocol on a pseudo-terminal, running the nonlinear simulator")

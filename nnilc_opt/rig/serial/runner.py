@@ -382,7 +382,9 @@ def _schedule(cfg, trials: int | None):
     return cfg.with_(schedule=Schedule(tuple(segs)), raw=raw)
 
 
-def _session(cfg, v, N):
+def _session(cfg, v, N, folder=None, resuming: bool = False):
+    """The variant's session; a seeding variant's network is saved in the run folder (``effort_model.nnilc``)
+    and, on a resume, read back from it, so a resumed run seeds with the very network it started with."""
     from ...session import ILCSession
 
     seeder = None
@@ -392,14 +394,46 @@ def _session(cfg, v, N):
         spec = parse_nn(cfg)
         if spec is None:
             raise ConfigError(f"{cfg.path}: variant {v.name!r} seeds but there is no [nn] table")
-        effort, _ = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+        model_file = None if folder is None else folder.out / "effort_model.nnilc"
+        if resuming and model_file is not None and model_file.exists():
+            from ... import nn
+
+            effort = nn.TrainedEffortModel.load(model_file)
+        else:
+            effort, _ = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+            if model_file is not None:
+                effort.save(model_file)
         seeder = build_seeders(cfg, effort).get(v.name)
+        if model_file is not None and seeder is not None:  # the journal records which network seeded
+            from ...run import set_seeder_identities
+
+            set_seeder_identities({v.name: seeder}, model_file)
+        if resuming and type(seeder).__name__ == "OnlineNNSeeder":
+            raise ConfigError("--resume: online fine-tuning changes the network during the run; "
+                              "such a run cannot be resumed (run it again without --resume)")
     return ILCSession(v.law, cfg.model, N, filter=v.filter, seeder=seeder, on_reference_change=v.on_reference_change)
 
 
+def _set_aside_stop(out: Path) -> None:
+    """Keep the ``stop.json`` of an earlier stop as ``stop-K.json`` (K = 1, 2, ...) when a run resumes."""
+    stop = out / "stop.json"
+    if stop.exists():
+        k = 1
+        while (out / f"stop-{k}.json").exists():
+            k += 1
+        stop.replace(out / f"stop-{k}.json")
+
+
 def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str | None = None,
-                     settings: LinkSettings = LinkSettings(), allow_violation: bool = False, quiet: bool = True) -> dict:
+                     settings: LinkSettings = LinkSettings(), allow_violation: bool = False, quiet: bool = True,
+                     resume: bool = False) -> dict:
     """Run a campaign of ``cfg``'s variant on the rig at ``port`` (a path, or an open pyserial-like port).
+
+    With ``resume``, continue the stopped or killed run in ``out`` (same configuration, same ``trials``):
+    the session is restored from the journal of the last completed trial and the campaign goes on from
+    the next trial, after the same HELLO and checks as a new run (the tables are uploaded again); the
+    earlier ``stop.json`` is kept as ``stop-K.json``. A complete run of the same configuration is
+    returned as it is, without touching the rig.
 
     Returns the metrics (also in ``out/metrics.json``); raises :class:`RigStoppedError` after a safe stop.
     """
@@ -418,18 +452,31 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     refs = cfg.schedule.expand()
     N = cfg.N
     folder = RunFolder(out, cfg)
-    folder.open(False)
+    if resume:
+        done = folder.finished()
+        if done is not None:  # --resume of a finished run: nothing is left to do
+            return done
+    resuming = folder.open(resume)
     log_path = folder.out / f"{v.name}.h5"
-    sess = _session(cfg, v, N)
+    sess = _session(cfg, v, N, folder, resuming)
+    start = 0
+    if resuming:
+        previous = folder.load_journal(v.name)
+        if previous is not None:
+            state, records = previous
+            sess.restore(state, where="journal")
+            sess.records = list(records)
+            start = sess.j
+        _set_aside_stop(folder.out)
     own = isinstance(port, str)
     ser = open_serial(port, settings.timeout_s) if own else port
     link = HostLink(ser, settings)
-    j, r_last, crc_r = 0, None, None
+    j, r_last, crc_r = start, None, None
     try:
         try:
             info = link.hello()
             check_rig_info(info, cfg.model, N)
-            for j in range(len(refs)):
+            for j in range(start, len(refs)):
                 u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
                 r = sess.r
                 check_table(cfg.model, r, u, sess.v_pred, allow_violation, j)
@@ -480,5 +527,6 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
                 "link_bytes_in": link.bytes_in})
     atomic_write_text(folder.out / "metrics.json", json.dumps(doc, indent=2, default=float))
-    folder.complete(["run.json", "metrics.json", log_path.name])
+    folder.complete(["run.json", "metrics.json", log_path.name]
+                    + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
     return doc
