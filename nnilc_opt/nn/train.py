@@ -229,7 +229,7 @@ def run_epochs(
     """
     n = x.shape[0]
     xs, ys, res = torch.empty_like(x), torch.empty_like(y), torch.empty_like(y)
-    span = n if deadline is None else DEADLINE_BATCHES * batch_size
+    span = max(n, 1) if deadline is None else DEADLINE_BATCHES * batch_size
     epochs_done, batches, stopped, epoch_loss, curve = 0, 0, False, None, []
     bar = progress_bar(epochs, desc, progress)
     try:
