@@ -9,6 +9,7 @@ import os
 import struct
 import subprocess
 import sys
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -398,3 +399,73 @@ def test_a_stopped_rig_run_resumes_from_its_journal(tmp_path):
     assert json.loads((out / "stop-1.json").read_text())["completed_trials"] == 2 and not (out / "stop.json").exists()
     assert json.loads((out / "run.json").read_text())["complete"] is True
     assert run_rig_campaign(cfg, "/nonexistent-port", out, settings=st, resume=True) == doc
+
+
+SEEDED_CFG = CFG.replace('''[task]
+reference = "smooth-sine:0.5:20"
+duration_s = {dur}
+trials = {trials}
+''', '''[task]
+duration_s = {dur}
+[[task.schedule]]
+reference = "smooth-sine:0.5:20"
+trials = 2
+[[task.schedule]]
+reference = "smooth-sine:0.7:20"
+trials = 2
+
+[nn]
+train_law = {{ type = "plant-inversion", beta = 0.8 }}
+train_references = ["smooth-sine:0.5:20", "smooth-sine:0.6:20", "smooth-sine:0.8:20"]
+train_trials = 3
+epochs = 3
+seed = 1
+''') + '''
+[seeding]
+mode = "linear+nn"
+'''
+
+
+def test_a_seeded_rig_run_resumes_with_the_network_it_started_with(tmp_path):
+    """A seeding run saves its network in the run folder; a resume reads it back (the journal checks its
+    SHA-256), so the resumed campaign equals the one that never stopped; a resume over a folder whose
+    network was swapped is refused."""
+    from nnilc_opt.config import load_config
+    from nnilc_opt.rig.serial.emulator import FaultPlan
+    from nnilc_opt.rig.serial.runner import LinkSettings, run_rig_campaign
+    from nnilc_opt.session import SessionFileError
+
+    p = tmp_path / "seeded.toml"
+    p.write_text(SEEDED_CFG.format(dur=0.5))
+    cfg = load_config(p)
+    st = LinkSettings(timeout_s=0.3, stop_timeout_s=3.0)
+    rig = _Rig(cfg, tmp_path)
+    try:
+        whole = run_rig_campaign(cfg, rig.path, tmp_path / "whole", settings=st)
+    finally:
+        rig.close()
+    out = tmp_path / "out"
+    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))  # the seeded trial
+    try:
+        with pytest.raises(RigStoppedError, match="stopped safely at trial 2"):
+            run_rig_campaign(cfg, rig.path, out, settings=st)
+    finally:
+        rig.close()
+    from nnilc_opt import nn
+
+    saved = nn.TrainedEffortModel.load(out / "effort_model.nnilc")
+    assert np.array_equal(saved.state.params.numpy(),
+                          nn.TrainedEffortModel.load(tmp_path / "whole" / "effort_model.nnilc").state.params.numpy())
+    swapped = tmp_path / "swapped"
+    shutil.copytree(out, swapped)
+    rig = _Rig(cfg, tmp_path)
+    try:
+        doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
+    finally:
+        rig.close()
+    assert whole["seeded"] == [True, False, True, False]  # each reference starts from u_l + NN
+    assert doc["mse_mm2"] == whole["mse_mm2"] and doc["trials"] == 4 and doc["seeded"] == whole["seeded"]
+    # another network in the folder: the journal's seeder identity no longer matches
+    saved.fine_tune([], [], epochs=1).save(swapped / "effort_model.nnilc")
+    with pytest.raises(SessionFileError, match="effort network differs"):
+        run_rig_campaign(cfg, "/nonexistent-port", swapped, settings=st, resume=True)
