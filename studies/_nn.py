@@ -15,6 +15,26 @@ FEATURE_VARIANTS = {
 }
 
 
+#: The quick form's reductions of the Fig. 10 network's ``[nn]`` table (CI): 6 training references instead
+#: of 30, 8 trials to convergence, 20 epochs; every study that uses the network applies the same ones, so
+#: the run makes it once.
+QUICK_NN = {"train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6}, "epochs": 20, "train_trials": 8}
+
+
+def fig10_config(quick: bool, schedule=None):
+    """``examples/multi_task_nn.toml``, whose ``[nn]`` table makes the Fig. 10 network (shared through the
+    run's cache), with ``schedule`` if given and, for ``quick``, the table reduced by :data:`QUICK_NN`."""
+    from nnilc_opt.config import load_config
+    from nnilc_opt.resources import example_path
+
+    cfg = load_config(example_path("multi_task_nn.toml"))
+    if schedule is not None:
+        cfg = cfg.with_(schedule=schedule)
+    if quick:
+        cfg = cfg.with_(raw={**cfg.raw, "nn": {**cfg.raw["nn"], **QUICK_NN}})
+    return cfg
+
+
 def effort_group(cfg, spec, cache=None):
     """The ``[nn]`` table's network (``spec``, a training table) and its :data:`FEATURE_VARIANTS`, trained
     in lock-step (:func:`nnilc_opt.nn.fit_many`) on the table's converged efforts, exactly as

@@ -12,18 +12,15 @@ Expected answer (paper): yes; the network, not the linear part, carries the gain
 
 from pathlib import Path
 
-import numpy as np
 
-from nnilc_opt.config import load_config
 from nnilc_opt.loop import Schedule
 from nnilc_opt.metrics import first_after_changes, trials_to_threshold
 from nnilc_opt.nn.workflow import build_seeders, parse_nn
 from nnilc_opt.plotting import plot_mse
-from nnilc_opt.resources import example_path
 from nnilc_opt.run import run_variant
 from nnilc_opt.signals import Reference
 
-from ._nn import effort_model
+from ._nn import effort_model, fig10_config
 
 CLAIM = ("NN-augmented ILC: the initial MSE upon reference changes is significantly lower than with "
          "conventional ILC, and convergence is achieved more rapidly (0.6 -> 0.7 -> 0.8 Hz every 10 trials).")
@@ -56,12 +53,9 @@ def _evaluate(cfg, seeders, n):
 
 
 def main(out: Path, quick: bool = False, cache=None) -> dict:
-    cfg = load_config(example_path("multi_task_nn.toml"))
     n, dur = (4, 3.0) if quick else (10, 6.0)
-    if quick:
-        cfg = cfg.with_(schedule=Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8))),
-                        raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
-                                                "epochs": 20, "train_trials": 8}})
+    quick_schedule = Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8)))
+    cfg = fig10_config(quick, quick_schedule if quick else None)
     spec = parse_nn(cfg)
     model, info = effort_model(cfg, spec, cache)
     seeders = build_seeders(cfg, model)

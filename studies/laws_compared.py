@@ -15,30 +15,24 @@ from pathlib import Path
 import numpy as np
 
 from nnilc_opt.nn import NNSeeder
-from nnilc_opt.config import load_config
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import ConstrainedNormOptimalILC, GradientILC, NormOptimalILC, PDTypeILC, PlantInversionILC
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
 from nnilc_opt.metrics import trials_to_threshold
 from nnilc_opt.nn.workflow import parse_nn
 from nnilc_opt.plotting import plot_mse
-from nnilc_opt.resources import example_path
 from nnilc_opt.signals import Reference
 
 from ._nn import effort_model as shared_effort_model
+from ._nn import fig10_config
 
 CLAIM = "(toolkit comparison) plant inversion vs NOILC vs constrained NOILC vs P-type vs gradient ILC, with and without NN seeding."
 THRESHOLD = 0.05
 
 
 def main(out: Path, quick: bool = False, cache=None) -> dict:
-    cfg = load_config(example_path("multi_task_nn.toml"))
     n, dur = (4, 3.0) if quick else (10, 6.0)
-    sched = Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8)))
-    cfg = cfg.with_(schedule=sched)
-    if quick:  # the quick Fig. 10 network (the same training design and settings: made once per run)
-        cfg = cfg.with_(raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
-                                                "epochs": 20, "train_trials": 8}})
+    cfg = fig10_config(quick, Schedule(tuple((Reference(frequency_hz=f, duration_s=dur), n) for f in (0.6, 0.7, 0.8))))
     effort_model, _ = shared_effort_model(cfg, parse_nn(cfg), cache)
     rig = cfg.model
     q70 = QFilter.butterworth(4, 70.0, rig.ts)
@@ -54,7 +48,7 @@ def main(out: Path, quick: bool = False, cache=None) -> dict:
     for name, law in laws.items():
         for seeded in (False, True):
             seeder = NNSeeder(rig, effort_model, "linear+nn") if seeded else None
-            c = run_campaign(law, rig, SimulatedPlant(cfg.plant), sched, seeder=seeder)
+            c = run_campaign(law, rig, SimulatedPlant(cfg.plant), cfg.schedule, seeder=seeder)
             m = c.series("mse_mm2")
             key = f"{name}{' +NN' if seeded else ''}"
             series[key] = m

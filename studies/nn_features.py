@@ -14,14 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from nnilc_opt.config import build_law, load_config
+from nnilc_opt.config import build_law
 from nnilc_opt.loop import Schedule, SimulatedPlant, run_campaign
 from nnilc_opt.nn import NNSeeder
 from nnilc_opt.nn.workflow import parse_nn
-from nnilc_opt.resources import example_path
 from nnilc_opt.signals import Reference
 
-from ._nn import FEATURE_VARIANTS, effort_group
+from ._nn import FEATURE_VARIANTS, effort_group, fig10_config
 
 CLAIM = "(design choice) the network's inputs (position, velocity) and the third hidden layer's activation."
 
@@ -29,11 +28,8 @@ DEFAULT = "pos+vel, ReLU (default)"
 
 
 def main(out: Path, quick: bool = False, cache=None) -> dict:
-    cfg = load_config(example_path("multi_task_nn.toml"))  # the Fig. 10 [nn] table: its network is the default
+    cfg = fig10_config(quick)  # the Fig. 10 [nn] table: its network is the default
     dur = 3.0 if quick else 6.0
-    if quick:  # the quick Fig. 10 network (the same training design and settings: made once per run)
-        cfg = cfg.with_(raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
-                                                "epochs": 20, "train_trials": 8}})
     spec = parse_nn(cfg)
     # the Fig. 10 network and its variants, trained in lock-step on the same converged efforts
     models, _ = effort_group(cfg, spec, cache)

@@ -89,18 +89,14 @@ def _reference_change(rig, laws, n, dur, quick, cache):
     signal, the zero signal (feedback alone), u_l or u_l + NN; per run the request and position of the
     trial after the change, the largest request after the first trial, and the seeded first trial's MSE
     against the zero start's."""
-    from nnilc_opt.config import load_config
     from nnilc_opt.nn import NNSeeder
     from nnilc_opt.nn.workflow import parse_nn
-    from nnilc_opt.resources import example_path
 
-    from ._nn import effort_model
+    from ._nn import effort_model, fig10_config
 
-    cfg = load_config(example_path("multi_task_nn.toml"))  # the Fig. 10 network (shared with fig10)
-    if quick:
-        cfg = cfg.with_(schedule=Schedule(tuple((Reference(frequency_hz=f, duration_s=3.0), 4) for f in (0.6, 0.7, 0.8))),
-                        raw={**cfg.raw, "nn": {**cfg.raw["nn"], "train_frequencies_hz": {"start": 0.5, "stop": 0.9, "count": 6},
-                                                "epochs": 20, "train_trials": 8}})
+    # the Fig. 10 network (shared with fig10; its quick form with fig10's quick schedule)
+    cfg = fig10_config(quick, Schedule(tuple((Reference(frequency_hz=f, duration_s=3.0), 4) for f in (0.6, 0.7, 0.8)))
+                       if quick else None)
     model, _ = effort_model(cfg, parse_nn(cfg), cache)
     out, ok = {}, True
     for cname, limit, (f0, a0), (f1, a1), starts in CHANGES:
