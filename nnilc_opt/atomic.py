@@ -61,11 +61,12 @@ def _check_parent(p: Path, what: str) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path, what: str = "out") -> Iterator[Path]:
+def atomic_path(path: str | Path, what: str = "out", mode: int | None = None) -> Iterator[Path]:
     """A temporary path beside ``path`` to write into; renamed over ``path`` on success.
 
     For writers that need a file name (HDF5, matplotlib). On an exception the temporary
-    file is removed and ``path`` is untouched.
+    file is removed and ``path`` is untouched. ``mode``: the file's permission bits (default:
+    ``mkstemp``'s 0600), e.g. 0o644 for a cache other users read.
     """
     p = Path(path)
     _check_parent(p, what)
@@ -77,6 +78,8 @@ def atomic_path(path: str | Path, what: str = "out") -> Iterator[Path]:
     os.close(fd)
     tmp_p = Path(tmp)
     try:
+        if mode is not None:
+            os.chmod(tmp_p, mode)
         yield tmp_p
         with open(tmp_p, "rb+") as f:
             f.flush()
@@ -90,10 +93,11 @@ def atomic_path(path: str | Path, what: str = "out") -> Iterator[Path]:
 
 
 def atomic_write(path: str | Path, write: Callable[[object], None], *, binary: bool = True,
-                 what: str = "out") -> Path:
-    """Write a file atomically: ``write(fileobj)`` fills a temporary file, which then replaces ``path``."""
+                 what: str = "out", mode: int | None = None) -> Path:
+    """Write a file atomically: ``write(fileobj)`` fills a temporary file, which then replaces ``path``
+    (permission bits ``mode``, see :func:`atomic_path`)."""
     p = Path(path)
-    with atomic_path(p, what) as tmp:
+    with atomic_path(p, what, mode) as tmp:
         with open(tmp, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
             write(f)
             f.flush()
@@ -101,9 +105,9 @@ def atomic_write(path: str | Path, write: Callable[[object], None], *, binary: b
     return p
 
 
-def atomic_write_bytes(path: str | Path, data: bytes, what: str = "out") -> Path:
-    """Atomically replace ``path`` by ``data``."""
-    return atomic_write(path, lambda f: f.write(data), what=what)
+def atomic_write_bytes(path: str | Path, data: bytes, what: str = "out", mode: int | None = None) -> Path:
+    """Atomically replace ``path`` by ``data`` (permission bits ``mode``, see :func:`atomic_path`)."""
+    return atomic_write(path, lambda f: f.write(data), what=what, mode=mode)
 
 
 def atomic_write_text(path: str | Path, text: str, what: str = "out") -> Path:

@@ -26,7 +26,8 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from ..errors import SolverError
+from ..atomic import atomic_write_bytes
+from ..errors import ConfigError, SolverError
 from ..plant import Rig
 from .step import step_function
 from .structure import Structure, params, structure
@@ -151,24 +152,6 @@ def _build_lock(path: Path):
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file in ``path``'s directory, then ``os.replace`` it onto ``path``."""
-    fd, part = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            os.fchmod(fh.fileno(), 0o644)  # mkstemp's 0600 would hide a shared cache from other users
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(part, path)
-    except BaseException:
-        try:
-            os.unlink(part)
-        except OSError:
-            pass
-        raise
-
-
 def _load_private_copy(data: bytes, where: Path):
     """``dlopen`` a process-private copy of verified bytes (unlinked once loaded).
 
@@ -248,9 +231,11 @@ def compile_kernel(step: ca.Function, ns: int) -> CompiledKernel | None:
                         subprocess.run([cc, *CFLAGS, "kernel.c", "-o", "kernel.so"], check=True,
                                        capture_output=True, timeout=120, cwd=tmp)
                         data = Path(tmp, "kernel.so").read_bytes()
-                        _atomic_write(so, data)
-                        _atomic_write(_sidecar(so), f"{hashlib.sha256(data).hexdigest()}  {so.name}\n".encode())
-            except (OSError, subprocess.SubprocessError):
+                        # 0644: mkstemp's 0600 would hide a shared cache from other users
+                        atomic_write_bytes(so, data, what="kernel cache", mode=0o644)
+                        atomic_write_bytes(_sidecar(so), f"{hashlib.sha256(data).hexdigest()}  {so.name}\n".encode(),
+                                           what="kernel cache", mode=0o644)
+            except (OSError, subprocess.SubprocessError, ConfigError):  # no cache: the caller falls back
                 return None
     try:
         return CompiledKernel(_load_private_copy(data, d), ns)
