@@ -68,7 +68,9 @@ def test_build_records_sha256_sidecar(cache):
         tr = _trial(rig_preset(friction="default"), r)
     (so,) = _libs(cache)
     assert _sidecar_ok(so)
-    assert not list(cache.glob("*.part")) and not list(cache.glob(".nnilc_load_*"))
+    assert not list(cache.glob(".*.tmp")) and not list(cache.glob(".nnilc_load_*"))  # no temporary file left
+    # readable by other users: a shared cache (mkstemp alone would leave 0600)
+    assert {p.stat().st_mode & 0o777 for p in cache.iterdir() if not p.name.endswith(".lock")} == {0o644}
     vm = sim.simulate_trial(rig_preset(friction="default"), r, seed=0, options=sim.SimOptions(compiled=False))
     assert np.allclose(tr.y_true, vm.y_true, rtol=0, atol=1e-12)  # the compiled route really ran and agrees
 
