@@ -642,3 +642,13 @@ def test_bench_cases_smoke() -> None:
         assert {"name", "n", "median_s", "baseline", "baseline_median_s", "ratio"} <= set(c)
         assert "1 thread" in c["baseline"]
         assert c["median_s"] > 0 and c["baseline_median_s"] > 0
+
+
+def test_the_torchscript_loop_knows_every_activation_the_settings_accept() -> None:
+    """The kernel takes activations as integer codes; a name the settings accept without a code would
+    fail only at training time."""
+    from nnilc_opt.nn.epoch import ACTIVATION_CODES
+    from nnilc_opt.nn.settings import ACTIVATIONS
+
+    assert set(ACTIVATION_CODES) == set(ACTIVATIONS) | {"linear"}
+    assert set(nn_train._FUNCTIONS) == set(ACTIVATIONS)
