@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test reproduce bench clean-venv
+.PHONY: test test-portable test-noavx512 test-noavx2 test-loaded reproduce bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,6 +16,20 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# the suite as another CPU of this kind runs it, and under load (tests/portability.py says how):
+# test-portable runs the three one after the other
+test-portable: $(STAMP)
+	$(BIN)/python tests/portability.py all
+
+test-noavx512: $(STAMP)
+	$(BIN)/python tests/portability.py noavx512
+
+test-noavx2: $(STAMP)
+	$(BIN)/python tests/portability.py noavx2
+
+test-loaded: $(STAMP)
+	$(BIN)/python tests/portability.py load
 
 reproduce: $(STAMP)
 	$(BIN)/nnilc-opt reproduce --out results

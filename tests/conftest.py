@@ -39,3 +39,14 @@ def _profile_name() -> str:
 
 
 settings.load_profile(_profile_name())
+
+
+def pytest_report_header(config):
+    """The kernels this run got: a failure that depends on the CPU shows which dispatch it ran under."""
+    import numpy as np
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    active = [k for k in __cpu_dispatch__ if __cpu_features__.get(k)]
+    env = {k: os.environ[k] for k in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "ATEN_CPU_CAPABILITY")
+           if os.environ.get(k)}
+    return f"numpy {np.__version__} dispatch: {active or ['baseline only']}; {env or 'no kernel overrides'}"

@@ -347,7 +347,7 @@ main(["session", "next", r"{d / 'rig.h5'}", "--session", r"{d / 's.state'}", "--
     import time
 
     t0 = time.time()
-    while time.time() - t0 < 120 and not list(d.glob(".next.csv.*.tmp")):
+    while time.time() - t0 < 600 and not list(d.glob(".next.csv.*.tmp")):
         time.sleep(0.01)
     p.kill()
     p.wait()

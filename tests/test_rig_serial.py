@@ -211,8 +211,20 @@ def test_campaign_through_the_emulator_equals_the_in_process_campaign(tmp_path):
 
 
 #: fault kind -> (emulator options, what the one-line message must say)
+# Link timeouts, chosen so that a busy machine (two busy-loop processes beside the suite) cannot hit them
+# on a healthy frame stream, while the timeout faults (the emulator goes silent for 3 s) still must:
+# 1 s for the fault cases (their healthy trial 0 included), the runner's 2 s default elsewhere.
+FAULT_LINK_TIMEOUT_S = 1.0
+
+
+def _link(timeout_s):
+    from nnilc_opt.rig.serial.runner import LinkSettings
+
+    return LinkSettings(timeout_s=timeout_s, stop_timeout_s=3.0)
+
+
 FAULTS = {
-    "timeout": (dict(delay_s=0.8), r"TABLE_END\): timeout, no frame from the rig for 0.3 s"),
+    "timeout": (dict(delay_s=3.0), r"TABLE_END\): timeout, no frame from the rig for 1 s"),
     "corrupt": ({}, r"CRC error: frame type 0x86"),
     "table-crc": ({}, r"CRC error: the rig stored 500 values with CRC-32 0x[0-9A-F]{8}, the table sent .* not armed"),
     "truncate": ({}, r"truncated frame"),
@@ -226,7 +238,7 @@ FAULTS = {
     "fault-flag": ({}, r"firmware fault flag set at sample 30"),
     "die-mid-trial": ({}, r"the rig closed the link"),
     "die-mid-upload": ({}, r"the rig closed the link"),
-    "delay": (dict(delay_s=0.8), r"trial 1 \(sample 30 of 500\): timeout"),
+    "delay": (dict(delay_s=3.0), r"trial 1 \(sample 30 of 500\): timeout"),
     "slow-link": (dict(speed=2.0, link_bytes_per_s=30000.0), r"slow link: the sample stream is .* behind the rig's clock"),
     "garbage": ({}, r"invalid frame on the line"),
 }
@@ -247,8 +259,8 @@ def test_every_fault_stops_safely(kind, tmp_path):
     out = tmp_path / "out"
     try:
         with pytest.raises(RigStoppedError, match=pattern) as ei:
-            run_rig_campaign(cfg, rig.path, out, settings=LinkSettings(timeout_s=0.3, stop_timeout_s=3.0))
-        time.sleep(0.05)
+            run_rig_campaign(cfg, rig.path, out, settings=_link(FAULT_LINK_TIMEOUT_S))
+        rig.close()  # the emulator's thread has ended: its state file is final (no sleep to wait for it)
         rep = rig.report()
     finally:
         rig.close()
@@ -328,7 +340,7 @@ def _emulate(tmp_path, cfg_path, *extra):
     t0 = time.monotonic()
     while not port_file.exists():
         assert p.poll() is None, p.stderr.read()
-        assert time.monotonic() - t0 < 30, "the emulator did not start"
+        assert time.monotonic() - t0 < 120, "the emulator did not start"  # a bound, not a wait: busy CPUs
         time.sleep(0.05)
     return p, port_file.read_text().strip(), env
 
@@ -340,7 +352,7 @@ def test_cli_rig_run_and_emulate(tmp_path):
     try:
         ok = subprocess.run([sys.executable, "-m", "nnilc_opt.cli", "rig", "run", str(cfg_path), "--port", port,
                              "--trials", "2", "--out", str(tmp_path / "ok"), "--quiet"], env=env, capture_output=True,
-                            text=True, timeout=60)
+                            text=True, timeout=300)
         assert ok.returncode == 0, ok.stderr
         assert json.loads(ok.stdout)["trials"] == 2
     finally:
@@ -351,7 +363,7 @@ def test_cli_rig_run_and_emulate(tmp_path):
     try:
         bad = subprocess.run([sys.executable, "-m", "nnilc_opt.cli", "rig", "run", str(cfg_path), "--port", port,
                               "--out", str(tmp_path / "bad"), "--timeout", "0.5"], env=env, capture_output=True,
-                             text=True, timeout=60)
+                             text=True, timeout=300)
     finally:
         p.terminate()
         p.wait(10)
@@ -374,7 +386,7 @@ def test_a_stopped_rig_run_resumes_from_its_journal(tmp_path):
 
     cfg = _cfg(tmp_path, dur=0.5, trials=4)
     out = tmp_path / "out"
-    st = LinkSettings(timeout_s=0.3, stop_timeout_s=3.0)
+    st = _link(2.0)
     rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))
     try:
         with pytest.raises(RigStoppedError, match="stopped safely at trial 2"):
@@ -438,7 +450,7 @@ def test_a_seeded_rig_run_resumes_with_the_network_it_started_with(tmp_path):
     p = tmp_path / "seeded.toml"
     p.write_text(SEEDED_CFG.format(dur=0.5))
     cfg = load_config(p)
-    st = LinkSettings(timeout_s=0.3, stop_timeout_s=3.0)
+    st = _link(2.0)
     rig = _Rig(cfg, tmp_path)
     try:
         whole = run_rig_campaign(cfg, rig.path, tmp_path / "whole", settings=st)

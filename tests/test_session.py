@@ -182,7 +182,7 @@ def _kill_resume(tmp_path, kills: int, trials: int = 20):
         import time
 
         t0 = time.time()
-        while time.time() - t0 < 120:
+        while time.time() - t0 < 600:  # a bound on the condition wait, not a sleep: busy CPUs are slow
             if journal.is_dir() and len(list(journal.glob("*.trial"))) >= k:
                 break
             if proc.poll() is not None:

@@ -232,8 +232,15 @@ def test_paper_eq14_passes_but_loop_diverges(rig):
     assert rep.frequency.eq14_lhs == pytest.approx(0.9, rel=1e-6) and rep.frequency.eq14_rhs > 100
     assert rep.harte.condition  # Q = 1 condition: |1/beta - 1| = 9 < 10
     assert not rep.frequency_condition
-    assert rep.worst_frequency_hz == pytest.approx(0.0, abs=1e-6)
+    # |T| = |Q|^2 |1 - LG| is flat at DC (|T(f)| = |T(0)| (1 - c f^2) + ...), so the arg-max is where the
+    # last bits of the vectorized math put it: any f in the first grid cell whose |T| ties |T(0)| to rounding
+    # (seen: 0 Hz with AVX-512, 3.9e-5 Hz with AVX2). What matters: the supremum's value (well conditioned,
+    # 1e-9), that it is attained at DC (|T(0)| equals it to 1e-9), and that the reported frequency is at the
+    # low end: inside the first cell of the check's grid, far below Q's 76 Hz cut-off.
+    fr = rep.frequency
+    assert fr.freqs_hz[0] == 0.0 and 0.0 <= rep.worst_frequency_hz <= fr.freqs_hz[1]
     assert rep.frequency_sup == pytest.approx(1.3225 * 0.9, rel=1e-9)
+    assert abs(fr.T[0]) == pytest.approx(rep.frequency_sup, rel=1e-9)
     assert not rep.asymptotic and rep.spectral_radius > 1.15
     assert any("Eq. 14" in n for n in rep.notes)
     E, _ = _campaign(law, rig, rig, N_SIM, 40)

@@ -132,7 +132,7 @@ def test_killed_sweep_resumes_to_the_same_table(tmp_path, plants_reference):
                              "--workers", "1", "--quiet"], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600  # a bound on the condition wait (busy CPUs), not a sleep
         while time.monotonic() < deadline and len(list((out / "parts").glob("batch-*.parquet"))) < 3:
             if proc.poll() is not None:
                 pytest.fail(f"the sweep ended before it was killed: {proc.stderr.read().decode()[-2000:]}")

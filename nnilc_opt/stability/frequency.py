@@ -137,7 +137,12 @@ def frequency_parts(G_freq: Callable, upd: LinearUpdate, ff, ts: float):
 
 
 def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[float, float]:
-    """Maximum of ``fun`` (scalar in Hz) near the grid maximum, refined by bounded Brent."""
+    """Maximum of ``fun`` (scalar in Hz) near the grid maximum, refined by bounded Brent.
+
+    The refined point replaces the grid point only where it is larger by more than rounding
+    (relative 1e-12): at a flat maximum (|T| at DC, say) the arg-max would otherwise be wherever
+    the last bits of the vectorized math put it, and differ from one CPU to the next.
+    """
     i = int(np.argmax(vals))
     best_f, best_v = float(grid[i]), float(vals[i])
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
@@ -146,7 +151,7 @@ def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[floa
 
         r = minimize_scalar(lambda f: -float(fun(np.array([f]))[0]), bounds=(lo, hi), method="bounded",
                                            options={"xatol": 1e-9 * (hi - lo) + 1e-12})
-        if -r.fun > best_v:
+        if -r.fun > best_v + 1e-12 * abs(best_v):
             best_f, best_v = float(r.x), float(-r.fun)
     return best_f, best_v
 
