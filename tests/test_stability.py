@@ -232,13 +232,13 @@ def test_paper_eq14_passes_but_loop_diverges(rig):
     assert rep.frequency.eq14_lhs == pytest.approx(0.9, rel=1e-6) and rep.frequency.eq14_rhs > 100
     assert rep.harte.condition  # Q = 1 condition: |1/beta - 1| = 9 < 10
     assert not rep.frequency_condition
-    # |T| = |Q|^2 |1 - LG| is flat at DC (|T(f)| = |T(0)| (1 - c f^2) + ...), so the arg-max is where the
-    # last bits of the vectorized math put it: any f in the first grid cell whose |T| ties |T(0)| to rounding
-    # (seen: 0 Hz with AVX-512, 3.9e-5 Hz with AVX2). What matters: the supremum's value (well conditioned,
-    # 1e-9), that it is attained at DC (|T(0)| equals it to 1e-9), and that the reported frequency is at the
-    # low end: inside the first cell of the check's grid, far below Q's 76 Hz cut-off.
+    # |T| = |Q|^2 |1 - LG| is flat at DC (|T(f)| = |T(0)| (1 - c f^2) + ...): the raw arg-max is where the last
+    # bits of the vectorized math put it (seen: 0 Hz with AVX-512, 3.9e-5 Hz with AVX2). The check reports the
+    # lowest grid frequency within ARGMAX_RTOL = 1e-9 of the supremum (a tolerance 100x the ~1e-11 noise of
+    # evaluating |T|, far below |T|'s fall of ~1e-5 over the first grid cell), which is 0 Hz on every CPU;
+    # the supremum's value is well conditioned (1e-9) and attained at DC.
     fr = rep.frequency
-    assert fr.freqs_hz[0] == 0.0 and 0.0 <= rep.worst_frequency_hz <= fr.freqs_hz[1]
+    assert fr.freqs_hz[0] == 0.0 and rep.worst_frequency_hz == 0.0
     assert rep.frequency_sup == pytest.approx(1.3225 * 0.9, rel=1e-9)
     assert abs(fr.T[0]) == pytest.approx(rep.frequency_sup, rel=1e-9)
     assert not rep.asymptotic and rep.spectral_radius > 1.15
@@ -247,6 +247,19 @@ def test_paper_eq14_passes_but_loop_diverges(rig):
     en = np.linalg.norm(E, axis=1)
     assert en[-1] / en[0] > 100
     assert en[-1] / en[-2] == pytest.approx(rep.spectral_radius, rel=0.05)
+
+
+def test_first_max_is_the_lowest_index_within_the_tolerance():
+    """A flat maximum with rounding noise on it: the reported index is the first within 1e-9 of the top,
+    whichever sample the noise puts highest; a sharp maximum is its own arg-max; +inf wins; NaN is ignored."""
+    from nnilc_opt.stability.frequency import first_max
+
+    rng = np.random.default_rng(0)
+    flat = 0.2 * (1 + 1e-12 * rng.standard_normal(50)) - np.r_[np.zeros(20), np.linspace(1e-6, 1e-3, 30)]
+    assert first_max(flat) == 0 and first_max(flat[::-1]) == 30
+    sharp = np.r_[0.1, 0.5, 0.1, 0.499]
+    assert first_max(sharp) == 1
+    assert first_max(np.r_[1.0, np.inf, 2.0, np.inf]) == 1 and first_max(np.r_[np.nan, 1.0, 3.0]) == 2
 
 
 def test_eq20_q_sanity_and_converged_error(rig):

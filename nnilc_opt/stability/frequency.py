@@ -136,12 +136,36 @@ def frequency_parts(G_freq: Callable, upd: LinearUpdate, ff, ts: float):
     return g, lf, a, tf
 
 
-def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[float, float]:
-    """Maximum of ``fun`` (scalar in Hz) near the grid maximum, refined by bounded Brent.
+#: Relative tolerance within which two values of a frequency response count as equal when the
+#: arg-max is reported: well above the ~1e-11 relative noise of the responses' evaluation (measured
+#: on the shipped examples: |T| wiggles by 2-7e-12 around 0.2 over the first grid cells), far below
+#: any margin the verdicts use.
+ARGMAX_RTOL = 1e-9
 
-    The refined point replaces the grid point only where it is larger by more than rounding
-    (relative 1e-12): at a flat maximum (|T| at DC, say) the arg-max would otherwise be wherever
-    the last bits of the vectorized math put it, and differ from one CPU to the next.
+
+def first_max(vals: np.ndarray, rtol: float = ARGMAX_RTOL) -> int:
+    """Index of the first value within ``rtol`` (relative) of the largest finite one (of an
+    infinite one, where there is one): an arg-max that the last bits of the math cannot move."""
+    v = np.asarray(vals, float)
+    if v.size == 0:
+        raise ValueError("first_max: empty array")
+    if np.any(np.isposinf(v)):
+        return int(np.flatnonzero(np.isposinf(v))[0])
+    fin = np.isfinite(v)
+    if not np.any(fin):
+        return 0
+    top = float(np.max(v[fin]))
+    return int(np.flatnonzero(fin & (v >= top - rtol * abs(top)))[0])
+
+
+def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[float, float]:
+    """Maximum of ``fun`` (scalar in Hz) near the grid maximum, refined by bounded Brent; and where it is.
+
+    The value is the largest found (grid or Brent). The frequency reported is the **lowest** grid
+    frequency whose value is within :data:`ARGMAX_RTOL` (relative) of that maximum, or Brent's
+    point where no grid value comes that close (a sharp peak): at a flat maximum (|T| near DC, say)
+    the arg-max of the raw values is wherever the last bits of the vectorized math put it, and it
+    differs from one CPU to the next, while the lowest frequency within the tolerance does not.
     """
     i = int(np.argmax(vals))
     best_f, best_v = float(grid[i]), float(vals[i])
@@ -151,8 +175,12 @@ def _refine_max(fun: Callable, grid: np.ndarray, vals: np.ndarray) -> tuple[floa
 
         r = minimize_scalar(lambda f: -float(fun(np.array([f]))[0]), bounds=(lo, hi), method="bounded",
                                            options={"xatol": 1e-9 * (hi - lo) + 1e-12})
-        if -r.fun > best_v + 1e-12 * abs(best_v):
+        if -r.fun > best_v:
             best_f, best_v = float(r.x), float(-r.fun)
+    if np.isfinite(best_v):
+        near = np.flatnonzero(vals >= best_v - ARGMAX_RTOL * abs(best_v))
+        if near.size:
+            best_f = float(grid[near[0]])
     return best_f, best_v
 
 

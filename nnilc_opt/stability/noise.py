@@ -18,7 +18,7 @@ from ..laws.linear import LinearUpdate
 from ..lifted import LiftedLoop
 from ..plant import DiscreteSS, Rig, freqresp
 from ._common import as_float, as_int, jsonify
-from .frequency import frequency_parts
+from .frequency import first_max, frequency_parts
 
 __all__ = ["NoiseModel", "NoiseResult", "noise_analysis"]
 
@@ -252,11 +252,11 @@ def noise_analysis(true_rig: Rig, upd: LinearUpdate, N: int, noise: NoiseModel, 
         var_e, var_em, var_u, var_v = (float(np.sum(w * S)) for S in (Se, Sem, Su, Sv))
     fb_e = float(var * np.sum(w * np.abs(hyn) ** 2))
     if not stationary:
-        i = int(np.argmax(absT2))
+        i = first_max(absT2)
         notes.append(f"|T| = {math.sqrt(absT2[i]):.4g} >= 1 at {f[i]:.4g} Hz: the noise accumulates over trials without "
                      "bound (no converged spread)")
     s_v = math.sqrt(var_v) if math.isfinite(var_v) else math.inf
-    iw = int(np.argmax(np.where(np.isfinite(Sv), Sv, np.inf)))
+    iw = first_max(np.where(np.isfinite(Sv), Sv, np.inf))
     vmin, vmax = float(true_rig.v_min), float(true_rig.v_max)
     p = float(percentile) / 100.0
     # ---- deterministic converged state (fixed point of the law's own update on the lifted loop)

@@ -24,7 +24,7 @@ from ..laws.linear import LinearUpdate
 from ..lifted import ToeplitzOperator, markov_parameters, relative_degree
 from ..plant import Actuator, DiscreteSS, Rig, closed_loop, freqresp
 from ._common import as_float, as_int, jsonify
-from .frequency import frequency_grid, frequency_parts, gain_interval
+from .frequency import first_max, frequency_grid, frequency_parts, gain_interval
 from .lifted import lifted_analysis
 from .operators import head_operator, lanczos_svd, trial_map
 from .report import certified_verdict
@@ -359,15 +359,15 @@ def robust_analysis(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: 
         g, lf, a, tf = frequency_parts(lambda ff, sysm=sysm, od=od: freqresp(sysm, ff) * np.exp(-2j * np.pi * ff * ts * od),
                                    upd, f, ts)
         qabs = np.abs(a)
-        i = int(np.argmax(np.abs(tf)))
-        row.update(frequency_sup=float(np.abs(tf[i])), worst_frequency_hz=float(f[i]))
+        i = first_max(np.abs(tf))
+        row.update(frequency_sup=float(np.max(np.abs(tf))), worst_frequency_hz=float(f[i]))
         table.append(row)
         curves.append(tf)
-        sups.append(float(np.abs(tf[i])))
+        sups.append(float(np.max(np.abs(tf))))
         deltas.append(lf * g / gain0 if gain0 else None)
         omlgs.append(1.0 - lf * g)
     sups_a = np.asarray(sups)
-    iw = int(np.argmax(sups_a))
+    iw = first_max(sups_a)
     t_freq = time.perf_counter() - t0
     # beta range over the set (closed form, frequency condition)
     beta_rng = None
