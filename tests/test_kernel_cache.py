@@ -172,3 +172,88 @@ def test_two_processes_build_concurrently_into_an_empty_cache(tmp_path):
             os.environ["NNILC_OPT_CACHE_DIR"] = old
         _fresh()
     assert np.array_equal(np.asarray(a["y"]), tr.y) and np.array_equal(np.asarray(a["y_true"]), tr.y_true)
+
+
+# --------------------------------------------------------------------------- one kernel per structure
+def _baked_outputs(rig, W, S0):
+    """The trial through the compiled form that has the rig's numbers substituted as constants (the kernel
+    before runtime parameters; its parameter input is a dummy): the reference of the bit-for-bit test."""
+    import casadi as ca
+
+    from nnilc_opt.sim.structure import params, structure
+
+    opts = sim.SimOptions()
+    st = structure(rig, opts.substeps, opts.quantize)
+    pv = params(rig, opts.substeps)
+    F = kernel.baked_step(st, tuple(pv))
+    s, w, p = ca.SX.sym("s", F.size1_in(0)), ca.SX.sym("w", 3), ca.SX.sym("p", pv.size)
+    baked = ca.Function("stepb", [s, w, p], F(s, w))
+    k = kernel.compile_kernel(baked, F.size1_in(0))
+    assert k is not None
+    return k.run(S0, W, np.zeros(pv.size))[0]
+
+
+BASES = {"lugre": ("voice-coil", "default"), "static": ("voice-coil", "static"), "none": ("voice-coil", "none"),
+         "emps": ("emps", None)}
+
+
+@pytest.mark.parametrize("name", sorted(BASES))
+@pytest.mark.parametrize("variant", ["plain", "parallel", "delay3+resonance"])
+def test_runtime_parameters_give_the_bits_of_the_baked_kernel(cache, name, variant):
+    """The compiled kernel with the rig's numbers passed at run time computes what the compiled kernel with
+    the numbers substituted as constants computes, to rounding: CasADi folds products of literal constants
+    when it generates the baked form (``(x c1) c2`` becomes ``x (c1 c2)``), which the runtime form cannot;
+    the C is compiled without fast-math, so nothing else may be reassociated or fused. Measured: bit for bit
+    on the voice coil with LuGre and static friction, at most 4.5e-13 V on EMPS' 20 V command; bound 1e-12
+    of each output's range."""
+    from nnilc_opt.sim.structure import initial_state
+
+    preset, fr = BASES[name]
+    rig = rig_preset(preset) if fr is None else rig_preset(preset, friction=fr)
+    if variant == "parallel":
+        rig = rig.with_(architecture="parallel")
+    elif variant == "delay3+resonance":
+        w = 2 * np.pi * 150.0
+        import scipy.signal as sig
+
+        b, a = sig.cont2discrete(([w * w], [1, 2 * 0.02 * w, w * w]), rig.ts, method="zoh")[:2]
+        rig = rig.with_(delay_samples=3, series=(tuple(np.ravel(b)), tuple(a)))
+    N = 400
+    t = np.arange(N) * rig.ts
+    rng = np.random.default_rng(3)
+    W = np.stack([10 * np.sin(2 * np.pi * 1.0 * t), 0.5 * np.sin(2 * np.pi * 2.3 * t),
+                  0.01 * rng.standard_normal(N)], -1)[None]
+    S0 = initial_state(rig)[None, :]
+    got = kernel.run(rig, sim.SimOptions(), S0, W)[0]
+    ref = _baked_outputs(rig, W, S0)
+    scale = np.maximum(np.max(np.abs(ref), axis=0), 1.0)
+    assert np.all(np.max(np.abs(got - ref), axis=0) <= 1e-12 * scale)
+
+
+def test_plants_of_one_structure_share_one_compiled_kernel(cache):
+    """A sweep over masses, dampers, gains, friction levels and limits compiles the simulator once; the
+    batch of those plants in one call equals each plant's own trial bit for bit."""
+    from nnilc_opt.sim.structure import initial_state, params, structure
+
+    base = rig_preset("voice-coil", friction="default")
+    r = Reference(kind="smooth-sine", frequency_hz=1.0, amplitude_mm=10, duration_s=0.5).samples(TS)
+    import dataclasses
+
+    rigs = [base.with_(actuator=dataclasses.replace(base.actuator, M=base.actuator.M * s, gain=base.actuator.gain / s))
+            for s in (0.7, 0.9, 1.1, 1.3)]
+    rigs += [base.with_(v_min=-1.0, v_max=1.0)]
+    before = len(kernel.BUILDS)
+    trials = [sim.simulate_trial(rg, r, seed=0) for rg in rigs]
+    assert len(kernel.BUILDS) - before == 1 and len(_libs(cache)) == 1
+    opts = sim.SimOptions()
+    assert len({structure(rg, opts.substeps, opts.quantize) for rg in rigs}) == 1
+    assert len({tuple(params(rg, opts.substeps)) for rg in rigs}) == len(rigs)
+    k = kernel.kernel(structure(base, opts.substeps, opts.quantize))
+    from nnilc_opt.sim.trial import sensor_noise
+
+    W = np.stack([np.stack([r, np.zeros(r.size), sensor_noise(rg, r.size, 0, None)], -1) for rg in rigs])
+    O = k.run(np.stack([initial_state(rg) for rg in rigs]), W, np.stack([params(rg, opts.substeps) for rg in rigs]))
+    for b, tr in enumerate(trials):
+        assert np.array_equal(O[b], kernel.run(rigs[b], opts, initial_state(rigs[b])[None, :], W[b:b + 1])[0])
+        assert np.all(np.isfinite(tr.y))
+    assert len(kernel.BUILDS) - before == 1

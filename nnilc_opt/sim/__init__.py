@@ -4,8 +4,8 @@
   :class:`SimOptions`): one nonlinear closed-loop trial of a :class:`~nnilc_opt.plant.Rig`
   (LuGre, static or no friction; saturation, anti-windup, sensor noise and quantization,
   delay, series filter), run by
-* :mod:`~nnilc_opt.sim.kernel` — the CasADi step function generated as C, compiled once per rig
-  and kept in a verified disk cache (SHA-256 sidecar, build lock); CasADi's virtual machine
+* :mod:`~nnilc_opt.sim.kernel` — the CasADi step function generated as C with the rig's numbers as
+  runtime parameters, compiled once per plant structure (not per plant) and kept in a verified disk cache (SHA-256 sidecar, build lock); CasADi's virtual machine
   without a compiler;
 * :mod:`~nnilc_opt.sim.step` — the symbolic step (ROS2 for LuGre), :mod:`~nnilc_opt.sim.static` —
   the implicit static-friction step, :mod:`~nnilc_opt.sim.structure` — the rig as structure and

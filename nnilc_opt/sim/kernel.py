@@ -1,13 +1,21 @@
 """The compiled simulator kernel: C code generation, compilation, the verified disk cache, the build lock.
 
 The per-sample step function (:func:`nnilc_opt.sim.step.step_function`) is built symbolically
-in CasADi with the rig's numbers substituted (:func:`baked_step`), generated as C, and run by a
-small C driver (a loop over the samples, an OpenMP loop over the trials of a batch) compiled
-once per rig and cached (directory ``$NNILC_OPT_CACHE_DIR``, default
-``~/.cache/nnilc_opt/kernels``; the library's SHA-256 is recorded in a sidecar at build time
-and checked on the exact bytes that are loaded; see :func:`compile_kernel`); without a C
-compiler the same function runs as a CasADi ``mapaccum`` in its virtual machine (see
-``docs/rig-model.md`` for the choice and the measured times).
+in CasADi with the rig's numbers as a runtime parameter vector (:func:`param_step`; layout
+:func:`nnilc_opt.sim.structure.params`), generated as C, and run by a small C driver (a loop
+over the samples, an OpenMP loop over the trials of a batch, each trial with its own
+parameter vector) compiled once per :class:`~nnilc_opt.sim.structure.Structure` -- not once
+per plant: a sweep over plants of one structure compiles once -- and cached (directory
+``$NNILC_OPT_CACHE_DIR``, default ``~/.cache/nnilc_opt/kernels``; the library's SHA-256 is
+recorded in a sidecar at build time and checked on the exact bytes that are loaded; see
+:func:`compile_kernel`); without a C compiler the same function runs as a CasADi
+``mapaccum`` in its virtual machine (see ``docs/rig-model.md`` for the choice and the
+measured times).
+
+Passing the numbers at run time gives the same bits as compiling them in: CasADi's generated
+code performs the same IEEE operations on a parameter read from memory as on a literal, and
+``-O2`` without fast-math may not reorder or fuse them (tested against the baked form,
+:func:`baked_step`, on every friction kind and option of ``tests/test_plant_options.py``).
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .trial import SimOptions
 
 __all__ = ["CFLAGS", "KernelCacheWarning", "REPORTED", "kernel_cache_dir", "CompiledKernel", "compile_kernel",
-           "baked_step", "kernel", "clear_loaded_kernels", "run"]
+           "param_step", "baked_step", "kernel", "clear_loaded_kernels", "run", "BUILDS"]
 
 #: C compiler flags of the kernel (no fast-math: floor, comparisons and NaN must keep IEEE semantics).
 CFLAGS = ("-O2", "-shared", "-fPIC", "-fopenmp")
@@ -59,22 +67,23 @@ def kernel_cache_dir() -> Path:
 _DRIVER = r"""
 #include <string.h>
 /* Trial driver: runs the CasADi-generated step function over N samples for B trials.
-   W is (B, N, 3) row-major [r, u, noise]; O is (B, N, 5); S0 is (B, NS). */
-int nnilc_run(int N, int B, const double* S0, const double* W, double* O) {
+   W is (B, N, 3) row-major [r, u, noise]; O is (B, N, 5); S0 is (B, NS); P is (B, NP), the
+   runtime parameters of each trial's plant. */
+int nnilc_run(int N, int B, int NP, const double* P, const double* S0, const double* W, double* O) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   stepb_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   int fail = 0;
   #pragma omp parallel for if(B > 1) reduction(|:fail) schedule(static)
   for (int b = 0; b < B; ++b) {
     double s[NS], sn[NS];
-    const casadi_real* arg[sz_arg > 2 ? sz_arg : 2];
+    const casadi_real* arg[sz_arg > 3 ? sz_arg : 3];
     casadi_real* res[sz_res > 2 ? sz_res : 2];
     casadi_int iw[sz_iw + 1];
     casadi_real w[sz_w + 1];
     memcpy(s, S0 + (long)b * NS, sizeof(double) * NS);
     for (int k = 0; k < N; ++k) {
       long idx = (long)b * N + k;
-      arg[0] = s; arg[1] = W + 3 * idx;
+      arg[0] = s; arg[1] = W + 3 * idx; arg[2] = P + (long)b * NP;
       res[0] = sn; res[1] = O + 5 * idx;
       if (stepb(arg, res, iw, w, 0)) { fail = 1; break; }
       memcpy(s, sn, sizeof(double) * NS);
@@ -83,6 +92,10 @@ int nnilc_run(int N, int B, const double* S0, const double* W, double* O) {
   return fail;
 }
 """
+
+#: Kernels compiled by this process (their cache file names): a sweep or a test reads how many
+#: builds it caused.
+BUILDS: list[str] = []
 
 
 class CompiledKernel:
@@ -93,24 +106,30 @@ class CompiledKernel:
     itself; a 30-line driver around the generated step function removes both.
     """
 
-    def __init__(self, lib, ns: int):
+    def __init__(self, lib, ns: int, n_params: int):
         import ctypes
 
         self._fn = lib.nnilc_run
         self._fn.restype = ctypes.c_int
         P = ctypes.POINTER(ctypes.c_double)
-        self._fn.argtypes = [ctypes.c_int, ctypes.c_int, P, P, P]
+        self._fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, P, P, P, P]
         self._ptr = lambda a: a.ctypes.data_as(P)
         self.ns = ns
+        self.n_params = n_params
         self._lib = lib
 
-    def run(self, S0: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """``S0`` (B, ns), ``W`` (B, N, 3) -> outputs (B, N, 5)."""
+    def run(self, S0: np.ndarray, W: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """``S0`` (B, ns), ``W`` (B, N, 3), parameters ``P`` (B, n_params) or (n_params,) for every
+        trial -> outputs (B, N, 5)."""
         S0 = np.ascontiguousarray(S0, dtype=np.float64)
         W = np.ascontiguousarray(W, dtype=np.float64)
         B, N, _ = W.shape
+        P = np.ascontiguousarray(np.broadcast_to(np.asarray(P, np.float64), (B, self.n_params)))
+        if S0.shape != (B, self.ns):
+            raise SolverError(f"simulator kernel: S0: expected shape {(B, self.ns)}, got {S0.shape}")
         O = np.empty((B, N, 5))
-        if self._fn(int(N), int(B), self._ptr(S0), self._ptr(W), self._ptr(O)) != 0:
+        if self._fn(int(N), int(B), int(self.n_params), self._ptr(P), self._ptr(S0), self._ptr(W),
+                    self._ptr(O)) != 0:
             raise SolverError("simulator kernel: the generated step function reported an evaluation error")
         return O
 
@@ -183,7 +202,8 @@ def _load_private_copy(data: bytes, where: Path):
 
 
 def compile_kernel(step: ca.Function, ns: int) -> CompiledKernel | None:
-    """Generate C for ``step`` plus the driver, compile once (cached by source hash), load it.
+    """Generate C for ``step`` (inputs: state, sample inputs, parameters) plus the driver, compile once
+    (cached by source hash), load it.
 
     Cache protocol (directory :func:`kernel_cache_dir`): the library
     ``nnilc_kernel_<source hash>.so`` has a sidecar ``<name>.so.sha256`` (``sha256sum``
@@ -231,6 +251,7 @@ def compile_kernel(step: ca.Function, ns: int) -> CompiledKernel | None:
                         subprocess.run([cc, *CFLAGS, "kernel.c", "-o", "kernel.so"], check=True,
                                        capture_output=True, timeout=120, cwd=tmp)
                         data = Path(tmp, "kernel.so").read_bytes()
+                        BUILDS.append(so.name)
                         # 0644: mkstemp's 0600 would hide a shared cache from other users
                         atomic_write_bytes(so, data, what="kernel cache", mode=0o644)
                         atomic_write_bytes(_sidecar(so), f"{hashlib.sha256(data).hexdigest()}  {so.name}\n".encode(),
@@ -238,14 +259,25 @@ def compile_kernel(step: ca.Function, ns: int) -> CompiledKernel | None:
             except (OSError, subprocess.SubprocessError, ConfigError):  # no cache: the caller falls back
                 return None
     try:
-        return CompiledKernel(_load_private_copy(data, d), ns)
+        return CompiledKernel(_load_private_copy(data, d), ns, int(step.size1_in(2)))
     except OSError:
         return None
 
 
 @lru_cache(maxsize=128)
+def param_step(st: Structure) -> ca.Function:
+    """The step function ``(s, w, p) -> (s_next, out)`` of structure ``st``, the rig's numbers ``p`` at run time."""
+    F = step_function(st)
+    s = ca.SX.sym("s", F.size1_in(0))
+    w = ca.SX.sym("w", 3)
+    p = ca.SX.sym("p", F.size1_in(2))
+    out = F(s, w, p)
+    return ca.Function("stepb", [s, w, p], list(out[:2]))
+
+
 def baked_step(st: Structure, pvals: tuple) -> ca.Function:
-    """The step function with the rig's numbers substituted (constant-folded by the C compiler)."""
+    """The step function with the rig's numbers substituted as constants (the form before runtime
+    parameters; kept as the reference the runtime-parameter kernel is tested against)."""
     F = step_function(st)
     s = ca.SX.sym("s", F.size1_in(0))
     w = ca.SX.sym("w", 3)
@@ -254,8 +286,9 @@ def baked_step(st: Structure, pvals: tuple) -> ca.Function:
 
 
 @lru_cache(maxsize=128)
-def kernel(st: Structure, pvals: tuple) -> CompiledKernel | None:
-    step = baked_step(st, pvals)
+def kernel(st: Structure) -> CompiledKernel | None:
+    """The compiled kernel of structure ``st`` (one per structure, whatever the plant's numbers)."""
+    step = param_step(st)
     return compile_kernel(step, step.size1_in(0))
 
 
@@ -265,21 +298,23 @@ def clear_loaded_kernels() -> None:
 
 
 @lru_cache(maxsize=64)
-def _vm_trial_function(st: Structure, pvals: tuple, N: int) -> ca.Function:
-    """Whole-trial function (s0, W) -> (S, O) in CasADi's virtual machine (no compiler needed)."""
-    return baked_step(st, pvals).mapaccum("trial", N)
+def _vm_trial_function(st: Structure, N: int) -> ca.Function:
+    """Whole-trial function (s0, W, p) -> (S, O) in CasADi's virtual machine (no compiler needed)."""
+    F = param_step(st)
+    acc = F.mapaccum("trial", N)  # s accumulated; w and p mapped (p given once: broadcast to every sample)
+    return acc
 
 
 def run(rig: Rig, options: "SimOptions", S0: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Outputs (B, N, 5) for initial states S0 (B, ns) and inputs W (B, N, 3)."""
-    st, pv = structure(rig, options.substeps, options.quantize), tuple(params(rig, options.substeps))
-    k = kernel(st, pv) if options.compiled else None
+    st, pv = structure(rig, options.substeps, options.quantize), params(rig, options.substeps)
+    k = kernel(st) if options.compiled else None
     if k is not None:
-        return k.run(S0, W)
+        return k.run(S0, W, pv)
     B, N, _ = W.shape
-    F = _vm_trial_function(st, pv, N)
+    F = _vm_trial_function(st, N)
     out = np.empty((B, N, 5))
     for b in range(B):
-        _, O = F(S0[b], W[b].T)
+        _, O = F(S0[b], W[b].T, pv)
         out[b] = np.asarray(O).T
     return out

@@ -8,8 +8,9 @@ member is 0.1-5 s). Before the first task every worker parses the configuration 
 trial of the nominal plant: the compiled simulator kernel of that plant is built once (under the build
 lock in :func:`nnilc_opt.sim.kernel_cache_dir`, so the first worker compiles and the others wait
 and load it) and cached on disk; members that share the plant (law, reference sweeps; the NN training
-data) reuse it. A member whose plant has other numbers compiles (or loads) its own kernel, since the
-kernel has the rig's numbers compiled in (about 0.16 s of gcc and 29 KB of cache per plant, measured);
+data) reuse it. The kernel takes the plant's numbers at run time, so every member whose plant has the
+nominal plant's structure (friction kind, controller order, architecture, delay, series-filter order)
+runs that one kernel; a member of another structure compiles (or loads) its own once;
 ``simulator = "vm"`` runs CasADi's virtual machine instead (no compiler, no cache, slower per trial).
 
 Each finished batch is written at once (``DIR/parts/batch-XXXXX.parquet``, atomically). A killed sweep

@@ -9,7 +9,7 @@ target_mse_mm2 = 0.01     # "trials to target": first trial whose MSE is at most
 monotonic_tol = 0.05      # simulated monotonic: every trial's MSE <= (1 + tol) x the previous one
 check = true              # run the stability check on every member
 lanczos_m = 160           # the check's Krylov subspace size (nnilc_opt.stability.check's lanczos_m)
-simulator = "compiled"    # "compiled" (C kernel, one per distinct plant) or "vm" (CasADi VM, no compiler)
+simulator = "compiled"    # "compiled" (C kernel, one per plant structure) or "vm" (CasADi VM, no compiler)
 variant = "NAME"          # which [variants.NAME] (default: the first)
 
 [sweep.params]
