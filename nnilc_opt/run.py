@@ -143,7 +143,9 @@ class RunFolder:
 
     def load_journal(self, variant: str) -> tuple[dict, list] | None:
         """The last saved session state and the records of the contiguous finished trials."""
-        from .session import SessionFileError, read_state_file
+        from .session import check_state, read_state_file
+        from .signals import TrialRecord
+        from .statefile import SessionFileError, StateContentError
 
         d = self.journal_dir(variant)
         if not d.is_dir():
@@ -155,8 +157,16 @@ class RunFolder:
                 break
             try:
                 doc = read_state_file(p, "trial", what="journal")
+            except StateContentError:
+                raise  # a checksummed entry that is not a journal entry: crafted, never a killed write
             except SessionFileError:
                 break  # a damaged last entry: that trial is run again
+            where = f"journal: {p}"
+            if not isinstance(doc, dict) or set(doc) != {"record", "session"}:
+                raise StateContentError(f"{where}: entry state: expected {{record, session}}")
+            if not isinstance(doc["record"], TrialRecord) or doc["record"].j != j:
+                raise StateContentError(f"{where}: entry state.record: expected the TrialRecord of trial {j}")
+            check_state(doc["session"], where)
             records.append(doc["record"])
             state = doc["session"]
         if state is None:

@@ -41,130 +41,93 @@ Guards (every law)
 
 from __future__ import annotations
 
-import dataclasses
-import io
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, sha256_bytes
+from .atomic import sha256_bytes
 from .errors import ConfigError, ParameterError, SignalError
 from .laws.base import reference_change_hook
 from .plant import Rig
 from .signals import Trial, TrialRecord, as_signal
+from .statefile import (SessionFileError, UnregisteredStateType, pack_state, read_state_file, unpack_state,
+                        write_state_file)
 
 __all__ = ["SessionGuard", "ILCSession", "SessionFileError", "pack_state", "unpack_state",
-           "write_state_file", "read_state_file", "predicted_command", "learned_signal_bounds"]
-
-SESSION_MAGIC = b"NNILC-STATE v1\n"
-
-
-class SessionFileError(ConfigError):
-    """A session or journal file is corrupt, truncated, or belongs to another configuration."""
+           "write_state_file", "read_state_file", "predicted_command", "learned_signal_bounds", "check_state",
+           "read_session_file"]
 
 
-# --------------------------------------------------------------------------- state (de)serialization
 def _is_plain(v) -> bool:
     return v is None or isinstance(v, (bool, int, float, str, np.integer, np.floating, np.bool_))
 
 
-def pack_state(obj, arrays: dict[str, np.ndarray], path: str = "s"):
-    """``obj`` as JSON-able data; arrays go to ``arrays`` under unique keys.
-
-    Supported: None, bool, int, float (inf/NaN too), str, numpy scalars and arrays, lists,
-    tuples, dicts with string keys, and dataclass instances of :mod:`nnilc_opt` (e.g. the QP
-    warm start). Raises ``TypeError`` for anything else.
-    """
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return {"__float__": repr(float(obj))}
-    if obj is None or isinstance(obj, str):
-        return obj
-    if isinstance(obj, np.ndarray):
-        if obj.dtype == object:
-            raise TypeError(f"{path}: object arrays are not state")
-        key = f"a{len(arrays)}"
-        arrays[key] = np.ascontiguousarray(obj)
-        return {"__array__": key}
-    if isinstance(obj, tuple):
-        return {"__tuple__": [pack_state(x, arrays, f"{path}[{i}]") for i, x in enumerate(obj)]}
-    if isinstance(obj, list):
-        return [pack_state(x, arrays, f"{path}[{i}]") for i, x in enumerate(obj)]
-    if isinstance(obj, dict):
-        if not all(isinstance(k, str) for k in obj):
-            raise TypeError(f"{path}: dict keys must be strings")
-        return {"__dict__": {k: pack_state(v, arrays, f"{path}.{k}") for k, v in obj.items()}}
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type) and type(obj).__module__.startswith("nnilc_opt."):
-        fields = {f.name: pack_state(getattr(obj, f.name), arrays, f"{path}.{f.name}")
-                  for f in dataclasses.fields(obj)}
-        return {"__dataclass__": f"{type(obj).__module__}:{type(obj).__qualname__}", "fields": fields}
-    raise TypeError(f"{path}: {type(obj).__name__} is not serializable state")
+# --------------------------------------------------------------------------- the saved state's shape
+def _vec(N):
+    return lambda v: isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype.kind in "biuf" and (N is None or v.size == N)
 
 
-def unpack_state(data, arrays: dict[str, np.ndarray]):
-    """Inverse of :func:`pack_state`."""
-    if isinstance(data, list):
-        return [unpack_state(x, arrays) for x in data]
-    if isinstance(data, dict):
-        if "__float__" in data:
-            return float(data["__float__"])
-        if "__array__" in data:
-            return np.array(arrays[data["__array__"]])
-        if "__tuple__" in data:
-            return tuple(unpack_state(x, arrays) for x in data["__tuple__"])
-        if "__dict__" in data:
-            return {k: unpack_state(v, arrays) for k, v in data["__dict__"].items()}
-        if "__dataclass__" in data:
-            import importlib
-
-            mod, name = data["__dataclass__"].split(":")
-            if not mod.startswith("nnilc_opt."):
-                raise SessionFileError(f"state: refusing to build {mod}:{name}")
-            cls = importlib.import_module(mod)
-            for part in name.split("."):
-                cls = getattr(cls, part)
-            return cls(**{k: unpack_state(v, arrays) for k, v in data["fields"].items()})
-        raise SessionFileError(f"state: unknown entry {sorted(data)}")
-    return data
+def _opt(f):
+    return lambda v: v is None or f(v)
 
 
-def write_state_file(path: str | Path, obj, kind: str, what: str = "session") -> Path:
-    """Write ``obj`` (see :func:`pack_state`) to ``path``: magic line, SHA-256 line, npz payload; atomically."""
-    arrays: dict[str, np.ndarray] = {}
-    doc = {"kind": kind, "state": pack_state(obj, arrays)}
-    buf = io.BytesIO()
-    np.savez(buf, __meta__=np.frombuffer(json.dumps(doc, allow_nan=True).encode("utf-8"), dtype=np.uint8), **arrays)
-    payload = buf.getvalue()
-    return atomic_write_bytes(path, SESSION_MAGIC + sha256_bytes(payload).encode() + b"\n" + payload, what=what)
+def _tup(*fs):
+    return lambda v: isinstance(v, tuple) and len(v) == len(fs) and all(f(x) for f, x in zip(fs, v))
 
 
-def read_state_file(path: str | Path, kind: str, what: str = "session"):
-    """Read a file written by :func:`write_state_file`; every defect raises :class:`SessionFileError`."""
-    from .validation import read_bytes
+def _floats(v) -> bool:
+    return isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
 
-    p = Path(path)
-    raw = read_bytes(p, SessionFileError, f"{what}: ", f"{kind} file")
-    if not raw.startswith(SESSION_MAGIC):
-        raise SessionFileError(f"{what}: {p} is not a nnilc_opt {kind} file (bad header)")
-    rest = raw[len(SESSION_MAGIC):]
-    digest, _, payload = rest.partition(b"\n")
-    if len(digest) != 64 or sha256_bytes(payload) != digest.decode("ascii", "replace"):
-        raise SessionFileError(f"{what}: {p}: checksum mismatch (truncated or modified file)")
-    try:
-        with np.load(io.BytesIO(payload), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        doc = json.loads(arrays.pop("__meta__").tobytes().decode("utf-8"))
-    except Exception as exc:  # noqa: BLE001 - any decoding failure of a checksummed file is a format error
-        raise SessionFileError(f"{what}: {p}: unreadable payload ({exc})") from None
-    if doc.get("kind") != kind:
-        raise SessionFileError(f"{what}: {p} holds a {doc.get('kind')!r} file, expected {kind!r}")
-    return unpack_state(doc["state"], arrays)
+
+def _state_schema(N: int | None) -> dict[str, tuple[Callable, str]]:
+    vec = _vec(N)
+    num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    return {
+        "fingerprint": (lambda v: isinstance(v, str), "a string"),
+        "seeder_identity": (_opt(lambda v: isinstance(v, str)), "a string or null"),
+        "j": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "an integer >= 0"),
+        "u": (vec, f"a signal of {N or 'N'} samples"),
+        "r": (_opt(vec), "a signal or null"),
+        "label": (_opt(lambda v: isinstance(v, str)), "a string or null"),
+        "seeded": (lambda v: isinstance(v, bool), "true or false"),
+        "v_pred": (_opt(vec), "a signal or null"),
+        "last": (_opt(_tup(vec, vec, vec)), "(r, u, v) or null"),
+        "last_y": (_opt(vec), "a signal or null"),
+        "seed_info": (lambda v: isinstance(v, dict), "an object"),
+        "seed_errors": (_floats, "a list of numbers"),
+        "pending_seed": (lambda v: isinstance(v, bool), "true or false"),
+        "dist_prior": (_opt(_tup(_opt(lambda v: isinstance(v, str)), _vec(None))), "(label, force) or null"),
+        "seg_mse": (_floats, "a list of numbers"),
+        "seg_vmax": (_floats, "a list of numbers"),
+        "best": (_opt(_tup(num, vec)), "(mse, u) or null"),
+        "holding": (_opt(lambda v: isinstance(v, str)), "a string or null"),
+        "issued": (lambda v: isinstance(v, bool), "true or false"),
+        "workspace": (lambda v: isinstance(v, dict), "an object"),
+    }
+
+
+def check_state(state, where: str, N: int | None = None) -> dict:
+    """Refuse a saved session state of the wrong shape (one :class:`SessionFileError` naming
+    ``where`` and the field); return it."""
+    if not isinstance(state, dict):
+        raise SessionFileError(f"{where}: the session state is {type(state).__name__}, expected an object")
+    schema = _state_schema(N)
+    for k, (ok, want) in schema.items():
+        if k not in state:
+            raise SessionFileError(f"{where}: field {k!r}: missing from the session state")
+        if not ok(state[k]):
+            raise SessionFileError(f"{where}: field {k!r}: expected {want}, got {type(state[k]).__name__}")
+    extra = sorted(set(state) - set(schema))
+    if extra:
+        raise SessionFileError(f"{where}: field {extra[0]!r}: not a field of a session state")
+    return state
+
+
+def read_session_file(path: str | Path) -> dict:
+    """The state saved in a session file, checked for shape (see :func:`check_state`)."""
+    return check_state(read_state_file(path, "session"), f"session: {path}")
 
 
 # --------------------------------------------------------------------------- guards and helpers
@@ -266,10 +229,31 @@ def workspace_state(ws) -> dict:
             continue  # unchanged array built by prepare
         try:
             pack_state(v, {}, k)
+        except UnregisteredStateType:
+            raise
         except TypeError:
             continue  # a built object (solver, factorization, ...)
         out[k] = v
     return out
+
+
+def _check_workspace_entry(ws, k: str, v, where: str) -> None:
+    """A saved workspace attribute may only replace per-trial state of the same kind, never the
+    workspace's law, model, loop or a built object (solver, factorization)."""
+    if not k.isidentifier() or k.startswith("__") or k in (_BUILT, "law", "model", "loop", "N"):
+        raise SessionFileError(f"{where}: field 'workspace.{k}': not a per-trial state of the law's workspace")
+    if not hasattr(ws, "__dict__"):
+        raise SessionFileError(f"{where}: field 'workspace.{k}': this law's workspace holds no state")
+    if k in vars(ws):
+        cur = vars(ws)[k]
+        try:
+            pack_state(cur, {}, k)
+        except TypeError:
+            raise SessionFileError(f"{where}: field 'workspace.{k}': would replace a built "
+                                   f"{type(cur).__name__}") from None
+        if cur is not None and v is not None and isinstance(cur, np.ndarray) != isinstance(v, np.ndarray):
+            raise SessionFileError(f"{where}: field 'workspace.{k}': is {type(v).__name__}, the workspace holds "
+                                   f"{type(cur).__name__}")
 
 
 def _mark_built(ws) -> None:
@@ -546,7 +530,9 @@ class ILCSession:
                 "workspace": workspace_state(self.ws)}
 
     def restore(self, state: dict, where: str = "session") -> "ILCSession":
-        """Restore a :meth:`state` (refused when it was made with another law, model, N or seeder)."""
+        """Restore a :meth:`state` (refused when it was made with another law, model, N or seeder,
+        or when it is not of a session state's shape)."""
+        check_state(state, where, self.N)
         if state.get("fingerprint") != self.fingerprint:
             raise SessionFileError(f"{where}: the saved session was made with another law, model, trial length, "
                                    "filter or guard than this configuration")
@@ -558,7 +544,10 @@ class ILCSession:
             setattr(self, k, state[k])
         self.seg_mse, self.seg_vmax = list(state["seg_mse"]), list(state["seg_vmax"])
         self.seed_errors = list(state["seed_errors"])
-        for k, v in state["workspace"].items():
+        ws_state = state["workspace"]
+        for k, v in ws_state.items():
+            _check_workspace_entry(self.ws, k, v, where)
+        for k, v in ws_state.items():
             setattr(self.ws, k, v)
         return self
 
@@ -568,4 +557,4 @@ class ILCSession:
 
     def load(self, path: str | Path) -> "ILCSession":
         """Restore the state saved in ``path``."""
-        return self.restore(read_state_file(path, "session"), where=str(path))
+        return self.restore(read_state_file(path, "session"), where=f"session: {path}")

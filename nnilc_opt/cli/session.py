@@ -36,9 +36,9 @@ def _cmd_emulate(args) -> int:
 
 
 def _cmd_show(args) -> int:
-    from ..session import read_state_file
+    from ..session import read_session_file
 
-    st = read_state_file(args.session, "session")
+    st = read_session_file(args.session)
     ws = st["workspace"]
     doc = {"next_trial": st["j"], "awaiting_log": st["issued"], "reference": st["label"], "holding": st["holding"],
            "seeded": st["seeded"], "seeder": st["seeder_identity"],
