@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import importlib
-import json
+
+from .jsonout import dumps
 import os
 import platform
 import shutil
@@ -207,7 +208,7 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
     metrics["wall_s"] = wall
     metrics["jobs"] = jobs
     metrics["quick"] = quick
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=float))
+    (out / "metrics.json").write_text(dumps(metrics, indent=1))
     rep = write_report(results, out, quick, timings, wall=wall, jobs=jobs)
     print(f"wrote {rep}, {out / 'metrics.json'} and {sum(len(r.get('figures', [])) for r in results)} figures",
           file=sys.stderr)

@@ -26,6 +26,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from .jsonout import dumps, finite_json
 from .atomic import atomic_write_text, sha256_file
 from .config import RunConfig
 from .errors import ConfigError
@@ -128,7 +129,7 @@ class RunFolder:
                "variants": [v.name for v in self.cfg.variants], "trials": self.cfg.schedule.trials,
                "updated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "files": files}
         doc.update(extra or {})
-        atomic_write_text(self.manifest, json.dumps(doc, indent=2), what="--out")
+        atomic_write_text(self.manifest, dumps(doc, indent=2), what="--out")
 
     def complete(self, files: list[str], extra: dict | None = None) -> None:
         self._write(True, sorted(set(files)), extra)
@@ -291,6 +292,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
         doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
     doc["reference_changes_after_trial"] = _changes(cfg)
-    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2), what="--out")
+    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+    atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
     folder.complete(files)
     return doc

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
+from ..jsonout import dumps
 from .types import duration_s, output_dir, seed
 
 
@@ -38,10 +38,10 @@ def _cmd_simulate(args) -> int:
         "sim_time_s": tr.meta["sim_time_s"],
         "friction_diagnostic": diag.to_dict(),
     }
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    (out / "metrics.json").write_text(dumps(m, indent=2))
     plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts,
                limits=(rig.v_min, rig.v_max))
-    print(json.dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))
+    print(dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))
     for w in diag.warnings:
         print(f"warning: {w}", file=sys.stderr)
     return 0
@@ -54,7 +54,7 @@ def _cmd_run(args) -> int:
     cfg = load_config(args.config)
     doc = run_config(cfg, args.out, quiet=args.quiet, resume=args.resume)
     summary = {k: v["mse_mm2"][-1] for k, v in doc["variants"].items()} if "variants" in doc else {doc["law"]: doc["mse_mm2"][-1]}
-    print(json.dumps({"final_mse_mm2": summary, "out": str(args.out)}))
+    print(dumps({"final_mse_mm2": summary, "out": str(args.out)}))
     return 0
 
 
@@ -63,7 +63,7 @@ def _cmd_bench(args) -> int:
 
     cases = run_benchmarks(quick=args.quick, only=args.only)
     if args.json:
-        print(json.dumps(cases, indent=2))
+        print(dumps(cases, indent=2))
     else:
         for c in cases:
             print(f"{c['name']:<48} n={c['n']:<6} {c['median_s'] * 1e3:10.3f} ms   vs {c['baseline']:<36}"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 
 
 def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
@@ -87,7 +87,7 @@ def _cmd_check(args) -> int:
 
         doc["plots"] = [str(p) for p in plot_report(report, args.plot)]
     if args.json:
-        print(json.dumps(doc, indent=2, default=float))
+        print(dumps(doc, indent=2))
     else:
         print(_check_text(report))
     return 0

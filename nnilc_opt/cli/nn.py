@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 
 
 def _cmd_train_nn(args) -> int:
     from ..nn.workflow import train_main
 
     doc = train_main(args.config, args.out, quiet=args.quiet, workers=args.workers)
-    print(json.dumps(doc, indent=2, default=float))
+    print(dumps(doc, indent=2))
     return 0
 
 

@@ -3,7 +3,7 @@ pseudo-terminal (see :mod:`nnilc_opt.rig.serial` and ``docs/rig-protocol.md``)."
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 import sys
 
 
@@ -15,7 +15,7 @@ def _cmd_run(args) -> int:
     st = LinkSettings(timeout_s=args.timeout, max_lag_s=args.max_lag)
     doc = run_rig_campaign(cfg, args.port, args.out, trials=args.trials, variant=args.variant, settings=st,
                            allow_violation=args.allow_violation, quiet=args.quiet, resume=args.resume)
-    print(json.dumps({"final_mse_mm2": doc["mse_mm2"][-1], "trials": doc["trials"], "out": str(args.out)}))
+    print(dumps({"final_mse_mm2": doc["mse_mm2"][-1], "trials": doc["trials"], "out": str(args.out)}))
     return 0
 
 

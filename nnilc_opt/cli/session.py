@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 
 
 def _check(args):
@@ -12,7 +12,7 @@ def _check(args):
 
 
 def _print(doc) -> int:
-    print(json.dumps(doc, indent=2, default=float))
+    print(dumps(doc, indent=2))
     return 0
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 
 
 def _cmd_sweep(args) -> int:
@@ -17,7 +17,7 @@ def _cmd_sweep(args) -> int:
         brief["check_monotonic_fraction"] = s["check"]["monotonic_fraction"]
         brief["agreement_fraction"] = s["agreement"]["agreement_fraction"]
     brief["simulated_monotonic_fraction"] = s["simulation"]["monotonic_fraction"]
-    print(json.dumps(brief))
+    print(dumps(brief))
     return 0 if s["complete"] else 1
 
 

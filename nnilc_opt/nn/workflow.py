@@ -30,13 +30,13 @@ Torch is imported (by :mod:`nnilc_opt.nn.train`) only when a network is trained 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..jsonout import dumps
 from ..config import RunConfig, as_int, as_list, as_str, build_law, load_config, take
 from .table import NN, REFERENCES_MAX, TRAIN_FREQUENCIES
 from ..errors import ConfigError, ModelFileError, NnilcError
@@ -358,5 +358,5 @@ def train_main(config_path, out, quiet: bool = False, workers: int | None = None
     doc = {"model": str(path), **info, "final_loss": model.training.final_loss,
            "final_rmse": model.training.final_rmse, "epochs": run.epochs_completed,
            "loss_curve": list(model.training.loss_curve), "training_curve": curve.name}
-    (out / "training.json").write_text(json.dumps(doc, indent=2, default=str))
+    (out / "training.json").write_text(dumps(doc, indent=2))
     return doc

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..jsonout import dumps
 from ..atomic import atomic_write_bytes, atomic_write_text, refuse_same_file, sha256_bytes
 from ..errors import ConfigError, LogFormatError, SafetyError
 from ..signals import Trial
@@ -240,7 +241,7 @@ def write_next_signal(path, u, v_pred, ts: float, unit: str, meta: dict) -> dict
     atomic_write_bytes(path, blob)
     doc = dict(meta)
     doc.update({"format": SIGNAL_FORMAT, "csv": path.name, "csv_sha256": sha256_bytes(blob), "rows": int(u.size)})
-    atomic_write_text(side, json.dumps(doc, indent=2, default=float))
+    atomic_write_text(side, dumps(doc, indent=2))
     return doc
 
 

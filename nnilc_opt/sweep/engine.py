@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+from ..jsonout import dumps, finite_json
 from ..errors import ConfigError, MissingExtraError
 from .member import SweepContext, run_batch
 from .spec import SweepSpec, load_sweep
@@ -171,7 +172,7 @@ def _prepare_out(out: Path, manifest: dict, resume: bool) -> None:
     for stale in (out / "parts").glob(".batch-*.tmp"):  # a killed writer's temporary file (ours)
         with contextlib.suppress(OSError):
             stale.unlink()
-    atomic_write_text(mpath, json.dumps(manifest, indent=2) + "\n", what="--out")
+    atomic_write_text(mpath, dumps(manifest, indent=2) + "\n", what="--out")
 
 
 def run_sweep(config, out, *, members: int | None = None, workers: int | None = None, scheduler: str | None = None,
@@ -278,7 +279,7 @@ def run_sweep(config, out, *, members: int | None = None, workers: int | None = 
         figs = [plot_check_vs_simulation(table, out / "check_vs_simulation.png"),
                 plot_worst_members(table, out / "worst_members.png")]
         summary["plots"] = [p.name for p in figs if p is not None]
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n", what="--out")
+    atomic_write_text(out / "summary.json", json.dumps(finite_json(json.loads(json.dumps(summary, default=_json_default, allow_nan=True))), indent=2, allow_nan=False) + "\n", what="--out")
     return SweepResult(out, table, summary)
 
 

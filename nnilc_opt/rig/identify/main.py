@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -10,6 +9,7 @@ from typing import Any
 from nnilc_opt.errors import ConfigError
 from nnilc_opt import io as _lf
 
+from ...jsonout import dumps
 from .idim import identify
 from .options import IdentificationOptions, IdentificationResult
 
@@ -92,7 +92,7 @@ def identify_main(
         "split": campaign.attrs.get("split"),
     }
     if json_out:
-        print(json.dumps(out, indent=2, sort_keys=False))
+        print(dumps(out, indent=2, sort_keys=False))
     else:
         print(_summary(out))
     return out

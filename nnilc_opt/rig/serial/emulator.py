@@ -25,7 +25,6 @@ as after a reset (the firmware zeroes its tables at boot).
 
 from __future__ import annotations
 
-import json
 import os
 import select
 import time
@@ -36,6 +35,7 @@ from typing import Literal
 
 import numpy as np
 
+from ...jsonout import dumps
 from ...errors import ConfigError
 from ...plant import Rig
 from . import protocol as P
@@ -206,7 +206,7 @@ class RigEmulator:
         if self.state_file is None:
             return
         tmp = self.state_file.with_name(self.state_file.name + f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(self.report(), indent=1))
+        tmp.write_text(dumps(self.report(), indent=1))
         os.replace(tmp, self.state_file)
 
     def _event(self, text: str) -> None:

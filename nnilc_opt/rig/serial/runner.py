@@ -25,13 +25,13 @@ trials (which stays valid: it is rewritten atomically after each trial).
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ...jsonout import dumps, finite_json
 from ...errors import ConfigError, NnilcError, SafetyError
 from . import protocol as P
 from .errors import (BadFrameError, DroppedFrameError, DuplicateFrameError, FirmwareFaultError, OutOfOrderChunkError,
@@ -511,7 +511,7 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
             done = len(sess.records)
             note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
                     f"no trial completed; {folder.out} holds an incomplete run")
-            atomic_write_text(folder.out / "stop.json", json.dumps({"stopped_at_trial": j, "reason": why,
+            atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
                                                                      "rig_left_with": left, "completed_trials": done,
                                                                      "log": str(log_path) if done else None}, indent=2))
             raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
@@ -526,7 +526,8 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     doc = dict(camp.metrics())
     doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
                 "link_bytes_in": link.bytes_in})
-    atomic_write_text(folder.out / "metrics.json", json.dumps(doc, indent=2, default=float))
+    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+    atomic_write_text(folder.out / "metrics.json", dumps(doc, indent=2))
     folder.complete(["run.json", "metrics.json", log_path.name]
                     + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
     return doc
