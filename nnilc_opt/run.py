@@ -60,6 +60,23 @@ def config_digest(cfg: RunConfig) -> str:
     return hashlib.sha256(json.dumps(cfg.raw, sort_keys=True, default=str).encode("utf-8")).hexdigest()
 
 
+def base_digest(cfg: RunConfig) -> str:
+    """SHA-256 of the configuration without its trial count (``[task] trials``, the last schedule
+    segment's ``trials``, ``rig run --trials``): two configurations with the same base digest run
+    the same trials up to the shorter one's count, so a complete run of one extends to the other."""
+    import copy
+
+    raw = copy.deepcopy(dict(cfg.raw))
+    raw.pop("rig_run", None)
+    task = raw.get("task")
+    if isinstance(task, dict):
+        task.pop("trials", None)
+        sched = task.get("schedule")
+        if isinstance(sched, list) and sched and isinstance(sched[-1], dict):
+            sched[-1].pop("trials", None)
+    return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
 class RunFolder:
     """The transactional run folder (see the module docstring)."""
 
@@ -67,8 +84,27 @@ class RunFolder:
         self.out = Path(out)
         self.cfg = cfg
         self.digest = config_digest(cfg)
+        self.base = base_digest(cfg)
+        self._lock = None
         if self.out.exists() and not self.out.is_dir():
             raise ConfigError(f"--out: {self.out} is a file, expected a directory")
+
+    def lock(self) -> None:
+        """Take the run folder's writer lock (``OUT/run.lock``) for the life of this process's run;
+        a second writer is refused (:class:`~nnilc_opt.lockfile.LockedError` naming the holder)."""
+        from .lockfile import WriterLock
+
+        if self._lock is None:
+            try:
+                self.out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(f"--out: cannot create {self.out} ({exc.strerror or exc})") from None
+            self._lock = WriterLock(self.out / "run.lock", f"--out: {self.out}").acquire()
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     @property
     def manifest(self) -> Path:
@@ -103,8 +139,24 @@ class RunFolder:
         prev = self.previous()
         if prev is not None and prev.get("corrupt"):
             raise ConfigError(f"--out: {self.manifest} is unreadable; remove the folder or choose another --out")
-        if resume and prev is not None and not prev.get("complete", False):
-            if prev.get("config_sha256") != self.digest:
+        if resume and prev is not None:
+            same = prev.get("config_sha256") == self.digest
+            extends = prev.get("base_sha256") == self.base  # the same configuration up to its trial count
+            n_prev, n = prev.get("trials"), self.cfg.schedule.trials
+            if prev.get("complete", False):
+                if same:  # complete, but its metrics are unreadable: continued from the journal
+                    return True
+                if extends and isinstance(n_prev, int) and n > n_prev:
+                    self._write(False, [])  # extended from the journal: incomplete from here on
+                    return True
+                if extends:
+                    raise ConfigError(f"--resume: {self.out} holds a complete run of {n_prev} trial(s) of this "
+                                      f"configuration, this one asks for {n}: nothing to continue; nothing was changed")
+                raise ConfigError(f"--resume: {self.out} holds a complete run of another configuration "
+                                  f"(config_sha256 {str(prev.get('config_sha256'))[:12]}..., this one "
+                                  f"{self.digest[:12]}...); nothing was changed: choose another --out, or run "
+                                  "without --resume to replace it")
+            if not (same or extends):
                 raise ConfigError(f"--resume: {self.out} holds a run of another configuration "
                                   f"(config_sha256 {str(prev.get('config_sha256'))[:12]}..., this one {self.digest[:12]}...)")
             return True
@@ -126,6 +178,7 @@ class RunFolder:
 
     def _write(self, complete: bool, files: list[str], extra: dict | None = None) -> None:
         doc = {"format": RUN_FORMAT, "complete": complete, "config": self.cfg.path, "config_sha256": self.digest,
+               "base_sha256": self.base,
                "variants": [v.name for v in self.cfg.variants], "trials": self.cfg.schedule.trials,
                "updated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "files": files}
         doc.update(extra or {})
@@ -209,90 +262,94 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
-    if resume:
-        done = folder.finished()
-        if done is not None:  # --resume of a finished run: nothing is left to do
-            if not quiet:
-                print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
-            return done
-    resuming = folder.open(resume)
-    if not quiet:
-        seen = set()
-        for ref, _ in cfg.schedule.segments:
-            for w in getattr(ref, "warnings", []):
-                if w not in seen:
-                    seen.add(w)
-                    print(f"warning: {w}", file=sys.stderr)
-    out = folder.out
-    results = {}
-    nn_info = None
-    files = ["run.json", "metrics.json", "mse.png"]
-    model_file = out / "effort_model.nnilc"
-    if seeders is None and any(v.seeding for v in cfg.variants):
-        from .nn.workflow import build_seeders, obtain_effort_model, parse_nn
+    folder.lock()
+    try:
+        if resume:
+            done = folder.finished()
+            if done is not None:  # --resume of a finished run: nothing is left to do
+                if not quiet:
+                    print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
+                return done
+        resuming = folder.open(resume)
+        if not quiet:
+            seen = set()
+            for ref, _ in cfg.schedule.segments:
+                for w in getattr(ref, "warnings", []):
+                    if w not in seen:
+                        seen.add(w)
+                        print(f"warning: {w}", file=sys.stderr)
+        out = folder.out
+        results = {}
+        nn_info = None
+        files = ["run.json", "metrics.json", "mse.png"]
+        model_file = out / "effort_model.nnilc"
+        if seeders is None and any(v.seeding for v in cfg.variants):
+            from .nn.workflow import build_seeders, obtain_effort_model, parse_nn
 
-        spec = parse_nn(cfg)
-        if spec is None:
-            raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
-        if resuming and model_file.exists():
-            from . import nn
+            spec = parse_nn(cfg)
+            if spec is None:
+                raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
+            if resuming and model_file.exists():
+                from . import nn
 
-            effort = nn.TrainedEffortModel.load(model_file)
-            nn_info = {"source": str(model_file), "resumed": True}
+                effort = nn.TrainedEffortModel.load(model_file)
+                nn_info = {"source": str(model_file), "resumed": True}
+            else:
+                if not quiet:
+                    print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
+                          file=sys.stderr)
+                effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+                effort.save(model_file)
+            seeders = build_seeders(cfg, effort, announce=not quiet)
+            if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
+                raise ConfigError("--resume: online fine-tuning changes the network during the run; "
+                                  "such a run cannot be resumed (run it again without --resume)")
+            files.append(model_file.name)
+            set_seeder_identities(seeders, model_file)
+        for v in cfg.variants:
+            def prog(j, rec, name=v.name):
+                if not quiet:
+                    print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
+                          f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+
+            log_path = out / f"{v.name}.h5"
+
+            def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
+                folder.journal(name, j, rec, sess)
+                # the log is rewritten whole: after every trial while it is small, then at trial counts that
+                # are powers of two, so that the rewriting stays O(trials) in all (the journal is per trial)
+                size = (j + 1) * rec.trial.N * 6 * 8
+                if size <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                    write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
+                                                             name=name))
+
+            seeder = (seeders or {}).get(v.name)
+            previous = folder.load_journal(v.name) if resuming else None
+            if previous is not None and len(previous[1]) == cfg.schedule.trials:
+                camp = Campaign(law=v.name, records=tuple(previous[1]), meta={"resumed": True})
+            else:
+                camp = run_variant(cfg, v, seeder=seeder, progress=prog, resume=previous, checkpoint=checkpoint)
+            results[v.name] = camp
+            write_campaign(log_path, campaign_to_log(camp, cfg.plant, name=v.name))
+            plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
+                       ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
+            files += [log_path.name, f"{v.name}_last_trial.png"]
+        plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
+                 title="MSE per trial")
+        metrics = {k: c.metrics() for k, c in results.items()}
+        if cfg.single:
+            doc = dict(next(iter(metrics.values())))
         else:
-            if not quiet:
-                print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
-                      file=sys.stderr)
-            effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
-            effort.save(model_file)
-        seeders = build_seeders(cfg, effort, announce=not quiet)
-        if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
-            raise ConfigError("--resume: online fine-tuning changes the network during the run; "
-                              "such a run cannot be resumed (run it again without --resume)")
-        files.append(model_file.name)
-        set_seeder_identities(seeders, model_file)
-    for v in cfg.variants:
-        def prog(j, rec, name=v.name):
-            if not quiet:
-                print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
-                      f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-
-        log_path = out / f"{v.name}.h5"
-
-        def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
-            folder.journal(name, j, rec, sess)
-            # the log is rewritten whole: after every trial while it is small, then at trial counts that
-            # are powers of two, so that the rewriting stays O(trials) in all (the journal is per trial)
-            size = (j + 1) * rec.trial.N * 6 * 8
-            if size <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
-                write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
-                                                         name=name))
-
-        seeder = (seeders or {}).get(v.name)
-        previous = folder.load_journal(v.name) if resuming else None
-        if previous is not None and len(previous[1]) == cfg.schedule.trials:
-            camp = Campaign(law=v.name, records=tuple(previous[1]), meta={"resumed": True})
-        else:
-            camp = run_variant(cfg, v, seeder=seeder, progress=prog, resume=previous, checkpoint=checkpoint)
-        results[v.name] = camp
-        write_campaign(log_path, campaign_to_log(camp, cfg.plant, name=v.name))
-        plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
-                   ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
-        files += [log_path.name, f"{v.name}_last_trial.png"]
-    plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
-             title="MSE per trial")
-    metrics = {k: c.metrics() for k, c in results.items()}
-    if cfg.single:
-        doc = dict(next(iter(metrics.values())))
-    else:
-        doc = {"variants": metrics, "trials": cfg.schedule.trials}
-    doc["config"] = cfg.path
-    if nn_info is not None:
-        doc["nn"] = nn_info
-    if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
-        doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
-    doc["reference_changes_after_trial"] = _changes(cfg)
-    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
-    atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
-    folder.complete(files)
-    return doc
+            doc = {"variants": metrics, "trials": cfg.schedule.trials}
+        doc["config"] = cfg.path
+        if nn_info is not None:
+            doc["nn"] = nn_info
+        if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
+            doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
+        doc["reference_changes_after_trial"] = _changes(cfg)
+        doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+        atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
+        folder.complete(files)
+        return doc
+    finally:
+        folder.unlock()

@@ -110,7 +110,7 @@ CHANNEL_FAULTS = {
     "measured-output-spike": (lambda c: c["measured_output"].__setitem__(300, c["measured_output"][300] + 50), "requested_command"),
     "measured-output-unit-m": (lambda c: c.__setitem__("measured_output", c["measured_output"] / 1000), "requested_command"),
     "measured-output-delayed": (lambda c: c.__setitem__("measured_output", np.roll(c["measured_output"], 3)), "requested_command"),
-    "measured-output-1e300": (lambda c: c["measured_output"].__setitem__(10, 1e300), "requested_command"),
+    "measured-output-1e300": (lambda c: c["measured_output"].__setitem__(10, 1e300), "measured_output"),
     "reference-other": (lambda c: c.__setitem__("reference", c["reference"] * 1.1), "requested_command"),
     "requested-command-scaled": (lambda c: c.__setitem__("requested_command", c["requested_command"] * 1.5), "requested_command"),
     "requested-command-1e307": (lambda c: c["requested_command"].__setitem__(5, 1e307), "requested_command"),

@@ -123,6 +123,11 @@ def fixed_rows(structure: QPStructure) -> np.ndarray:
     return fixed
 
 
+#: Least uniform violation (relative to 1 + the largest finite bound) above which the phase-1 LP
+#: (:func:`~nnilc_opt.qp.feasibility.least_violation`) reports a QP infeasible (HiGHS solves to ~1e-7).
+_PHASE1_TOL = 1e-6
+
+
 class BandedPDASSolver:
     r"""Exact primal-dual active-set solver on the banded KKT system.
 
@@ -314,6 +319,17 @@ class BandedPDASSolver:
             if check.status == "infeasible":
                 notes.append(f"casadi-piqp: {ref.message}")
                 return self._wrap(check, total, t0, notes)
+            # neither certified it: the phase-1 LP tells an infeasible QP from a hard one
+            from .feasibility import least_violation
+
+            t = least_violation(st, data)
+            fin = np.concatenate([data.lo[np.isfinite(data.lo)], data.hi[np.isfinite(data.hi)]])
+            if t is not None and t > _PHASE1_TOL * (1.0 + float(np.max(np.abs(fin), initial=0.0))):
+                notes.append(f"casadi-piqp: {ref.message}; osqp: {check.status}")
+                return make_result(st, data, None, "infeasible", iterations=total + ref.iterations,
+                                   setup_time_s=self.setup_time_s, solve_time_s=time.perf_counter() - t0,
+                                   backend=self.backend, message="; ".join(
+                                       notes + [f"phase-1 LP: every input violates a constraint row by at least {t:.3g}"]))
         return self._wrap(ref, total, t0, notes)
 
     def _wrap(self, fb: QPResult, it: int, t0: float, notes: list[str]) -> QPResult:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import io
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,46 +37,13 @@ from ..jsonout import dumps
 from ..atomic import atomic_write_bytes, atomic_write_text, refuse_same_file, sha256_bytes
 from ..errors import ConfigError, LogFormatError, SafetyError
 from ..signals import Trial
+from .trial_check import LogCheck, check_trial
 
-__all__ = ["LogCheck", "trial_from_log", "check_log_header", "write_next_signal", "read_next_signal",
+__all__ = ["LogCheck", "session_lock", "read_meta", "trial_from_log", "check_log_header", "write_next_signal", "read_next_signal",
            "session_init", "session_next", "emulate_trial", "replay_once", "load_any_log"]
 
 SIGNAL_FORMAT = "nnilc_opt next learned signal v2"
 _POS_SCALE = {"mm": 1.0, "m": 1e3, "um": 1e-3}
-
-
-@dataclass(frozen=True)
-class LogCheck:
-    """Tolerances of the log checks.
-
-    Parameters
-    ----------
-    consistency_tol_V : float or None
-        Largest admissible difference between the logged requested command and the
-        configured controller's command recomputed from the logged signals (V).
-        ``None`` (default): 0.2 % of the command span (6 mV on the ±1.5 V voice coil,
-        40 mV on the ±10 V EMPS drive, whose real dSPACE log differs from the configured
-        cascade controller by at most 12.3 mV, measured on DATA_EMPS.mat). A simulated log
-        agrees to ~1e-12 V; a unit error or a corrupted learned-signal channel is off by
-        orders of magnitude more.
-    signal_rel_tol : float
-        Relative tolerance of "the logged reference/learned signal is the issued one".
-    """
-
-    consistency_tol_V: float | None = None
-    signal_rel_tol: float = 1e-6
-
-    def tolerance(self, model) -> float:
-        """The command tolerance for ``model`` (V)."""
-        return 2e-3 * (model.v_max - model.v_min) if self.consistency_tol_V is None else float(self.consistency_tol_V)
-
-    def __post_init__(self):
-        for f in ("consistency_tol_V", "signal_rel_tol"):
-            v = getattr(self, f)
-            if v is None and f == "consistency_tol_V":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-                raise ConfigError(f"{f}: expected a finite number > 0, got {v!r}")
 
 
 def load_any_log(path, map_path=None, trials=None, include_partial: bool = False):
@@ -154,58 +120,11 @@ def trial_from_log(log, index: int | None, model, file, check: LogCheck = LogChe
     else:
         u = np.zeros(N)
         notes.append("the log has no learned_signal channel: taken as zero")
-    for nm, x in (("reference", r), ("measured_output", y), ("command", v_app), ("learned_signal", u)):
-        bad = np.flatnonzero(~np.isfinite(x))
-        if bad.size:
-            raise _fail(file, j, nm, f"non-finite value at sample {int(bad[0])} ({x[bad[0]]})")
+    v_req = np.asarray(ch["requested_command"], float) if "requested_command" in ch else None
+    v, more = check_trial(model, r=r, y=y, u=u, v_applied=v_app, v_requested=v_req, source=f"file {str(file)!r}",
+                          j=j, check=check)
+    notes += more
     lo, hi = model.v_min, model.v_max
-    span = hi - lo
-    if "requested_command" in ch:
-        v = np.asarray(ch["requested_command"], float)
-        bad = np.flatnonzero(~np.isfinite(v))
-        if bad.size:
-            raise _fail(file, j, "requested_command", f"non-finite value at sample {int(bad[0])}")
-    else:
-        at = np.flatnonzero((v_app >= hi - 1e-9 * span) | (v_app <= lo + 1e-9 * span))
-        if at.size:
-            raise _fail(file, j, "requested_command", f"the applied command sits at a limit on {at.size} samples "
-                        f"(first {int(at[0])}: {v_app[at[0]]:.6g} V) and no requested command was logged: the request, "
-                        "hence the next command, cannot be known; log the requested command", SafetyError)
-        v = v_app
-    out_applied = float(max(np.max(v_app - hi), np.max(lo - v_app), 0.0))
-    if out_applied > 1e-6:
-        raise _fail(file, j, "command", f"the applied command leaves [{lo:g}, {hi:g}] V by {out_applied:.4g} V: "
-                    "not a log of this rig's configuration", SafetyError)
-    c = model.controller
-    with np.errstate(over="ignore", invalid="ignore"):
-        if model.architecture == "serial":
-            v_ctl = c.requested_command(r + u, y, lo, hi)
-        else:
-            v_ctl = c.requested_command(r, y, lo, hi, v_add=u)
-    if not np.all(np.isfinite(v_ctl)):
-        k = int(np.flatnonzero(~np.isfinite(v_ctl))[0])
-        raise _fail(file, j, "requested_command", f"the configured controller's command from the logged signals "
-                    f"overflows at sample {k}: the learned signal or measured output is absurd", SafetyError)
-    # a trial cut from a continuous recording starts from an unknown controller state x0: its
-    # free response C_c A_c^k x0 is fitted (n_c unknowns, least squares) before the comparison
-    Ac = np.atleast_2d(np.asarray(c.Ac, float))
-    Cc = np.asarray(c.Cc, float).reshape(-1)
-    Phi = np.empty((N, Ac.shape[0]))
-    row = Cc.copy()
-    for kk in range(N):
-        Phi[kk] = row
-        row = row @ Ac
-    d = v - v_ctl
-    x0 = np.linalg.lstsq(Phi, d, rcond=None)[0] if np.any(Phi) else np.zeros(Ac.shape[0])
-    dev = np.abs(d - Phi @ x0)
-    tol = check.tolerance(model)
-    if np.any(np.abs(Phi @ x0) > 0.1 * tol):
-        notes.append(f"the controller's initial state was not zero (fitted {np.round(x0, 6).tolist()})")
-    k = int(np.argmax(dev))
-    if not dev[k] <= tol:  # NaN-proof: a NaN deviation is refused too
-        raise _fail(file, j, "requested_command", f"the logged command differs from the configured controller's command "
-                    f"(from the logged reference, learned signal and measured output) by {dev[k]:.4g} V at sample {k} "
-                    f"(tolerance {tol:g} V): wrong unit, corrupted channel or another controller", SafetyError)
     trial = Trial(r=r, y=y, y_true=y, u=u, v=v, v_applied=v_app, saturated=(v > hi) | (v < lo),
                   meta={"source": log.source, "file": str(file), "index": j})
     return trial, j, notes
@@ -318,6 +237,86 @@ def _reference(cfg, j: int, fallback=None):
 def _meta_path(session_path: Path) -> Path:
     return Path(str(session_path) + ".meta.json")
 
+META_FORMAT = "nnilc-session-meta v2"
+
+
+def _meta_doc(config_path, session_path: Path, variant: str, N: int) -> dict:
+    """The session's meta file: the configuration by a path relative to the session's folder (a copied
+    session folder reads its own copy) and by the SHA-256 of its bytes (an edit is noticed)."""
+    import os
+
+    from ..atomic import sha256_file
+
+    cp = Path(config_path).resolve()
+    try:
+        rel = os.path.relpath(cp, session_path.resolve().parent)
+    except ValueError:  # another drive (Windows): only the absolute path is known
+        rel = str(cp)
+    return {"format": META_FORMAT, "config": rel, "config_abs": str(cp), "config_sha256": sha256_file(cp),
+            "variant": variant, "N": N}
+
+
+def read_meta(session_path) -> dict:
+    """The session's meta file, checked for shape: one :class:`~nnilc_opt.session.SessionFileError`
+    naming the file and the field for anything else."""
+    from ..session import SessionFileError
+
+    mp = _meta_path(Path(session_path))
+    try:
+        raw = mp.read_bytes()
+    except OSError as exc:
+        raise SessionFileError(f"--session: {session_path}: missing or unreadable {mp.name} "
+                               f"({exc.strerror or exc}; run 'nnilc-opt session init')") from None
+    if len(raw) > 1 << 20:
+        raise SessionFileError(f"--session: {mp}: {len(raw)} bytes, not a session meta file")
+    try:
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise SessionFileError(f"--session: {mp}: not JSON ({' '.join(str(exc).split())[:120]})") from None
+    if not isinstance(meta, dict):
+        raise SessionFileError(f"--session: {mp}: is a JSON {type(meta).__name__}, expected an object "
+                               "{config, variant, N}")
+    for k, ok, want in (("config", lambda x: isinstance(x, str) and x != "", "a path"),
+                        ("variant", lambda x: isinstance(x, str), "a variant name"),
+                        ("N", lambda x: isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 10**8,
+                         "an integer trial length > 0"),
+                        ("config_sha256", lambda x: x is None or isinstance(x, str) and len(x) == 64,
+                         "a SHA-256 (hex)")):
+        if k not in meta and k == "config_sha256":
+            continue  # a meta file of an earlier version: no digest to compare
+        if k not in meta:
+            raise SessionFileError(f"--session: {mp}: field {k!r}: missing")
+        if not ok(meta[k]):
+            raise SessionFileError(f"--session: {mp}: field {k!r}: expected {want}, got {meta[k]!r:.60}")
+    return meta
+
+
+def _session_config(session_path: Path, meta: dict, config_path, notes: list[str]) -> Path:
+    """The configuration a session command uses: ``--config``, or the one stored in the meta file
+    (relative to the session's folder), refused when it was deleted or edited since ``session init``
+    (an explicit ``--config`` of other content is noted in ``notes``)."""
+    from ..atomic import sha256_file
+    from ..session import SessionFileError
+
+    mp = _meta_path(session_path)
+    want = meta.get("config_sha256")
+    if config_path is not None:
+        p = Path(config_path)
+        if want is not None and p.is_file() and sha256_file(p) != want:
+            notes.append(f"--config: {p} is not the configuration the session was started with "
+                         f"(SHA-256 {sha256_file(p)[:12]}..., {mp.name} says {want[:12]}...)")
+        return p
+    stored = Path(meta["config"])
+    p = stored if stored.is_absolute() else session_path.parent / stored
+    if not p.is_file():
+        raise SessionFileError(f"--session: {mp}: field 'config': {p} does not exist (deleted or moved since "
+                               "'session init'); pass --config")
+    if want is not None and sha256_file(p) != want:
+        raise SessionFileError(f"--session: {mp}: field 'config_sha256': {p} was edited since 'session init' "
+                               f"(SHA-256 {sha256_file(p)[:12]}..., stored {want[:12]}...); restore it, or pass "
+                               "--config to use the edited one")
+    return p
+
 
 def _check_issued(sess, trial, file, check: LogCheck):
     j = sess.j
@@ -334,22 +333,13 @@ def _check_issued(sess, trial, file, check: LogCheck):
 
 def _finish(sess, cfg, out, session_path, allow_violation, extra: dict) -> dict:
     """Check the issued signal of the session, write it and save the session."""
-    from ..session import learned_signal_bounds
+    from .trial_check import check_table
 
     u, v_pred, j = sess.u, sess.v_pred, sess.j
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v_pred))):
-        raise SafetyError(f"learned_signal: trial {j}: non-finite values; nothing written")
-    lo_u, hi_u = learned_signal_bounds(cfg.model, sess.r)
-    ex = float(max(np.max(u - hi_u), np.max(lo_u - u), 0.0))
-    if ex > 0:
-        raise SafetyError(f"learned_signal: trial {j}: leaves its physical bound by {ex:.4g} {cfg.model.u_unit}; nothing written")
+    check_table(cfg.model, sess.r, u, v_pred, allow_violation, j, law=sess.law,
+                status=extra.get("status"), action="nothing written")
     lo, hi = cfg.model.v_min, cfg.model.v_max
     viol = float(max(np.max(v_pred - hi), np.max(lo - v_pred), 0.0))
-    if viol > 1e-6 and not allow_violation:
-        k = int(np.argmax(np.maximum(v_pred - hi, lo - v_pred)))
-        raise SafetyError(f"predicted_command: trial {j}: leaves [{lo:g}, {hi:g}] V by {viol:.4g} V at sample {k} "
-                          f"({v_pred[k]:.4g} V); nothing written. Use a constrained law, or --allow-violation to write "
-                          "it anyway (the amplifier will saturate)")
     meta = {"trial": j, "law": sess.law.name if hasattr(sess.law, "name") else type(sess.law).__name__,
             "architecture": cfg.model.architecture, "ts": cfg.model.ts, "limits_V": [lo, hi],
             "max_abs_predicted_command_V": float(np.max(np.abs(v_pred))), "predicted_violation_V": viol,
@@ -361,8 +351,20 @@ def _finish(sess, cfg, out, session_path, allow_violation, extra: dict) -> dict:
     return doc
 
 
+def session_lock(session_path):
+    """The writer lock of a session (``SESSION.lock``): one ``session init``/``next`` at a time."""
+    from ..lockfile import WriterLock
+
+    return WriterLock(Path(str(session_path) + ".lock"), f"--session: {session_path}")
+
+
 def session_init(config_path, session_path, out, variant=None, force: bool = False) -> dict:
     """``nnilc-opt session init``: a new session; writes the first trial's learned signal."""
+    with session_lock(session_path):
+        return _session_init(config_path, session_path, out, variant, force)
+
+
+def _session_init(config_path, session_path, out, variant=None, force: bool = False) -> dict:
     from ..config import load_config
 
     session_path, out = Path(session_path), Path(out)
@@ -378,8 +380,8 @@ def session_init(config_path, session_path, out, variant=None, force: bool = Fal
     sess = _build_session(cfg, v, r.size, session_path.parent, model_file=Path(str(session_path) + ".nnilc")
                           if v.seeding else None)
     sess.begin(r, label)
-    atomic_write_text(_meta_path(session_path), json.dumps({"config": str(Path(config_path).resolve()),
-                                                           "variant": v.name, "N": int(r.size)}, indent=2))
+    atomic_write_text(_meta_path(session_path), dumps(_meta_doc(config_path, session_path, v.name, int(r.size)),
+                                                      indent=2))
     return _finish(sess, cfg, out, session_path, False, {"reference": label, "status": "initial"})
 
 
@@ -388,32 +390,45 @@ def _open_session(session_path, config_path=None, variant=None):
     from ..session import SessionFileError
 
     session_path = Path(session_path)
-    mp = _meta_path(session_path)
-    try:
-        meta = json.loads(mp.read_text())
-    except (OSError, ValueError):
-        raise SessionFileError(f"--session: {session_path}: missing or unreadable {mp.name} (run 'nnilc-opt session init')") from None
-    cfg = load_config(config_path or meta["config"])
+    meta = read_meta(session_path)
+    notes: list[str] = []
+    cfg_path = _session_config(session_path, meta, config_path, notes)
+    cfg = load_config(cfg_path)
     v = _variant(cfg, variant or meta["variant"])
-    sess = _build_session(cfg, v, int(meta["N"]), session_path.parent,
+    sess = _build_session(cfg, v, meta["N"], session_path.parent,
                           model_file=Path(str(session_path) + ".nnilc") if v.seeding else None)
     sess.load(session_path)
-    return sess, cfg
+    return sess, cfg, notes
 
 
 def session_next(log_path, session_path, out, *, config_path=None, variant=None, map_path=None,
                  allow_violation: bool = False, check: LogCheck = LogCheck()) -> dict:
     """``nnilc-opt session next``: observe the logged trial the session issued; write the next signal."""
+    with session_lock(session_path):
+        return _session_next(log_path, session_path, out, config_path=config_path, variant=variant,
+                             map_path=map_path, allow_violation=allow_violation, check=check)
+
+
+def _session_next(log_path, session_path, out, *, config_path=None, variant=None, map_path=None,
+                  allow_violation: bool = False, check: LogCheck = LogCheck()) -> dict:
     out = Path(out)
     refuse_same_file(out, {"LOG": log_path, "--session": session_path, "--config": config_path, "--map": map_path})
-    sess, cfg = _open_session(session_path, config_path, variant)
+    sess, cfg, cfg_notes = _open_session(session_path, config_path, variant)
     if not sess.issued:
         raise ConfigError(f"--session: {session_path}: no trial is awaiting its log")
     log = load_any_log(log_path, map_path, include_partial=True)  # a partial trial j is refused by name below
     trial, j, notes = trial_from_log(log, sess.j, cfg.model, log_path, check)
+    notes = cfg_notes + notes
     _check_issued(sess, trial, log_path, check)
     rec = sess.end(trial)
     r, label = _reference(cfg, sess.j, fallback=(trial.r, rec.reference_label))
+    if cfg.schedule is not None and sess.j >= cfg.schedule.trials:
+        import sys
+
+        w = (f"trial {sess.j} is past the schedule's {cfg.schedule.trials} trials ([task] of {cfg.path}): "
+             f"the last reference ({label}) is repeated")
+        notes = notes + [w]
+        print(f"warning: {w}", file=sys.stderr)
     sess.begin(r, label)
     info = {k: v for k, v in rec.info.items() if isinstance(v, (int, float, str, type(None)))}
     return _finish(sess, cfg, out, Path(session_path), allow_violation,
@@ -454,7 +469,7 @@ def emulate_trial(session_path, signal_path, log_path, *, config_path=None) -> d
     from ..io import read_campaign, write_campaign
     from .next_trial import campaign_to_log
 
-    sess, cfg = _open_session(session_path, config_path)
+    sess, cfg, _ = _open_session(session_path, config_path)
     u, _, doc = read_next_signal(signal_path)
     if doc.get("trial") != sess.j:
         raise ConfigError(f"{signal_path}: is the table of trial {doc.get('trial')}, the session awaits trial {sess.j}")

@@ -40,12 +40,15 @@ from ...errors import ConfigError
 from ...plant import Rig
 from . import protocol as P
 
-__all__ = ["FAULT_KINDS", "FaultPlan", "RigEmulator", "rig_info_for", "open_pty"]
+__all__ = ["FAULT_KINDS", "LYING_FAULTS", "FaultPlan", "RigEmulator", "rig_info_for", "open_pty"]
 
 #: Fault kinds of :class:`FaultPlan` (``--fault``).
 FAULT_KINDS = ("none", "drop", "corrupt", "truncate", "delay", "duplicate", "garbage", "fault-flag", "die-mid-trial",
                "die-mid-upload", "reorder-acks", "table-crc", "timeout", "slow-link", "wrong-version", "wrong-limits",
-               "wrong-ts", "wrong-architecture")
+               "wrong-ts", "wrong-architecture", "nan-sample", "position-beyond-stroke", "command-beyond-limits",
+               "sensor-range")
+#: Faults of a rig that streams a well-formed trial with lying samples (the host's trial check must refuse it).
+LYING_FAULTS = ("nan-sample", "position-beyond-stroke", "command-beyond-limits", "sensor-range")
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,10 @@ class FaultPlan:
         upload faults (die-mid-upload, reorder-acks: chunk ``frame``; table-crc: the stored
         learned table; timeout: no answer to TABLE_END for ``delay_s``) hit the upload before
         trial ``trial``; slow-link throttles the link to ``link_bytes_per_s`` from trial ``trial``
-        on; wrong-* change the RIG_INFO.
+        on; wrong-* change the RIG_INFO. Lying samples in a well-formed stream of trial ``trial``,
+        from sample ``frame * SAMPLES_PER_FRAME``: nan-sample (one NaN measured sample),
+        position-beyond-stroke (1e6 mm from there on), command-beyond-limits (twice the upper
+        limit applied on that sample), sensor-range (every sample flagged SENSOR_RANGE).
     trial, frame : int
         Where the fault hits (>= 0).
     delay_s : float
@@ -456,6 +462,17 @@ class RigEmulator:
         rec["flags"] = np.where(tr.v != v_app, P.Flag.SATURATED, 0)
         half = self.rig.sensor.stroke_mm / 2.0
         rec["flags"] |= np.where(np.abs(tr.y) >= half - self.rig.sensor.lsb_mm, P.Flag.SENSOR_RANGE, 0).astype("<u2")
+        if self._fault_here(*LYING_FAULTS):
+            k, i0 = self.fault.kind, min(self.fault.frame * P.SAMPLES_PER_FRAME, r.size - 1)
+            self._fire(f"{k} from sample {i0} of trial {m.trial}")
+            if k == "nan-sample":
+                rec["y"][i0] = np.nan
+            elif k == "position-beyond-stroke":
+                rec["y"][i0:] = 1e6
+            elif k == "command-beyond-limits":
+                rec["v_applied"][i0] = 2.0 * hi
+            else:
+                rec["flags"] |= np.uint16(P.Flag.SENSOR_RANGE)
         self._stream(m.trial, rec)
 
     def _stream(self, trial: int, rec: np.ndarray) -> None:

@@ -171,22 +171,47 @@ class HostLink:
         raise RigLinkError(f"{what}: expected {cls.__name__}, the rig sent {type(m).__name__}")
 
     # ---------------------------------------------------------------- protocol steps
-    def hello(self) -> P.RigInfo:
-        """HELLO -> RIG_INFO (garbage before it is skipped: a rig's boot text)."""
+    #: Longest wait for the end of a trial the rig is still streaming at HELLO (s): the trial of a
+    #: host that was killed mid-trial on a rig paced at real time.
+    STALE_TRIAL_WAIT_S = 120.0
+
+    def hello(self, notice=None) -> P.RigInfo:
+        """HELLO -> RIG_INFO (garbage before it is skipped: a rig's boot text).
+
+        A rig still streaming the trial of an earlier, killed host answers with SAMPLES (and
+        refuses HELLO while running): the host says so through ``notice(text)``, waits for that
+        trial's TRIAL_END (at most :attr:`STALE_TRIAL_WAIT_S`) and says HELLO again."""
         try:
             self.port.reset_input_buffer()
         except Exception:  # noqa: BLE001 - not every port has it
             pass
         self.send(P.Hello(P.PROTOCOL_VERSION))
-        deadline = time.monotonic() + self.s.handshake_s
+        t0 = time.monotonic()
+        deadline = t0 + self.s.handshake_s
+        stale: int | None = None  # samples of the earlier trial seen so far
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
+                if stale is not None:
+                    raise RigTimeoutError(f"HELLO: the rig is still streaming a trial of an earlier run (killed host?): "
+                                          f"{stale} samples seen, no TRIAL_END within {self.STALE_TRIAL_WAIT_S:g} s; "
+                                          "reset the rig")
                 raise RigTimeoutError(f"HELLO: timeout, no RIG_INFO from the rig within {self.s.handshake_s:g} s")
             m = self.recv("HELLO", left)
             if isinstance(m, P.RigInfo):
                 self.info, self.strict = m, True
                 return m
+            if isinstance(m, P.Samples):
+                if stale is None and notice is not None:
+                    notice(f"the rig is still streaming a trial of an earlier run (killed host?), at sample {m.first}: "
+                           "waiting for its end")
+                stale = m.first + m.data.size
+                deadline = min(t0 + self.STALE_TRIAL_WAIT_S, time.monotonic() + self.s.handshake_s)
+            elif isinstance(m, P.TrialEnd) and stale is not None:
+                if notice is not None:
+                    notice(f"the earlier trial ended ({m.n} samples); HELLO again")
+                self.send(P.Hello(P.PROTOCOL_VERSION))
+                deadline = time.monotonic() + self.s.handshake_s
 
     def upload(self, table: int, values: np.ndarray) -> int:
         """Upload a table in chunks (stop-and-wait, one ACK per chunk); verify the echoed CRC-32."""
@@ -341,23 +366,14 @@ def check_rig_info(info: P.RigInfo, model, N: int) -> None:
         bad("n_max", info.n_max, f"a trial of {N} samples")
 
 
-def check_table(model, r, u, v_pred, allow_violation: bool = False, j: int = 0) -> None:
-    """The checks of every table before it is uploaded (as ``nnilc-opt session next``): finite, within
-    the learned signal's physical bound, predicted command within the limits (:class:`SafetyError`)."""
-    from ...session import learned_signal_bounds
+def check_table(model, r, u, v_pred, allow_violation: bool = False, j: int = 0, *, law=None,
+                status: str | None = None) -> None:
+    """The checks of every table before it is uploaded (:func:`nnilc_opt.rig.trial_check.check_table`,
+    as ``nnilc-opt session next``): finite, within the learned signal's physical bound, predicted command
+    within the limits (:class:`SafetyError`)."""
+    from ..trial_check import check_table as _check
 
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v_pred))):
-        raise SafetyError(f"learned_signal: trial {j}: non-finite values; not uploaded")
-    lo_u, hi_u = learned_signal_bounds(model, r)
-    ex = float(max(np.max(u - hi_u), np.max(lo_u - u), 0.0))
-    if ex > 0:
-        raise SafetyError(f"learned_signal: trial {j}: leaves its physical bound by {ex:.4g} {model.u_unit}; not uploaded")
-    lo, hi = model.v_min, model.v_max
-    viol = float(max(np.max(v_pred - hi), np.max(lo - v_pred), 0.0))
-    if viol > 1e-6 and not allow_violation:
-        k = int(np.argmax(np.maximum(v_pred - hi, lo - v_pred)))
-        raise SafetyError(f"predicted_command: trial {j}: leaves [{lo:g}, {hi:g}] V by {viol:.4g} V at sample {k}; "
-                          "not uploaded (use a constrained law, or --allow-violation)")
+    _check(model, r, u, v_pred, allow_violation, j, law=law, status=status, action="not uploaded")
 
 
 # --------------------------------------------------------------------------- the campaign
@@ -444,6 +460,7 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     from ...signals import Campaign, Trial
     from ...io import write_campaign
     from ..next_trial import campaign_to_log
+    from ..trial_check import check_trial
 
     cfg = _schedule(cfg, trials)
     v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
@@ -452,82 +469,92 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     refs = cfg.schedule.expand()
     N = cfg.N
     folder = RunFolder(out, cfg)
-    if resume:
-        done = folder.finished()
-        if done is not None:  # --resume of a finished run: nothing is left to do
-            return done
-    resuming = folder.open(resume)
-    log_path = folder.out / f"{v.name}.h5"
-    sess = _session(cfg, v, N, folder, resuming)
-    start = 0
-    if resuming:
-        previous = folder.load_journal(v.name)
-        if previous is not None:
-            state, records = previous
-            sess.restore(state, where="journal")
-            sess.records = list(records)
-            start = sess.j
-        _set_aside_stop(folder.out)
-    own = isinstance(port, str)
-    ser = open_serial(port, settings.timeout_s) if own else port
-    link = HostLink(ser, settings)
-    j, r_last, crc_r = start, None, None
+    folder.lock()
     try:
+        if resume:
+            done = folder.finished()
+            if done is not None:  # --resume of a finished run: nothing is left to do
+                return done
+        resuming = folder.open(resume)
+        log_path = folder.out / f"{v.name}.h5"
+        sess = _session(cfg, v, N, folder, resuming)
+        start = 0
+        if resuming:
+            previous = folder.load_journal(v.name)
+            if previous is not None:
+                state, records = previous
+                sess.restore(state, where="journal")
+                sess.records = list(records)
+                start = sess.j
+            _set_aside_stop(folder.out)
+        own = isinstance(port, str)
+        port_name = port if own else type(port).__name__
+        ser = open_serial(port, settings.timeout_s) if own else port
+        link = HostLink(ser, settings)
+        j, r_last, crc_r = start, None, None
         try:
-            info = link.hello()
-            check_rig_info(info, cfg.model, N)
-            for j in range(start, len(refs)):
-                u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
-                r = sess.r
-                check_table(cfg.model, r, u, sess.v_pred, allow_violation, j)
-                if r_last is None or not np.array_equal(r, r_last):
-                    crc_r = link.upload(P.Table.REFERENCE, r)
-                    r_last = r.copy()
-                crc_u = link.upload(P.Table.LEARNED, u)
-                link.arm(N, crc_u, crc_r)
-                s = link.run_trial(j, N)
-                for nm, issued in (("r", r), ("u", u)):
-                    if not np.array_equal(s[nm], issued):
-                        k = int(np.argmax(s[nm] != issued))
-                        raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
-                                          f"{s[nm][k]!r} vs {issued[k]!r})")
-                trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
-                              v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
-                              meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
-                rec = sess.end(trial)
-                folder.journal(v.name, j, rec, sess)
-                if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
-                    write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
-                                                             cfg.model, name=v.name))
-                if not quiet:
-                    print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
-                          f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-        except (NnilcError, KeyboardInterrupt) as exc:
-            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
-            if isinstance(exc, ProtocolVersionError):
-                left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
-            else:
-                left = link.safe_stop(N, r_last)
-            done = len(sess.records)
-            note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
-                    f"no trial completed; {folder.out} holds an incomplete run")
-            atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
-                                                                     "rig_left_with": left, "completed_trials": done,
-                                                                     "log": str(log_path) if done else None}, indent=2))
-            raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
-    finally:
-        if own:
             try:
-                ser.close()
-            except Exception:  # noqa: BLE001
-                pass
-    camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
-    write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
-    doc = dict(camp.metrics())
-    doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
-                "link_bytes_in": link.bytes_in})
-    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
-    atomic_write_text(folder.out / "metrics.json", dumps(doc, indent=2))
-    folder.complete(["run.json", "metrics.json", log_path.name]
-                    + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
-    return doc
+                info = link.hello(notice=lambda t: print(f"warning: [rig] {t}", file=sys.stderr))
+                check_rig_info(info, cfg.model, N)
+                for j in range(start, len(refs)):
+                    u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
+                    r = sess.r
+                    check_table(cfg.model, r, u, sess.v_pred, allow_violation, j, law=v.law,
+                            status=sess.records[-1].status if sess.records else None)
+                    if r_last is None or not np.array_equal(r, r_last):
+                        crc_r = link.upload(P.Table.REFERENCE, r)
+                        r_last = r.copy()
+                    crc_u = link.upload(P.Table.LEARNED, u)
+                    link.arm(N, crc_u, crc_r)
+                    s = link.run_trial(j, N)
+                    for nm, issued in (("r", r), ("u", u)):
+                        if not np.array_equal(s[nm], issued):
+                            k = int(np.argmax(s[nm] != issued))
+                            raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
+                                              f"{s[nm][k]!r} vs {issued[k]!r})")
+                    # the one trial check of every path (as `session next` on a logged trial), before the
+                    # session learns from the trial or it is journaled: a refused trial stops the run here
+                    check_trial(cfg.model, r=s["r"], y=s["y"], u=s["u"], v_applied=s["v_applied"], v_requested=s["v"],
+                                flags=s["flags"], source=f"the rig's stream on {port_name!r}", j=j)
+                    trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
+                                  v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
+                                  meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
+                    rec = sess.end(trial)
+                    folder.journal(v.name, j, rec, sess)
+                    if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                        write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
+                                                                 cfg.model, name=v.name))
+                    if not quiet:
+                        print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
+                              f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+            except (NnilcError, KeyboardInterrupt) as exc:
+                why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
+                if isinstance(exc, ProtocolVersionError):
+                    left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
+                else:
+                    left = link.safe_stop(N, r_last)
+                done = len(sess.records)
+                note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
+                        f"no trial completed; {folder.out} holds an incomplete run")
+                atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
+                                                                         "rig_left_with": left, "completed_trials": done,
+                                                                         "log": str(log_path) if done else None}, indent=2))
+                raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
+        finally:
+            if own:
+                try:
+                    ser.close()
+                except Exception:  # noqa: BLE001
+                    pass
+        camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
+        write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
+        doc = dict(camp.metrics())
+        doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
+                    "link_bytes_in": link.bytes_in})
+        doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+        atomic_write_text(folder.out / "metrics.json", dumps(doc, indent=2))
+        folder.complete(["run.json", "metrics.json", log_path.name]
+                        + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
+        return doc
+    finally:
+        folder.unlock()
