@@ -354,3 +354,338 @@ def test_crafted_journal_entry_runs_nothing(killed_run, tmp_path, capsys, name, 
             ["rig", "run", d / "cfg.toml", "--port", "/nonexistent/port", "--out", d / "out", "--resume", "--quiet"])
     refused(capsys, argv, "journal", str(entry), "entry state", root=d, marker=marker)
     assert victim.is_dir()
+
+
+# --------------------------------------------------------------------------- S2 + C3: one trial check, streamed trials
+class _Rig:
+    """An emulator serving a pty in a thread (as in tests/test_rig_serial.py)."""
+
+    def __init__(self, cfg, tmp_path, **kw):
+        from nnilc_opt.rig.serial.emulator import RigEmulator, open_pty
+
+        self.state = tmp_path / "rig_state.json"
+        self.emu = RigEmulator(cfg.plant, seed=cfg.seed, state_file=self.state, keep_tables=True, **kw)
+        self.master, self.slave, self.path = open_pty()
+        self.stop = threading.Event()
+        self.th = threading.Thread(target=self.emu.serve, args=(self.master, self.stop), daemon=True)
+        self.th.start()
+
+    def close(self):
+        self.stop.set()
+        self.th.join(10)
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _load(d: Path, text: str):
+    from nnilc_opt.config import load_config
+
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "cfg.toml").write_text(text)
+    return load_config(d / "cfg.toml")
+
+
+#: lying samples of a well-formed stream -> what the one-line stop must name
+STREAM_FAULTS = {
+    "nan-sample": ("field 'measured_output': non-finite value at sample 30",),
+    "position-beyond-stroke": ("field 'measured_output': 1e+06 mm at sample 30", "sensor's range ±200"),
+    "command-beyond-limits": ("field 'command': the applied command is 3 V at sample 30", "outside [-1.5, 1.5] V"),
+    "sensor-range": ("field 'flags': SENSOR_RANGE on 500 sample(s)",),
+}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The in-process campaign the rig runs are compared with."""
+    from nnilc_opt.loop import SimulatedPlant, run_campaign
+
+    cfg = _load(tmp_path_factory.mktemp("ref"), _cfg_text(trials=4))
+    v = cfg.variants[0]
+    return run_campaign(v.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed, filter=v.filter,
+                        on_reference_change=v.on_reference_change)
+
+
+@pytest.mark.parametrize("kind", sorted(STREAM_FAULTS))
+def test_a_lying_stream_is_not_learned_from_and_resume_completes(tmp_path, kind, uninterrupted):
+    """The rig streams trial 1 with a lying sample: the run stops safely before the session learns from
+    it or journals it (log = journal = trial 0), and --resume against a healthy rig completes the
+    campaign equal to the one that never saw the fault."""
+    from nnilc_opt.io import read_campaign
+    from nnilc_opt.rig.serial.emulator import FaultPlan
+    from nnilc_opt.rig.serial.errors import RigStoppedError
+    from nnilc_opt.rig.serial.runner import LinkSettings, run_rig_campaign
+    from nnilc_opt.run import RunFolder
+
+    d = tmp_path / "prüfung"
+    cfg = _load(d, _cfg_text(trials=4))
+    out, st = d / "out", LinkSettings(timeout_s=1.0, stop_timeout_s=5.0)
+    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind=kind, trial=1, frame=3))
+    try:
+        with pytest.raises(RigStoppedError) as ei:
+            run_rig_campaign(cfg, rig.path, out, settings=st)
+    finally:
+        rig.close()
+    msg = str(ei.value)
+    assert "\n" not in msg and msg.startswith("stopped safely at trial 1: the rig's stream on "), msg
+    for n in STREAM_FAULTS[kind]:
+        assert n in msg, (n, msg)
+    assert "zero learned signal armed" in msg
+    name = cfg.variants[0].name
+    log = read_campaign(out / f"{name}.h5")
+    state, records = RunFolder(out, cfg).load_journal(name)
+    assert [t.index for t in log.trials] == [r.j for r in records] == [0] and state["j"] == 1
+    assert json.loads((out / "stop.json").read_text())["completed_trials"] == 1
+    rig = _Rig(cfg, tmp_path)
+    try:
+        doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
+    finally:
+        rig.close()
+    assert len(rig.emu.armed_history) == 3  # trials 1, 2, 3 on the healthy rig
+    for (u, _), rec in zip(rig.emu.armed_history, uninterrupted.records[1:]):
+        assert np.array_equal(u, rec.trial.u)
+    assert doc["mse_mm2"] == [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in uninterrupted.records]
+    log = read_campaign(out / f"{name}.h5")
+    assert [t.index for t in log.trials] == [0, 1, 2, 3]
+
+
+def test_a_logged_trial_beyond_the_stroke_is_refused_by_the_same_check(base, tmp_path, capsys):
+    """The file path: the same check, the same message (field measured_output, the sensor's range)."""
+    from nnilc_opt.io import read_campaign, write_campaign
+
+    d = _copy(base, tmp_path)
+    log = read_campaign(d / "rig.h5")
+    t = log.trials[1]
+    y = np.array(t.channels["measured_output"], float)
+    y[300:] = 1e6
+    write_campaign(d / "rig.h5", dataclasses.replace(log, trials=(log.trials[0], dataclasses.replace(
+        t, channels={**t.channels, "measured_output": y}))))
+    for argv in (["session", "next", d / "rig.h5", "--session", d / "s.state", "--out", d / "o.csv"],
+                 ["replay", d / "rig.h5", "--config", d / "cfg.toml", "--out", d / "o.csv"]):
+        refused(capsys, argv, f"file '{d / 'rig.h5'}', trial 1, field 'measured_output': 1e+06 mm at sample 300",
+                "beyond the sensor's range", root=d)
+
+
+def test_check_trial_names_each_cause():
+    from nnilc_opt.errors import SafetyError
+    from nnilc_opt.plant import rig_preset
+    from nnilc_opt.rig.trial_check import SENSOR_RANGE_FLAG, check_trial
+    from nnilc_opt.sim import simulate_trial
+
+    m = rig_preset()
+    r = 10 * np.sin(np.linspace(0, 6, 300))
+    tr = simulate_trial(m, r, seed=1)
+    ok = dict(r=tr.r, y=tr.y, u=tr.u, v_applied=tr.v_applied, v_requested=tr.v, source="test", j=0)
+    check_trial(m, **ok)
+    cases = [(dict(y=np.where(np.arange(300) == 5, np.inf, tr.y)), "field 'measured_output': non-finite"),
+             (dict(v_requested=tr.v * 1.3), "field 'requested_command': the logged command differs"),
+             (dict(v_applied=tr.v_applied + 2.0), "field 'command'"),
+             (dict(y=tr.y + 500.0), "field 'measured_output'"),
+             (dict(flags=np.full(300, SENSOR_RANGE_FLAG)), "field 'flags': SENSOR_RANGE"),
+             (dict(u=np.full(300, np.nan)), "field 'learned_signal': non-finite")]
+    for kw, needle in cases:
+        with pytest.raises(SafetyError, match=needle):
+            check_trial(m, **{**ok, **kw})
+
+
+# --------------------------------------------------------------------------- S3: --resume on a complete run
+@pytest.fixture(scope="module")
+def complete_run(tmp_path_factory):
+    from nnilc_opt.config import load_config
+    from nnilc_opt.run import run_config
+
+    d = tmp_path_factory.mktemp("complete") / "prüfung"
+    d.mkdir()
+    (d / "cfg.toml").write_text(_cfg_text(trials=3))
+    (d / "other.toml").write_text(_cfg_text(trials=3, law='type = "plant-inversion"\nbeta = 0.5'))
+    (d / "fewer.toml").write_text(_cfg_text(trials=2))
+    (d / "more.toml").write_text(_cfg_text(trials=4))
+    run_config(load_config(d / "cfg.toml"), d / "out", quiet=True)
+    return d
+
+
+@pytest.mark.parametrize("cmd", ["run", "rig-run"])
+@pytest.mark.parametrize("cfg,needle", [("other.toml", "holds a complete run of another configuration"),
+                                        ("fewer.toml", "holds a complete run of 3 trial(s) of this configuration, "
+                                                       "this one asks for 2")], ids=["other-config", "fewer-trials"])
+def test_resume_on_a_complete_run_of_another_configuration_refuses(complete_run, tmp_path, capsys, cmd, cfg, needle):
+    d = tmp_path / "prüfung"
+    shutil.copytree(complete_run, d)
+    argv = (["run", d / cfg, "--out", d / "out", "--resume", "--quiet"] if cmd == "run" else
+            ["rig", "run", d / cfg, "--port", "/nonexistent/port", "--out", d / "out", "--resume", "--quiet"])
+    refused(capsys, argv, "--resume: ", needle, "nothing was changed", root=d)
+
+
+def test_resume_with_more_trials_extends_a_complete_run(complete_run, tmp_path, capsys, uninterrupted):
+    from nnilc_opt.io import read_campaign
+
+    d = tmp_path / "prüfung"
+    shutil.copytree(complete_run, d)
+    assert main(["run", str(d / "more.toml"), "--out", str(d / "out"), "--resume", "--quiet"]) == 0
+    capsys.readouterr()
+    doc = json.loads((d / "out" / "metrics.json").read_text())
+    assert doc["mse_mm2"] == [rec.mse_mm2 for rec in uninterrupted.records]
+    log = read_campaign(next((d / "out").glob("*.h5")))
+    assert [t.index for t in log.trials] == [0, 1, 2, 3]
+    for rec, tl in zip(uninterrupted.records, log.trials):
+        assert np.array_equal(tl.channels["learned_signal"], rec.trial.u)
+    assert json.loads((d / "out" / "run.json").read_text())["complete"] is True
+
+
+def test_rig_run_resume_with_more_trials_extends(tmp_path, uninterrupted):
+    from nnilc_opt.rig.serial.runner import LinkSettings, run_rig_campaign
+
+    d = tmp_path / "prüfung"
+    cfg = _load(d, _cfg_text(trials=4))
+    st = LinkSettings(timeout_s=1.0, stop_timeout_s=5.0)
+    rig = _Rig(cfg, tmp_path)
+    try:
+        first = run_rig_campaign(cfg, rig.path, d / "out", trials=2, settings=st)
+        doc = run_rig_campaign(cfg, rig.path, d / "out", trials=4, settings=st, resume=True)
+    finally:
+        rig.close()
+    mse = [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in uninterrupted.records]
+    assert first["mse_mm2"] == mse[:2] and doc["mse_mm2"] == mse and doc["trials"] == 4
+    assert len(rig.emu.armed_history) == 4  # 2 + 2: the first two trials were not run again
+
+
+# --------------------------------------------------------------------------- C7: one writer per session and run folder
+def _holder(lock: Path):
+    """A child process holding ``lock``; returns it once it holds it."""
+    code = ("import sys, time; from nnilc_opt.lockfile import WriterLock; "
+            "WriterLock(sys.argv[1], 'test').acquire(); print('held', flush=True); time.sleep(120)")
+    p = subprocess.Popen([sys.executable, "-c", code, str(lock)], env=_env("C.UTF-8"), stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_second_session_writer_is_refused_naming_the_holder_and_a_dead_one_does_not_block(base, tmp_path, capsys):
+    d = _copy(base, tmp_path)
+    p = _holder(d / "s.state.lock")
+    try:
+        refused(capsys, ["session", "next", d / "rig.h5", "--session", d / "s.state", "--out", d / "o.csv"],
+                f"--session: {d / 's.state'}: in use by pid {p.pid} (", "wait for it to finish", root=d)
+    finally:
+        p.kill()
+        p.wait(30)
+    assert f"pid {p.pid}" in (d / "s.state.lock").read_text()  # the dead holder's text stays: it does not block
+    assert main(["session", "next", str(d / "rig.h5"), "--session", str(d / "s.state"), "--out", str(d / "o.csv")]) == 0
+
+
+def test_a_second_run_writer_is_refused(killed_run, tmp_path, capsys):
+    from nnilc_opt.lockfile import WriterLock
+
+    d = tmp_path / "prüfung"
+    shutil.copytree(killed_run, d)
+    with WriterLock(d / "out" / "run.lock", "test"):
+        for argv in (["run", d / "cfg.toml", "--out", d / "out", "--resume", "--quiet"],
+                     ["rig", "run", d / "cfg.toml", "--port", "/nonexistent/port", "--out", d / "out", "--resume"]):
+            refused(capsys, argv, f"--out: {d / 'out'}: in use by pid {os.getpid()}", root=d)
+
+
+def test_two_session_next_at_once_one_wins(base, tmp_path):
+    """Two real processes race on one session: exactly one writes, the other is refused (or, when the first
+    finished before the second started, is refused as having no trial awaiting its log); the state is the
+    winner's."""
+    d = _copy(base, tmp_path)
+    argv = ["session", "next", d / "rig.h5", "--session", d / "s.state"]
+    ps = [subprocess.Popen([sys.executable, "-m", "nnilc_opt.cli", *map(str, argv), "--out", str(d / f"o{i}.csv")],
+                           env=_env("C.UTF-8"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+          for i in range(2)]
+    res = [(p.wait(120), p.stderr.read()) for p in ps]
+    assert sorted(rc for rc, _ in res) == [0, 2], res
+    err = next(e for rc, e in res if rc == 2)
+    assert len(err.strip().splitlines()) == 1 and ("in use by pid" in err or "no trial is awaiting" in err), err
+    win = next(i for i, (rc, _) in enumerate(res) if rc == 0)
+    assert json.loads((d / f"o{win}.csv.json").read_text())["trial"] == 2
+
+
+# --------------------------------------------------------------------------- C8: strict JSON
+def _strict(text: str):
+    def bad(c):
+        raise ValueError(f"non-strict JSON constant {c}")
+    return json.loads(text, parse_constant=bad)
+
+
+def test_strict_json_null_plus_status():
+    from nnilc_opt.jsonout import dumps
+
+    doc = _strict(dumps({"qp_max_violation": float("inf"), "x": [1.0, float("nan")], "y": np.float64(-np.inf),
+                         "ok": np.int64(3), "n": {"z": float("nan")}}))
+    assert doc == {"qp_max_violation": None, "qp_max_violation_status": "inf", "x": [1.0, None],
+                   "x_status": "non-finite entries are null", "y": None, "y_status": "-inf", "ok": 3,
+                   "n": {"z": None, "z_status": "nan"}, "n_status": "non-finite entries are null"}
+
+
+def test_every_json_file_written_is_strict(base, complete_run):
+    files = [p for root in (base, complete_run) for p in root.rglob("*.json")]
+    assert len(files) >= 4
+    for p in files:
+        _strict(p.read_text())
+
+
+def test_an_infeasible_slew_limited_qp_is_reported_infeasible_and_its_json_is_strict():
+    """M4: slew 0.01 V/sample, below what the measurement noise alone puts through the PI: the banded
+    backend says infeasible (phase-1 LP), and the record's JSON holds no Infinity."""
+    from nnilc_opt.jsonout import dumps
+    from nnilc_opt.laws import ConstrainedNormOptimalILC
+    from nnilc_opt.loop import SimulatedPlant
+    from nnilc_opt.plant import rig_preset
+    from nnilc_opt.session import ILCSession
+    from nnilc_opt.signals import Reference
+
+    rig = rig_preset(friction="default")
+    r = Reference.parse("smooth-sine:1:15", 0.3).samples(rig.ts)
+    s = ILCSession(ConstrainedNormOptimalILC(slew_V_per_sample=0.01), rig, r.size)
+    u = s.begin(r, "a")
+    rec = s.end(SimulatedPlant(rig).run(s.r, u, 2))
+    assert rec.status == "fallback-infeasible" and rec.info["qp_status"] == "infeasible", (rec.status, rec.info)
+    assert "phase-1 LP" in rec.info.get("qp_message", "phase-1 LP")
+    _strict(dumps(rec.info))
+
+
+# --------------------------------------------------------------------------- M5: a host killed mid-trial on a paced rig
+def _wait(cond, what, timeout=90.0):
+    t0 = time.monotonic()
+    while not cond():
+        assert time.monotonic() - t0 < timeout, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("locale", ["C"])
+def test_resume_after_a_host_killed_mid_trial_waits_for_the_streaming_trial(tmp_path, locale):
+    d = tmp_path / "prüfung"
+    d.mkdir()
+    (d / "cfg.toml").write_text(_cfg_text(dur=1.0, trials=3))
+    port_file = d / "port.txt"
+    emu = subprocess.Popen([sys.executable, "-m", "nnilc_opt.cli", "rig", "emulate", "--port-file", str(port_file),
+                            "--config", str(d / "cfg.toml"), "--speed", "1", "--state-file", str(d / "rig.json")],
+                           env=_env(locale),
+                           stderr=subprocess.DEVNULL)
+    try:
+        _wait(port_file.exists, "the emulator's port file")
+        port = port_file.read_text().strip()
+        host = subprocess.Popen([sys.executable, "-m", "nnilc_opt.cli", "rig", "run", str(d / "cfg.toml"), "--port",
+                                 port, "--out", str(d / "out"), "--quiet"], env=_env(locale),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        def running_trial_1():
+            try:
+                rep = json.loads((d / "rig.json").read_text())
+            except (OSError, ValueError):
+                return False
+            return rep["state"] == "RUNNING" and any((d / "out" / "journal").glob("*/00000.trial"))
+
+        _wait(running_trial_1, "the rig running trial 1")  # 1 s long at speed 1
+        host.send_signal(signal.SIGKILL)
+        host.wait(30)
+        res = _cli(["rig", "run", d / "cfg.toml", "--port", port, "--out", d / "out", "--resume", "--quiet"], locale,
+                   timeout=180)
+        assert res.returncode == 0, res.stderr
+        assert "still streaming a trial of an earlier run" in res.stderr and "HELLO: timeout" not in res.stderr
+        assert json.loads(res.stdout)["trials"] == 3
+    finally:
+        emu.terminate()
+        emu.wait(30)
