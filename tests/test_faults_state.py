@@ -689,3 +689,39 @@ def test_resume_after_a_host_killed_mid_trial_waits_for_the_streaming_trial(tmp_
     finally:
         emu.terminate()
         emu.wait(30)
+
+
+def test_a_state_file_of_the_earlier_format_still_loads(base, tmp_path):
+    """Entries named ``module:qualname`` (files written before the allow-list) load when they name a listed type."""
+    from nnilc_opt.session import read_session_file
+
+    d = _copy(base, tmp_path)
+
+    def legacy(node):
+        if isinstance(node, dict):
+            if isinstance(node.get("__dataclass__"), str):
+                from nnilc_opt.statefile import STATE_TYPES
+
+                mod, qual, _ = STATE_TYPES[node["__dataclass__"]]
+                node["__dataclass__"] = f"{mod}:{qual}"
+            for v in node.values():
+                legacy(v)
+        elif isinstance(node, list):
+            for v in node:
+                legacy(v)
+
+    craft(d / "s.state", lambda doc, a: legacy(doc))
+    assert "nnilc_opt.qp.problem:QPResult" in json.dumps(read_payload(d / "s.state")[0])
+    st = read_session_file(d / "s.state")
+    assert type(st["workspace"]["last_result"]).__name__ == "QPResult"
+    assert main(["session", "next", str(d / "rig.h5"), "--session", str(d / "s.state"), "--out", str(d / "o.csv")]) == 0
+
+
+def test_the_allow_list_matches_the_dataclasses():
+    """Every listed type is a dataclass whose init fields are exactly the listed ones."""
+    from nnilc_opt.statefile import STATE_TYPES, state_type
+
+    for name, (_, _, kinds) in STATE_TYPES.items():
+        cls = state_type(name)
+        assert dataclasses.is_dataclass(cls) and cls.__name__ == name
+        assert {f.name for f in dataclasses.fields(cls) if f.init} == set(kinds), name

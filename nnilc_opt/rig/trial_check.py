@@ -2,7 +2,10 @@ r"""One check of a trial that ran on a rig, for every path that brings one in.
 
 A logged trial (``nnilc-opt session next``, ``replay``: :func:`~nnilc_opt.rig.session_io.trial_from_log`)
 and a streamed one (``nnilc-opt rig run``: :func:`~nnilc_opt.rig.serial.runner.run_rig_campaign`)
-pass through :func:`check_trial` **before** the session learns from it or the trial is journaled.
+pass through :func:`check_trial` **before** the session learns from it or the trial is journaled;
+a program that drives its own hardware through :class:`~nnilc_opt.session.ILCSession` in-process
+calls it before ``session.end(trial)`` the same way (the simulated plant of ``nnilc-opt run`` is the
+toolkit's own model and is not checked: its trials are consistent by construction).
 In this order (the first failure is the message, so that it names the real cause):
 
 1. every channel finite (reference, measured output, learned signal, requested and applied
