@@ -520,6 +520,9 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
                                   v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
                                   meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
                     rec = sess.end(trial)
+                    # the trial as the log will hold it, validated before the journal entry: a trial the
+                    # log format refuses is never journaled (log and journal stay equal)
+                    campaign_to_log(Campaign(law=v.name, records=(rec,)), cfg.model, name=v.name)
                     folder.journal(v.name, j, rec, sess)
                     if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
                         write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
