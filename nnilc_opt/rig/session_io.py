@@ -261,14 +261,20 @@ def read_meta(session_path) -> dict:
     naming the file and the field for anything else."""
     from ..session import SessionFileError
 
+    import stat
+
     mp = _meta_path(Path(session_path))
+    limit = 1 << 20
     try:
-        raw = mp.read_bytes()
+        if not stat.S_ISREG(mp.stat().st_mode):
+            raise SessionFileError(f"--session: {mp}: not a regular file, expected a session meta file")
+        with open(mp, "rb") as f:  # bounded: a meta file is a few hundred bytes
+            raw = f.read(limit + 1)
     except OSError as exc:
         raise SessionFileError(f"--session: {session_path}: missing or unreadable {mp.name} "
                                f"({exc.strerror or exc}; run 'nnilc-opt session init')") from None
-    if len(raw) > 1 << 20:
-        raise SessionFileError(f"--session: {mp}: {len(raw)} bytes, not a session meta file")
+    if len(raw) > limit:
+        raise SessionFileError(f"--session: {mp}: larger than {limit} bytes, not a session meta file")
     try:
         meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as exc:
