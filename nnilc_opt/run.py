@@ -262,14 +262,14 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
+    if resume:  # read-only, before the lock: a resume of a finished run touches no file
+        done = folder.finished()
+        if done is not None:  # --resume of a finished run: nothing is left to do
+            if not quiet:
+                print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
+            return done
     folder.lock()
     try:
-        if resume:
-            done = folder.finished()
-            if done is not None:  # --resume of a finished run: nothing is left to do
-                if not quiet:
-                    print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
-                return done
         resuming = folder.open(resume)
         if not quiet:
             seen = set()

@@ -469,12 +469,12 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
     refs = cfg.schedule.expand()
     N = cfg.N
     folder = RunFolder(out, cfg)
+    if resume:  # read-only, before the lock: a resume of a finished run touches no file
+        done = folder.finished()
+        if done is not None:  # --resume of a finished run: nothing is left to do
+            return done
     folder.lock()
     try:
-        if resume:
-            done = folder.finished()
-            if done is not None:  # --resume of a finished run: nothing is left to do
-                return done
         resuming = folder.open(resume)
         log_path = folder.out / f"{v.name}.h5"
         sess = _session(cfg, v, N, folder, resuming)
