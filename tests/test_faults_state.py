@@ -742,12 +742,11 @@ def _subprocess_refused(argv, locale, root: Path, *needles):
 
 
 @pytest.mark.parametrize("locale", ["C", "C.UTF-8"])
-def test_cli_refusals_under_each_locale(base, killed_run, complete_run, tmp_path, locale):
-    """A crafted journal (rig run --resume), a complete run of another configuration (run --resume) and a
-    meta file of the wrong shape (session next), each with a 'prüfung' path, under LC_ALL=C and UTF-8."""
+def test_cli_refusals_under_each_locale(base, killed_run, tmp_path, locale):
+    """A crafted journal (rig run --resume) and a meta file of the wrong shape (session next), each with a
+    'prüfung' path, under LC_ALL=C and UTF-8 (in-process, the other cases above)."""
     d = tmp_path / "prüfung"
     shutil.copytree(killed_run, d / "killed")
-    shutil.copytree(complete_run, d / "complete")
     shutil.copytree(base, d / "session")
     marker = tmp_path / "MARKER"
     entry = next((d / "killed" / "out" / "journal").glob("*/00001.trial"))
@@ -755,8 +754,6 @@ def test_cli_refusals_under_each_locale(base, killed_run, complete_run, tmp_path
     _subprocess_refused(["rig", "run", d / "killed" / "cfg.toml", "--port", "/nonexistent/port", "--out",
                          d / "killed" / "out", "--resume"], locale, d, str(entry), "entry state.record")
     assert not marker.exists()
-    _subprocess_refused(["run", d / "complete" / "other.toml", "--out", d / "complete" / "out", "--resume"], locale, d,
-                        "holds a complete run of another configuration")
     (d / "session" / "s.state.meta.json").write_text('{"config": "cfg.toml", "variant": "x", "N": "abc"}')
     _subprocess_refused(["session", "next", d / "session" / "rig.h5", "--session", d / "session" / "s.state", "--out",
                          d / "session" / "o.csv"], locale, d, "s.state.meta.json: field 'N'")
