@@ -255,10 +255,6 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     resume : bool
         Continue the incomplete run in ``out``.
     """
-    from .plotting import plot_mse, plot_trial
-    from .io import write_campaign
-    from .rig.next_trial import campaign_to_log
-
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
@@ -268,88 +264,96 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
             if not quiet:
                 print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
             return done
-    folder.lock()
+    folder.lock()  # one writer per run folder
     try:
-        resuming = folder.open(resume)
-        if not quiet:
-            seen = set()
-            for ref, _ in cfg.schedule.segments:
-                for w in getattr(ref, "warnings", []):
-                    if w not in seen:
-                        seen.add(w)
-                        print(f"warning: {w}", file=sys.stderr)
-        out = folder.out
-        results = {}
-        nn_info = None
-        files = ["run.json", "metrics.json", "mse.png"]
-        model_file = out / "effort_model.nnilc"
-        if seeders is None and any(v.seeding for v in cfg.variants):
-            from .nn.workflow import build_seeders, obtain_effort_model, parse_nn
-
-            spec = parse_nn(cfg)
-            if spec is None:
-                raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
-            if resuming and model_file.exists():
-                from . import nn
-
-                effort = nn.TrainedEffortModel.load(model_file)
-                nn_info = {"source": str(model_file), "resumed": True}
-            else:
-                if not quiet:
-                    print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
-                          file=sys.stderr)
-                effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
-                effort.save(model_file)
-            seeders = build_seeders(cfg, effort, announce=not quiet)
-            if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
-                raise ConfigError("--resume: online fine-tuning changes the network during the run; "
-                                  "such a run cannot be resumed (run it again without --resume)")
-            files.append(model_file.name)
-            set_seeder_identities(seeders, model_file)
-        for v in cfg.variants:
-            def prog(j, rec, name=v.name):
-                if not quiet:
-                    print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
-                          f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-
-            log_path = out / f"{v.name}.h5"
-
-            def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
-                folder.journal(name, j, rec, sess)
-                # the log is rewritten whole: after every trial while it is small, then at trial counts that
-                # are powers of two, so that the rewriting stays O(trials) in all (the journal is per trial)
-                size = (j + 1) * rec.trial.N * 6 * 8
-                if size <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
-                    write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
-                                                             name=name))
-
-            seeder = (seeders or {}).get(v.name)
-            previous = folder.load_journal(v.name) if resuming else None
-            if previous is not None and len(previous[1]) == cfg.schedule.trials:
-                camp = Campaign(law=v.name, records=tuple(previous[1]), meta={"resumed": True})
-            else:
-                camp = run_variant(cfg, v, seeder=seeder, progress=prog, resume=previous, checkpoint=checkpoint)
-            results[v.name] = camp
-            write_campaign(log_path, campaign_to_log(camp, cfg.plant, name=v.name))
-            plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
-                       ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
-            files += [log_path.name, f"{v.name}_last_trial.png"]
-        plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
-                 title="MSE per trial")
-        metrics = {k: c.metrics() for k, c in results.items()}
-        if cfg.single:
-            doc = dict(next(iter(metrics.values())))
-        else:
-            doc = {"variants": metrics, "trials": cfg.schedule.trials}
-        doc["config"] = cfg.path
-        if nn_info is not None:
-            doc["nn"] = nn_info
-        if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
-            doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
-        doc["reference_changes_after_trial"] = _changes(cfg)
-        doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
-        atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
-        folder.complete(files)
-        return doc
+        return _run_locked(cfg, folder, quiet, seeders, resume)
     finally:
         folder.unlock()
+
+
+def _run_locked(cfg: RunConfig, folder: RunFolder, quiet: bool, seeders: dict | None, resume: bool) -> dict:
+    from .plotting import plot_mse, plot_trial
+    from .io import write_campaign
+    from .rig.next_trial import campaign_to_log
+
+    resuming = folder.open(resume)
+    if not quiet:
+        seen = set()
+        for ref, _ in cfg.schedule.segments:
+            for w in getattr(ref, "warnings", []):
+                if w not in seen:
+                    seen.add(w)
+                    print(f"warning: {w}", file=sys.stderr)
+    out = folder.out
+    results = {}
+    nn_info = None
+    files = ["run.json", "metrics.json", "mse.png"]
+    model_file = out / "effort_model.nnilc"
+    if seeders is None and any(v.seeding for v in cfg.variants):
+        from .nn.workflow import build_seeders, obtain_effort_model, parse_nn
+
+        spec = parse_nn(cfg)
+        if spec is None:
+            raise ConfigError(f"{cfg.path}: a variant has a seeding table but there is no [nn] table")
+        if resuming and model_file.exists():
+            from . import nn
+
+            effort = nn.TrainedEffortModel.load(model_file)
+            nn_info = {"source": str(model_file), "resumed": True}
+        else:
+            if not quiet:
+                print(f"[nn] obtaining the effort network ({'training on ' + str(len(spec.references)) + ' references' if spec.train_law else spec.model})",
+                      file=sys.stderr)
+            effort, nn_info = obtain_effort_model(cfg, spec, base_dir=Path(cfg.path).parent)
+            effort.save(model_file)
+        seeders = build_seeders(cfg, effort, announce=not quiet)
+        if resuming and any(type(s).__name__ == "OnlineNNSeeder" for s in seeders.values()):
+            raise ConfigError("--resume: online fine-tuning changes the network during the run; "
+                              "such a run cannot be resumed (run it again without --resume)")
+        files.append(model_file.name)
+        set_seeder_identities(seeders, model_file)
+    for v in cfg.variants:
+        def prog(j, rec, name=v.name):
+            if not quiet:
+                print(f"[{name}] trial {j + 1}/{cfg.schedule.trials}: MSE {rec.mse_mm2:.4g} mm², "
+                      f"max|v| {rec.trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+
+        log_path = out / f"{v.name}.h5"
+
+        def checkpoint(j, rec, sess, name=v.name, log_path=log_path):
+            folder.journal(name, j, rec, sess)
+            # the log is rewritten whole: after every trial while it is small, then at trial counts that
+            # are powers of two, so that the rewriting stays O(trials) in all (the journal is per trial)
+            size = (j + 1) * rec.trial.N * 6 * 8
+            if size <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                write_campaign(log_path, campaign_to_log(Campaign(law=name, records=tuple(sess.records)), cfg.plant,
+                                                         name=name))
+
+        seeder = (seeders or {}).get(v.name)
+        previous = folder.load_journal(v.name) if resuming else None
+        if previous is not None and len(previous[1]) == cfg.schedule.trials:
+            camp = Campaign(law=v.name, records=tuple(previous[1]), meta={"resumed": True})
+        else:
+            camp = run_variant(cfg, v, seeder=seeder, progress=prog, resume=previous, checkpoint=checkpoint)
+        results[v.name] = camp
+        write_campaign(log_path, campaign_to_log(camp, cfg.plant, name=v.name))
+        plot_trial(camp.records[-1].trial, out / f"{v.name}_last_trial.png", title=f"{v.name}: trial {camp.trials}",
+                   ts=cfg.model.ts, limits=(cfg.plant.v_min, cfg.plant.v_max))
+        files += [log_path.name, f"{v.name}_last_trial.png"]
+    plot_mse({k: c.series("mse_mm2") for k, c in results.items()}, out / "mse.png", changes=_changes(cfg),
+             title="MSE per trial")
+    metrics = {k: c.metrics() for k, c in results.items()}
+    if cfg.single:
+        doc = dict(next(iter(metrics.values())))
+    else:
+        doc = {"variants": metrics, "trials": cfg.schedule.trials}
+    doc["config"] = cfg.path
+    if nn_info is not None:
+        doc["nn"] = nn_info
+    if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
+        doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
+    doc["reference_changes_after_trial"] = _changes(cfg)
+    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+    atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
+    folder.complete(files)
+    return doc

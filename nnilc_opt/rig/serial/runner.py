@@ -453,14 +453,7 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
 
     Returns the metrics (also in ``out/metrics.json``); raises :class:`RigStoppedError` after a safe stop.
     """
-    import sys
-
-    from ...atomic import atomic_write_text
-    from ...run import LOG_REWRITE_BYTES, RunFolder
-    from ...signals import Campaign, Trial
-    from ...io import write_campaign
-    from ..next_trial import campaign_to_log
-    from ..trial_check import check_trial
+    from ...run import RunFolder
 
     cfg = _schedule(cfg, trials)
     v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
@@ -473,91 +466,105 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
         done = folder.finished()
         if done is not None:  # --resume of a finished run: nothing is left to do
             return done
-    folder.lock()
+    folder.lock()  # one writer per run folder
     try:
-        resuming = folder.open(resume)
-        log_path = folder.out / f"{v.name}.h5"
-        sess = _session(cfg, v, N, folder, resuming)
-        start = 0
-        if resuming:
-            previous = folder.load_journal(v.name)
-            if previous is not None:
-                state, records = previous
-                sess.restore(state, where="journal")
-                sess.records = list(records)
-                start = sess.j
-            _set_aside_stop(folder.out)
-        own = isinstance(port, str)
-        port_name = port if own else type(port).__name__
-        ser = open_serial(port, settings.timeout_s) if own else port
-        link = HostLink(ser, settings)
-        j, r_last, crc_r = start, None, None
-        try:
-            try:
-                info = link.hello(notice=lambda t: print(f"warning: [rig] {t}", file=sys.stderr))
-                check_rig_info(info, cfg.model, N)
-                for j in range(start, len(refs)):
-                    u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
-                    r = sess.r
-                    check_table(cfg.model, r, u, sess.v_pred, allow_violation, j, law=v.law,
-                            status=sess.records[-1].status if sess.records else None)
-                    if r_last is None or not np.array_equal(r, r_last):
-                        crc_r = link.upload(P.Table.REFERENCE, r)
-                        r_last = r.copy()
-                    crc_u = link.upload(P.Table.LEARNED, u)
-                    link.arm(N, crc_u, crc_r)
-                    s = link.run_trial(j, N)
-                    for nm, issued in (("r", r), ("u", u)):
-                        if not np.array_equal(s[nm], issued):
-                            k = int(np.argmax(s[nm] != issued))
-                            raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
-                                              f"{s[nm][k]!r} vs {issued[k]!r})")
-                    # the one trial check of every path (as `session next` on a logged trial), before the
-                    # session learns from the trial or it is journaled: a refused trial stops the run here
-                    check_trial(cfg.model, r=s["r"], y=s["y"], u=s["u"], v_applied=s["v_applied"], v_requested=s["v"],
-                                flags=s["flags"], source=f"the rig's stream on {port_name!r}", j=j)
-                    trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
-                                  v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
-                                  meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
-                    rec = sess.end(trial)
-                    # the trial as the log will hold it, validated before the journal entry: a trial the
-                    # log format refuses is never journaled (log and journal stay equal)
-                    campaign_to_log(Campaign(law=v.name, records=(rec,)), cfg.model, name=v.name)
-                    folder.journal(v.name, j, rec, sess)
-                    if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
-                        write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
-                                                                 cfg.model, name=v.name))
-                    if not quiet:
-                        print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
-                              f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-            except (NnilcError, KeyboardInterrupt) as exc:
-                why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
-                if isinstance(exc, ProtocolVersionError):
-                    left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
-                else:
-                    left = link.safe_stop(N, r_last)
-                done = len(sess.records)
-                note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
-                        f"no trial completed; {folder.out} holds an incomplete run")
-                atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
-                                                                         "rig_left_with": left, "completed_trials": done,
-                                                                         "log": str(log_path) if done else None}, indent=2))
-                raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
-        finally:
-            if own:
-                try:
-                    ser.close()
-                except Exception:  # noqa: BLE001
-                    pass
-        camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
-        write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
-        doc = dict(camp.metrics())
-        doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
-                    "link_bytes_in": link.bytes_in})
-        doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
-        atomic_write_text(folder.out / "metrics.json", dumps(doc, indent=2))
-        folder.complete(["run.json", "metrics.json", log_path.name]
-                        + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
-        return doc
+        return _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet, resume)
     finally:
         folder.unlock()
+
+
+def _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet, resume) -> dict:
+    import sys
+
+    from ...atomic import atomic_write_text
+    from ...run import LOG_REWRITE_BYTES
+    from ...signals import Campaign, Trial
+    from ...io import write_campaign
+    from ..next_trial import campaign_to_log
+    from ..trial_check import check_trial
+
+    resuming = folder.open(resume)
+    log_path = folder.out / f"{v.name}.h5"
+    sess = _session(cfg, v, N, folder, resuming)
+    start = 0
+    if resuming:
+        previous = folder.load_journal(v.name)
+        if previous is not None:
+            state, records = previous
+            sess.restore(state, where="journal")
+            sess.records = list(records)
+            start = sess.j
+        _set_aside_stop(folder.out)
+    own = isinstance(port, str)
+    port_name = port if own else type(port).__name__
+    ser = open_serial(port, settings.timeout_s) if own else port
+    link = HostLink(ser, settings)
+    j, r_last, crc_r = start, None, None
+    try:
+        try:
+            info = link.hello(notice=lambda t: print(f"warning: [rig] {t}", file=sys.stderr))
+            check_rig_info(info, cfg.model, N)
+            for j in range(start, len(refs)):
+                u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
+                r = sess.r
+                check_table(cfg.model, r, u, sess.v_pred, allow_violation, j, law=v.law,
+                        status=sess.records[-1].status if sess.records else None)
+                if r_last is None or not np.array_equal(r, r_last):
+                    crc_r = link.upload(P.Table.REFERENCE, r)
+                    r_last = r.copy()
+                crc_u = link.upload(P.Table.LEARNED, u)
+                link.arm(N, crc_u, crc_r)
+                s = link.run_trial(j, N)
+                for nm, issued in (("r", r), ("u", u)):
+                    if not np.array_equal(s[nm], issued):
+                        k = int(np.argmax(s[nm] != issued))
+                        raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
+                                          f"{s[nm][k]!r} vs {issued[k]!r})")
+                # the one trial check of every path (as `session next` on a logged trial), before the
+                # session learns from the trial or it is journaled: a refused trial stops the run here
+                check_trial(cfg.model, r=s["r"], y=s["y"], u=s["u"], v_applied=s["v_applied"], v_requested=s["v"],
+                            flags=s["flags"], source=f"the rig's stream on {port_name!r}", j=j)
+                trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
+                              v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
+                              meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
+                rec = sess.end(trial)
+                # the trial as the log will hold it, validated before the journal entry: a trial the
+                # log format refuses is never journaled (log and journal stay equal)
+                campaign_to_log(Campaign(law=v.name, records=(rec,)), cfg.model, name=v.name)
+                folder.journal(v.name, j, rec, sess)
+                if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                    write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
+                                                             cfg.model, name=v.name))
+                if not quiet:
+                    print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
+                          f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+        except (NnilcError, KeyboardInterrupt) as exc:
+            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
+            if isinstance(exc, ProtocolVersionError):
+                left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
+            else:
+                left = link.safe_stop(N, r_last)
+            done = len(sess.records)
+            note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
+                    f"no trial completed; {folder.out} holds an incomplete run")
+            atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
+                                                                     "rig_left_with": left, "completed_trials": done,
+                                                                     "log": str(log_path) if done else None}, indent=2))
+            raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
+    finally:
+        if own:
+            try:
+                ser.close()
+            except Exception:  # noqa: BLE001
+                pass
+    camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
+    write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
+    doc = dict(camp.metrics())
+    doc.update({"config": cfg.path, "rig": info.name, "mse_note": "measured output (a rig has no true position)",
+                "link_bytes_in": link.bytes_in})
+    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+    atomic_write_text(folder.out / "metrics.json", dumps(doc, indent=2))
+    folder.complete(["run.json", "metrics.json", log_path.name]
+                    + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
+    return doc
+
