@@ -26,6 +26,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from .jsonout import dumps, finite_json
 from .atomic import atomic_write_text, sha256_file
 from .config import RunConfig
 from .errors import ConfigError
@@ -59,6 +60,23 @@ def config_digest(cfg: RunConfig) -> str:
     return hashlib.sha256(json.dumps(cfg.raw, sort_keys=True, default=str).encode("utf-8")).hexdigest()
 
 
+def base_digest(cfg: RunConfig) -> str:
+    """SHA-256 of the configuration without its trial count (``[task] trials``, the last schedule
+    segment's ``trials``, ``rig run --trials``): two configurations with the same base digest run
+    the same trials up to the shorter one's count, so a complete run of one extends to the other."""
+    import copy
+
+    raw = copy.deepcopy(dict(cfg.raw))
+    raw.pop("rig_run", None)
+    task = raw.get("task")
+    if isinstance(task, dict):
+        task.pop("trials", None)
+        sched = task.get("schedule")
+        if isinstance(sched, list) and sched and isinstance(sched[-1], dict):
+            sched[-1].pop("trials", None)
+    return hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
 class RunFolder:
     """The transactional run folder (see the module docstring)."""
 
@@ -66,8 +84,27 @@ class RunFolder:
         self.out = Path(out)
         self.cfg = cfg
         self.digest = config_digest(cfg)
+        self.base = base_digest(cfg)
+        self._lock = None
         if self.out.exists() and not self.out.is_dir():
             raise ConfigError(f"--out: {self.out} is a file, expected a directory")
+
+    def lock(self) -> None:
+        """Take the run folder's writer lock (``OUT/run.lock``) for the life of this process's run;
+        a second writer is refused (:class:`~nnilc_opt.lockfile.LockedError` naming the holder)."""
+        from .lockfile import WriterLock
+
+        if self._lock is None:
+            try:
+                self.out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(f"--out: cannot create {self.out} ({exc.strerror or exc})") from None
+            self._lock = WriterLock(self.out / "run.lock", f"--out: {self.out}").acquire()
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     @property
     def manifest(self) -> Path:
@@ -102,8 +139,24 @@ class RunFolder:
         prev = self.previous()
         if prev is not None and prev.get("corrupt"):
             raise ConfigError(f"--out: {self.manifest} is unreadable; remove the folder or choose another --out")
-        if resume and prev is not None and not prev.get("complete", False):
-            if prev.get("config_sha256") != self.digest:
+        if resume and prev is not None:
+            same = prev.get("config_sha256") == self.digest
+            extends = prev.get("base_sha256") == self.base  # the same configuration up to its trial count
+            n_prev, n = prev.get("trials"), self.cfg.schedule.trials
+            if prev.get("complete", False):
+                if same:  # complete, but its metrics are unreadable: continued from the journal
+                    return True
+                if extends and isinstance(n_prev, int) and n > n_prev:
+                    self._write(False, [])  # extended from the journal: incomplete from here on
+                    return True
+                if extends:
+                    raise ConfigError(f"--resume: {self.out} holds a complete run of {n_prev} trial(s) of this "
+                                      f"configuration, this one asks for {n}: nothing to continue; nothing was changed")
+                raise ConfigError(f"--resume: {self.out} holds a complete run of another configuration "
+                                  f"(config_sha256 {str(prev.get('config_sha256'))[:12]}..., this one "
+                                  f"{self.digest[:12]}...); nothing was changed: choose another --out, or run "
+                                  "without --resume to replace it")
+            if not (same or extends):
                 raise ConfigError(f"--resume: {self.out} holds a run of another configuration "
                                   f"(config_sha256 {str(prev.get('config_sha256'))[:12]}..., this one {self.digest[:12]}...)")
             return True
@@ -125,10 +178,11 @@ class RunFolder:
 
     def _write(self, complete: bool, files: list[str], extra: dict | None = None) -> None:
         doc = {"format": RUN_FORMAT, "complete": complete, "config": self.cfg.path, "config_sha256": self.digest,
+               "base_sha256": self.base,
                "variants": [v.name for v in self.cfg.variants], "trials": self.cfg.schedule.trials,
                "updated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "files": files}
         doc.update(extra or {})
-        atomic_write_text(self.manifest, json.dumps(doc, indent=2), what="--out")
+        atomic_write_text(self.manifest, dumps(doc, indent=2), what="--out")
 
     def complete(self, files: list[str], extra: dict | None = None) -> None:
         self._write(True, sorted(set(files)), extra)
@@ -143,7 +197,9 @@ class RunFolder:
 
     def load_journal(self, variant: str) -> tuple[dict, list] | None:
         """The last saved session state and the records of the contiguous finished trials."""
-        from .session import SessionFileError, read_state_file
+        from .session import check_state, read_state_file
+        from .signals import TrialRecord
+        from .statefile import SessionFileError, StateContentError
 
         d = self.journal_dir(variant)
         if not d.is_dir():
@@ -155,8 +211,16 @@ class RunFolder:
                 break
             try:
                 doc = read_state_file(p, "trial", what="journal")
+            except StateContentError:
+                raise  # a checksummed entry that is not a journal entry: crafted, never a killed write
             except SessionFileError:
                 break  # a damaged last entry: that trial is run again
+            where = f"journal: {p}"
+            if not isinstance(doc, dict) or set(doc) != {"record", "session"}:
+                raise StateContentError(f"{where}: entry state: expected {{record, session}}")
+            if not isinstance(doc["record"], TrialRecord) or doc["record"].j != j:
+                raise StateContentError(f"{where}: entry state.record: expected the TrialRecord of trial {j}")
+            check_state(doc["session"], where)
             records.append(doc["record"])
             state = doc["session"]
         if state is None:
@@ -191,19 +255,27 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     resume : bool
         Continue the incomplete run in ``out``.
     """
-    from .plotting import plot_mse, plot_trial
-    from .io import write_campaign
-    from .rig.next_trial import campaign_to_log
-
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table: nothing to run")
     folder = RunFolder(out, cfg)
-    if resume:
+    if resume:  # read-only, before the lock: a resume of a finished run touches no file
         done = folder.finished()
         if done is not None:  # --resume of a finished run: nothing is left to do
             if not quiet:
                 print(f"[run] {folder.out} already holds the complete run of this configuration", file=sys.stderr)
             return done
+    folder.lock()  # one writer per run folder
+    try:
+        return _run_locked(cfg, folder, quiet, seeders, resume)
+    finally:
+        folder.unlock()
+
+
+def _run_locked(cfg: RunConfig, folder: RunFolder, quiet: bool, seeders: dict | None, resume: bool) -> dict:
+    from .plotting import plot_mse, plot_trial
+    from .io import write_campaign
+    from .rig.next_trial import campaign_to_log
+
     resuming = folder.open(resume)
     if not quiet:
         seen = set()
@@ -281,6 +353,7 @@ def run_config(cfg: RunConfig, out: str | Path, quiet: bool = False, seeders: di
     if any(getattr(s, "decisions", None) for s in (seeders or {}).values()):  # what each seed was, and why
         doc["seeding"] = {k: list(s.decisions) for k, s in seeders.items() if getattr(s, "decisions", None)}
     doc["reference_changes_after_trial"] = _changes(cfg)
-    atomic_write_text(out / "metrics.json", json.dumps(doc, indent=2), what="--out")
+    doc = finite_json(doc)  # what the file holds is what is returned (no Infinity/NaN: null plus a status)
+    atomic_write_text(out / "metrics.json", dumps(doc, indent=2), what="--out")
     folder.complete(files)
     return doc

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from ..jsonout import dumps
 
 
 def _check(args):
@@ -12,7 +12,7 @@ def _check(args):
 
 
 def _print(doc) -> int:
-    print(json.dumps(doc, indent=2, default=float))
+    print(dumps(doc, indent=2))
     return 0
 
 
@@ -36,9 +36,9 @@ def _cmd_emulate(args) -> int:
 
 
 def _cmd_show(args) -> int:
-    from ..session import read_state_file
+    from ..session import read_session_file
 
-    st = read_state_file(args.session, "session")
+    st = read_session_file(args.session)
     ws = st["workspace"]
     doc = {"next_trial": st["j"], "awaiting_log": st["issued"], "reference": st["label"], "holding": st["holding"],
            "seeded": st["seeded"], "seeder": st["seeder_identity"],
