@@ -19,7 +19,8 @@ from pathlib import Path
 
 from .errors import ConfigError
 
-__all__ = ["DATA_DIR_ENV", "checkout_root", "data_dir", "data_file", "example_path", "example_names"]
+__all__ = ["DATA_DIR_ENV", "checkout_root", "data_dir", "data_file", "example_path", "example_names",
+           "missing_data_hint"]
 
 #: Environment variable naming the folder of external data sets.
 DATA_DIR_ENV = "NNILC_OPT_DATA_DIR"
@@ -95,6 +96,50 @@ def data_file(*parts: str) -> tuple[Path | None, str]:
     return p, ""
 
 
-if __name__ == "__main__":  # ``python -m nnilc_opt.resources``: where the examples and the data are
+def missing_data_hint(path: str | Path) -> str:
+    """A hint to append to "file does not exist" when ``$NNILC_OPT_DATA_DIR`` was meant but is unset.
+
+    ``"$NNILC_OPT_DATA_DIR/emps/DATA_EMPS.mat"`` with the variable unset reads as the absolute path
+    ``/emps/DATA_EMPS.mat``. When the variable is unset (or empty) and ``path`` is absolute with a
+    first folder that does not exist, the hint names the variable and the library's default data
+    folder; otherwise it is ``""`` (a relative path, or one whose first folder exists, is taken as
+    meant).
+    """
+    if os.environ.get(DATA_DIR_ENV):
+        return ""
+    p = Path(path)
+    if not p.is_absolute() or len(p.parts) < 2 or Path(p.parts[0], p.parts[1]).exists():
+        return ""
+    base = data_dir()
+    default = (f"the default data folder here is {str(base)!r}" if base is not None
+               else "there is no default data folder outside a checkout")
+    return (f"; {DATA_DIR_ENV} is not set, so a path written \"${DATA_DIR_ENV}/...\" starts at '/': set it to "
+            f"the folder that holds the data ({default}; see docs/install.md)")
+
+
+def _main(argv: list[str] | None = None) -> int:
+    """``python -m nnilc_opt.resources [--data-dir]``: where the examples and the data are."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m nnilc_opt.resources",
+                                 description="print where the shipped examples and the external data are")
+    ap.add_argument("--data-dir", action="store_true",
+                    help=f"print only the data folder (${DATA_DIR_ENV}, else a checkout's ../shared/data); "
+                         "exit 1 with the reason on stderr when there is none")
+    args = ap.parse_args(argv)
+    if args.data_dir:
+        base = data_dir()
+        if base is None:
+            print(f"python -m nnilc_opt.resources: no data folder: {DATA_DIR_ENV} is not set and nnilc_opt does "
+                  f"not run from a checkout (see docs/install.md)", file=sys.stderr)
+            return 1
+        print(base)
+        return 0
     print(f"examples: {_examples_dir()}")
     print(f"data:     {data_dir()} ({DATA_DIR_ENV}={os.environ.get(DATA_DIR_ENV, '')!r})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from nnilc_opt.errors import LogFormatError
+from nnilc_opt.resources import missing_data_hint
 from . import mapfile as _mapfile
 from . import campaign as _campaign
 from .csvlog import import_csv
@@ -59,7 +60,7 @@ def log_kind(path: str | Path) -> str:
     if p.is_dir():
         return "csv-dir"
     if not p.is_file():
-        raise _fail(file, None, "<file>", "does not exist or is not a regular file or folder")
+        raise _fail(file, None, "<file>", "does not exist or is not a regular file or folder" + missing_data_hint(p))
     suffix = p.suffix.lower()
     if suffix == ".mat":
         return "mat"

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from nnilc_opt.errors import LogFormatError
+from nnilc_opt.resources import missing_data_hint
 
 from . import mapfile as _mapfile
 from .campaign import CampaignLog, REQUIRED_CHANNELS, TIME_RTOL, TrialLog, _fail, _file_context, _ordered_names, _where
@@ -44,7 +45,7 @@ def import_mat(path: str | Path, map: str | Path | _mapfile.MapSpec) -> Campaign
     if spec.fmt != "mat":
         raise LogFormatError(f"map file {spec.path!r}, key 'format': is {spec.fmt!r}, expected 'mat' for {file!r}")
     if not p.is_file():
-        raise _fail(None, "<file>", "does not exist or is not a regular file", file)
+        raise _fail(None, "<file>", "does not exist or is not a regular file" + missing_data_hint(p), file)
     import scipy.io
 
     try:
