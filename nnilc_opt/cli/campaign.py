@@ -73,11 +73,20 @@ def _cmd_bench(args) -> int:
 
 def register(sub) -> None:
     """Add ``simulate``, ``run`` and ``bench``."""
+    from ..friction import FRICTION_PRESETS
+    from ..signals import REFERENCE_FORMS
+
     s = sub.add_parser("simulate", help="one PI-only trial of a rig preset on the nonlinear simulator")
     s.add_argument("--preset", default="voice-coil")
-    s.add_argument("--friction", default=None, help="none | paper-table1 | default | static")
+    s.add_argument("--friction", default=None,
+                   help=f"friction preset of the simulated plant: {', '.join(f'`{k}`' for k in sorted(FRICTION_PRESETS))} "
+                        "(default: the preset's own: `default`, the calibrated LuGre, on voice-coil; the identified "
+                        "static friction on emps)")
     s.add_argument("--architecture", default="serial", choices=["serial", "parallel"])
-    s.add_argument("--reference", default="sine:0.5:20", help="sine:FREQ_HZ:AMP_MM")
+    forms = [f for f in REFERENCE_FORMS if not f.startswith("csv:")]  # Reference.parse: no sampled references
+    s.add_argument("--reference", default="sine:0.5:20",
+                   help=f"reference (mm, Hz, s), one of {', '.join(f'`{f}`' for f in forms)} (`docs/config.md`; a `csv:` reference "
+                        "needs a run configuration)")
     s.add_argument("--duration", type=duration_s, default=6.0)
     s.add_argument("--seed", type=seed, default=0)
     s.add_argument("--out", required=True, type=output_dir)
