@@ -1,7 +1,8 @@
 """What every ILC law shares: the model it may know, the update result, the protocol.
 
-A law is a small frozen settings dataclass with two methods (the
-IterativeLearningControl2.jl design, see ``../shared/STYLE.md``):
+A law is a small frozen settings dataclass with two methods (the design of F. Bagge
+Carlson's IterativeLearningControl2.jl: one small immutable type per law and one trial loop,
+:mod:`nnilc_opt.loop`):
 
 * ``prepare(model, N) -> Workspace`` does all expensive work once
   (lifted operators, factorizations, Riccati gains, QP set-up);

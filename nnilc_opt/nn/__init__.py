@@ -17,7 +17,7 @@ The package, by concept (the data flow runs top to bottom):
 * :mod:`~nnilc_opt.nn.model` -- :func:`fit`, :func:`fit_many` and :class:`TrainedEffortModel` (predict, assess, fine-tune);
 * :mod:`~nnilc_opt.nn.records` -- :class:`TrainingRun`, :class:`TrainingRecord` (the training curve);
 * :mod:`~nnilc_opt.nn.domain` -- :class:`TrainingDomain`: where the network was trained (coverage);
-* :mod:`~nnilc_opt.nn.io` -- the model file (``.npz`` + JSON header + SHA-256);
+* :mod:`~nnilc_opt.nn.io` -- the model file (``.nnilc``: an uncompressed ``.npz`` archive, JSON header + SHA-256);
 * :mod:`~nnilc_opt.nn.seeding` -- :class:`LinearPart`, :class:`NNSeeder`, :class:`OnlineNNSeeder`, the seeding rule;
 * :mod:`~nnilc_opt.nn.workflow` -- the ``[nn]`` table of a configuration: obtain a network, build the seeders;
 * :mod:`~nnilc_opt.nn.table` -- the ``[nn]`` table's keys, declared in the configuration schema;

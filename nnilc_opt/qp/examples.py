@@ -135,10 +135,13 @@ def random_data(structure: QPStructure, seed: int, *, Ww: float = 1e-2, bound: f
 
 
 def slew_limited_structure(rig: Rig, N: int) -> QPStructure:
-    r"""The constrained-NOILC QP structure with a slew limit, as ``ConstrainedNormOptimalILC.prepare``
-    built it at commit 904fbb9: the rig's closed loop ``w -> (y, v)`` with the state augmented by
-    :math:`s_k = \Delta v_{k-1}`, rows ``[v_k, v_k - s_k]`` (command change and its slew),
-    anchored at :math:`\hat v_{-1} = 0` (``x_0 = 0``)."""
+    r"""A slew-limited constrained-NOILC QP structure: the rig's closed loop ``w -> (y, v)`` with the
+    state augmented by :math:`s_k = \Delta v_{k-1}`, rows ``[v_k, v_k - s_k]`` (command change and its
+    slew), anchored at :math:`\hat v_{-1} = 0` (``x_0 = 0``).
+
+    These are the command and slew rows that ``ConstrainedNormOptimalILC.prepare`` builds when
+    ``slew_V_per_sample`` is set; the law adds a trust-region row on ``G w`` (and rows on the learned
+    signal when ``u_min``/``u_max`` are set), which this fixed test problem leaves out."""
     A, Bu, Cy, Cv, Dy, Dv = loop_maps(rig)
     n = A.shape[0]
     A = np.block([[A, np.zeros((n, 1))], [Cv[None, :], np.zeros((1, 1))]])
@@ -152,7 +155,9 @@ def slew_limited_data(e: np.ndarray, v: np.ndarray, *, v_limit: float, slew_V_pe
     r"""Data of the slew-limited constrained-NOILC QP on a measured trial ``(e, v)``:
     :math:`\min \|e - G w\|^2_{w_e} + \|w\|^2_{w_{\Delta u}}` s.t.
     :math:`|v + T_{vu} w| \le v_{lim} - m` and :math:`|\Delta(v + T_{vu} w)_k| \le s` (with
-    :math:`v_{-1} = 0`), the bounds of ``ConstrainedNormOptimalILC._bounds`` at 904fbb9."""
+    :math:`v_{-1} = 0`): the command limits tightened by a fixed margin ``margin_V`` and the slew
+    limit, around the measured command (the law adapts its margins from trial to trial; this
+    test problem keeps them fixed)."""
     v = np.asarray(v, dtype=float)
     N = v.size
     dv = np.diff(v, prepend=0.0)
