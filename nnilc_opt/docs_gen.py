@@ -10,6 +10,11 @@ configuration page between its ``<!-- generated: NAME -->`` markers from
 :mod:`nnilc_opt.config.tables` (:func:`config_reference`; without ``--write`` the page is printed);
 the prose around them is kept. ``tests/test_docs.py`` fails when a table differs from the schema.
 
+``python -m nnilc_opt.docs_gen record NAME`` runs one of the recorded runs of :data:`RECORDS` (a
+benchmark group, the CLI stability check) and writes ``docs/runs/NAME.json`` with the date, the
+machine's load and the numbers; the timings the docs state cite these records (``<!-- source: ... -->``)
+and ``tests/test_docs.py`` compares them.
+
 The page walks :func:`nnilc_opt.cli.build_parser` and every sub-parser (nested ones too, e.g.
 ``nnilc-opt session init``) and lists, per command, its usage line and one row per argument: the
 flag(s) with the metavar, whether it is required, the default, the allowed choices and the help
@@ -21,9 +26,10 @@ the parser has its own (the test refuses stale entries).
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
-__all__ = ["EXTRA_HELP", "cli_reference", "config_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
+__all__ = ["EXTRA_HELP", "RECORDS", "cli_reference", "record", "record_value", "fill_sources", "config_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
 
 #: Descriptions of the arguments whose parser has no ``help=`` text, keyed by
 #: ``(command path, flag or positional name)``.
@@ -200,14 +206,138 @@ def config_reference(page: str) -> str:
     return update_page(page)
 
 
+#: The runs the docs cite by name, each recorded by ``python -m nnilc_opt.docs_gen record NAME``
+#: into ``docs/runs/NAME.json`` (what they run; the docs test compares the pages' numbers with them).
+RECORDS = {
+    "bench-stability": "nnilc-opt bench --only stability --json (docs/stability.md, section 6)",
+    "bench-simulate": "nnilc-opt bench --only simulate --json (docs/rig-model.md, the compiled route)",
+    "check-cli": "nnilc-opt check examples/paper_single_task.toml, with and without --no-robust, "
+                 "from the repository root (docs/stability.md, sections 5 and 8)",
+}
+
+
+def _machine() -> dict:
+    import datetime
+    import os
+    import platform
+
+    return {"recorded_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "python": platform.python_version(), "machine": platform.machine(), "cpu_count": os.cpu_count(),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+
+
+def record(name: str) -> dict:
+    """Run the recorded run ``name`` of :data:`RECORDS` and return its record (JSON-able)."""
+    import json
+    import os
+    import subprocess
+    import time
+
+    from .resources import checkout_root
+
+    if name not in RECORDS:
+        raise KeyError(f"record: {name!r} is not one of {sorted(RECORDS)}")
+    out = {"name": name, "what": RECORDS[name], **_machine()}
+    if name.startswith("bench-"):
+        from .benchmarks import run_benchmarks
+
+        out["cases"] = run_benchmarks(only=name[len("bench-"):])
+    else:
+        root = checkout_root()
+        if root is None:
+            raise RuntimeError("record check-cli: needs a source checkout (examples/paper_single_task.toml)")
+        runs = []
+        for run_name, extra in (("check", []), ("check-no-robust", ["--no-robust"])):
+            cmd = ["check", "examples/paper_single_task.toml", "--json", *extra]
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "nnilc_opt.cli", *cmd], cwd=root, capture_output=True,
+                               text=True, check=True, env={**os.environ, "MPLBACKEND": "Agg"})
+            wall = time.perf_counter() - t0
+            doc = json.loads(p.stdout)
+            runs.append({"name": run_name, "command": "nnilc-opt " + " ".join(cmd), "wall_s": wall,
+                         "verdict": doc["verdict"], "go": doc["go"], "timings": doc["timings"]})
+        out["runs"] = runs
+    out["load_average_1min_after"] = round(os.getloadavg()[0], 2)
+    return out
+
+
+#: A number of the prose and the record it comes from: ``NUMBER [UNIT]<!-- source: FILE KEY -->``.
+SOURCE_RE = re.compile(r"(?P<num>[-+]?\d[\d,]*(?:\.\d+)?(?:[eE][-+]?\d+)?)(?P<sp>\s*)(?P<unit>µs|us|ms|s|min|MiB)?"
+                       r"(?P<bold>\**)(?P<sp2>\s*)<!--\s*source:\s*(?P<file>\S+)\s+(?P<key>\S+)\s*-->")
+#: the unit a number is written in, for a record value in seconds (a key ending in ``_s``)
+UNIT_SCALE = {None: 1.0, "s": 1.0, "ms": 1e3, "µs": 1e6, "us": 1e6, "min": 1 / 60, "MiB": 1.0}
+
+
+def record_value(doc, key: str) -> float:
+    """The number at ``key`` of a JSON record: a dotted path, ``[NAME]`` selects the element of a list
+    whose ``name`` is NAME, ``sum:PATH`` sums the numbers of a table, ``KEY*FACTOR`` scales."""
+    key, _, factor = key.partition("*")
+    total = key.startswith("sum:")
+    obj = doc
+    for part in re.findall(r"[^.\[\]]+|\[[^\]]+\]", key[4:] if total else key):
+        if part.startswith("["):
+            hits = [x for x in obj if isinstance(x, dict) and x.get("name") == part[1:-1]]
+            if len(hits) != 1:
+                raise KeyError(f"{key}: {len(hits)} list elements named {part[1:-1]!r}")
+            obj = hits[0]
+        elif isinstance(obj, list):
+            obj = obj[int(part)]
+        else:
+            obj = obj[part]
+    if total:
+        obj = sum(v for v in obj.values() if isinstance(v, (int, float)) and not isinstance(v, bool))
+    if not isinstance(obj, (int, float)) or isinstance(obj, bool):
+        raise KeyError(f"{key}: not a number ({obj!r})")
+    return float(obj) * (float(factor) if factor else 1.0)
+
+
+def fill_sources(page: str, root=None) -> str:
+    """``page`` with every sourced number rewritten from its record, with the digits the page shows.
+
+    A number followed by ``<!-- source: FILE KEY -->`` (``FILE`` relative to the repository, e.g.
+    ``docs/runs/bench-stability.json``) is the record's value at ``KEY`` (:func:`record_value`), in the
+    unit written after it when the key is in seconds (``_s``); only the digits change, so a page keeps
+    its precision. ``python -m nnilc_opt.docs_gen sources PAGE --write`` does this after a new record.
+    """
+    import json
+    from pathlib import Path
+
+    from .resources import checkout_root
+
+    base = Path(root) if root is not None else checkout_root()
+    cache: dict = {}
+
+    def one(m):
+        f = base / m.group("file")
+        doc = cache.setdefault(f, json.loads(f.read_text(encoding="utf-8")))
+        val = record_value(doc, m.group("key"))
+        if m.group("key").partition("*")[0].endswith("_s"):
+            val *= UNIT_SCALE[m.group("unit")]
+        shown = m.group("num").replace(",", "")
+        mant, _, exp = shown.lower().partition("e")
+        decimals = len(mant.split(".")[1]) if "." in mant else 0
+        if exp:
+            num = f"{val:.{decimals}e}".replace("e-0", "e-").replace("e+0", "e")
+        elif "," in m.group("num"):
+            num = f"{round(val):,}"
+        else:
+            num = f"{val:.{decimals}f}"
+        return num + m.group(0)[len(m.group("num")):]
+
+    return SOURCE_RE.sub(one, page)
+
+
 _USAGE = ("usage: python -m nnilc_opt.docs_gen cli > docs/cli.md\n"
-          "       python -m nnilc_opt.docs_gen config docs/config.md [--write]")
+          "       python -m nnilc_opt.docs_gen config docs/config.md [--write]\n"
+          f"       python -m nnilc_opt.docs_gen record {{{','.join(RECORDS)}}}   (writes docs/runs/NAME.json)\n"
+          "       python -m nnilc_opt.docs_gen sources PAGE [--write]   (its sourced numbers from their records)")
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m nnilc_opt.docs_gen cli``: print the CLI reference to stdout;
     ``python -m nnilc_opt.docs_gen config PAGE [--write]``: the configuration page with its tables regenerated
-    (printed, or written back to ``PAGE``)."""
+    (printed, or written back to ``PAGE``); ``python -m nnilc_opt.docs_gen record NAME``: run one of
+    :data:`RECORDS` and write ``docs/runs/NAME.json``."""
     from pathlib import Path
 
     argv = sys.argv[1:] if argv is None else argv
@@ -221,6 +351,29 @@ def main(argv: list[str] | None = None) -> int:
             path.write_text(text, encoding="utf-8")
         else:
             sys.stdout.write(text)
+        return 0
+    if len(argv) in (2, 3) and argv[0] == "sources" and argv[2:] in ([], ["--write"]):
+        path = Path(argv[1])
+        text = fill_sources(path.read_text(encoding="utf-8"))
+        if argv[2:]:
+            path.write_text(text, encoding="utf-8")
+        else:
+            sys.stdout.write(text)
+        return 0
+    if len(argv) == 2 and argv[0] == "record" and argv[1] in RECORDS:
+        import json
+
+        from .resources import checkout_root
+
+        root = checkout_root()
+        if root is None:
+            print("python -m nnilc_opt.docs_gen record: needs a source checkout (writes docs/runs/)", file=sys.stderr)
+            return 2
+        doc = record(argv[1])
+        path = root / "docs" / "runs" / f"{argv[1]}.json"
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        print(path)
         return 0
     print(_USAGE, file=sys.stderr)
     return 2
