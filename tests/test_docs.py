@@ -41,9 +41,9 @@ What runs, by rule:
 * **Printed output.** A ``text`` block preceded by ``<!-- docs-test: output -->`` is what the closest
   runnable block before it prints: the last command of a shell block, or a whole Python block.
   The page's text and the command's output are compared as sequences of words, whitespace and
-  line breaks ignored; a number in the page matches when the printed number, rounded to the digits
-  the page shows, equals it (``0.2`` matches ``0.2000`` and ``0.19996``, not ``0.21``); a word ``...``
-  in the page stands for any run of printed words. In the printed output the value of a variable the
+  line breaks ignored; numbers are compared as numbers, to every digit printed (``0.2`` matches
+  ``0.20`` and ``2e-1``, not ``0.1997``: a page may not round what the command prints); a word ``...``
+  in the page stands for any run of printed words (for a number that differs between machines, say). In the printed output the value of a variable the
   page exported is written back as ``$NAME`` (the page shows ``$NNILC_OPT_DATA_DIR/emps/...``, not this
   machine's path).
 * **Data that cannot ship.** The measured EMPS logs are under the benchmark authors' licence. A
@@ -77,6 +77,7 @@ and friction preset it accepts and its default, README links the page; the extra
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import importlib
 import inspect
 import json
@@ -243,12 +244,12 @@ def _shown_tolerance(shown: str) -> float:
 
 
 def _same(doc, got) -> bool:
+    """Words are equal; numbers are equal as decimal numbers (``0.2`` = ``0.20`` = ``2e-1`` != ``0.1997``)."""
     if isinstance(doc, tuple) != isinstance(got, tuple):
         return False
     if not isinstance(doc, tuple):
         return doc == got
-    d, g = float(doc[1]), float(got[1])
-    return abs(d - g) <= _shown_tolerance(doc[1]) + 1e-300
+    return decimal.Decimal(doc[1]) == decimal.Decimal(got[1])
 
 
 def compare_output(expected: str, printed: str) -> str | None:
@@ -624,13 +625,14 @@ def test_the_collector_finds_indented_fences_marks_and_commands():
 
 def test_output_comparison_rules():
     printed = "NO-GO: x, N = 6000; ||T|| = 0.20002 (residual 9.31e-05) at 0 Hz\n  line two [-1.5, 1.5] V"
-    assert compare_output("NO-GO: x, N = 6000; ||T|| = 0.20002 (residual 9.3e-05) at 0 Hz line two [-1.5, 1.5] V",
+    assert compare_output("NO-GO: x, N = 6000; ||T|| = 0.20002 (residual 9.31e-5) at 0 Hz line two [-1.5, 1.50] V",
                           printed) is None
-    assert compare_output("NO-GO:   x,\n N = 6000; ||T|| = 0.2 (residual 9.3e-05) at 0 Hz ...", printed) is None
+    assert compare_output("NO-GO:   x,\n N = 6000; ||T|| = 0.20002 (residual ... ) at 0.0 Hz ...", printed) is None
     assert compare_output("NO-GO: ... at 0 Hz ... V", printed) is None
-    bad = compare_output("NO-GO: x, N = 6000; ||T|| = 0.20002 (residual 9.3e-05) at 0.1997 Hz ...", printed)
+    bad = compare_output("NO-GO: x, N = 6000; ||T|| = 0.20002 (residual 9.31e-05) at 0.1997 Hz ...", printed)
     assert bad and "0.1997" in bad and "at 0 Hz" in bad
-    assert compare_output("||T|| = 0.21", "||T|| = 0.20002") is not None
+    assert compare_output("||T|| = 0.2", "||T|| = 0.20002") is not None  # no rounding of what is printed
+    assert compare_output("at 0 Hz", "at 0.1997 Hz") is not None
     assert compare_output("N = 600", "N = 6000") is not None
     assert compare_output("ok", "ok and more") is not None  # the page shows all of it, or says ...
     assert _written_back("ok /data/x/emps/a.mat: 4", {"NNILC_OPT_DATA_DIR": "/data/x"}) == "ok $NNILC_OPT_DATA_DIR/emps/a.mat: 4"
