@@ -29,7 +29,7 @@ import argparse
 import re
 import sys
 
-__all__ = ["EXTRA_HELP", "RECORDS", "cli_reference", "record", "record_value", "fill_sources", "config_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
+__all__ = ["EXTRA_HELP", "RECORDS", "cli_reference", "record", "record_value", "fill_sources", "SourceError", "config_reference", "iter_commands", "describe", "undocumented_arguments", "stale_extra_help", "main"]
 
 #: Descriptions of the arguments whose parser has no ``help=`` text, keyed by
 #: ``(command path, flag or positional name)``.
@@ -211,6 +211,10 @@ def config_reference(page: str) -> str:
 RECORDS = {
     "bench-stability": "nnilc-opt bench --only stability --json (docs/stability.md, section 6)",
     "bench-simulate": "nnilc-opt bench --only simulate --json (docs/rig-model.md, the compiled route)",
+    "bench-nn": "nnilc-opt bench --only nn --json (docs/nn.md, Speed)",
+    "bench-rig-serial": "nnilc-opt bench --only rig-serial --json (docs/rig-protocol.md)",
+    "bench-import": "nnilc-opt bench --only import --json (docs/install.md, Import time)",
+    "bench-sweep": "nnilc-opt bench --only sweep --json (docs/sweep.md, Throughput)",
     "check-cli": "nnilc-opt check examples/paper_single_task.toml, with and without --no-robust, "
                  "from the repository root (docs/stability.md, sections 5 and 8)",
 }
@@ -268,6 +272,10 @@ SOURCE_RE = re.compile(r"(?P<num>[-+]?\d[\d,]*(?:\.\d+)?(?:[eE][-+]?\d+)?)(?P<sp
 UNIT_SCALE = {None: 1.0, "s": 1.0, "ms": 1e3, "µs": 1e6, "us": 1e6, "min": 1 / 60, "MiB": 1.0}
 
 
+class SourceError(LookupError):
+    """A sourced number whose record or key does not exist (the message names the file and the key)."""
+
+
 def record_value(doc, key: str) -> float:
     """The number at ``key`` of a JSON record: a dotted path, ``[NAME]`` selects the element of a list
     whose ``name`` is NAME, ``sum:PATH`` sums the numbers of a table, ``KEY*FACTOR`` scales."""
@@ -278,16 +286,18 @@ def record_value(doc, key: str) -> float:
         if part.startswith("["):
             hits = [x for x in obj if isinstance(x, dict) and x.get("name") == part[1:-1]]
             if len(hits) != 1:
-                raise KeyError(f"{key}: {len(hits)} list elements named {part[1:-1]!r}")
+                raise SourceError(f"{key}: {len(hits)} list elements named {part[1:-1]!r}")
             obj = hits[0]
-        elif isinstance(obj, list):
+        elif isinstance(obj, list) and part.isdigit() and int(part) < len(obj):
             obj = obj[int(part)]
-        else:
+        elif isinstance(obj, dict) and part in obj:
             obj = obj[part]
+        else:
+            raise SourceError(f"{key}: no {part!r} in the record")
     if total:
         obj = sum(v for v in obj.values() if isinstance(v, (int, float)) and not isinstance(v, bool))
     if not isinstance(obj, (int, float)) or isinstance(obj, bool):
-        raise KeyError(f"{key}: not a number ({obj!r})")
+        raise SourceError(f"{key}: not a number ({obj!r})")
     return float(obj) * (float(factor) if factor else 1.0)
 
 
@@ -309,8 +319,13 @@ def fill_sources(page: str, root=None) -> str:
 
     def one(m):
         f = base / m.group("file")
+        if not f.is_file():
+            raise SourceError(f"source {m.group('file')!r}: no such record (python -m nnilc_opt.docs_gen record NAME)")
         doc = cache.setdefault(f, json.loads(f.read_text(encoding="utf-8")))
-        val = record_value(doc, m.group("key"))
+        try:
+            val = record_value(doc, m.group("key"))
+        except SourceError as exc:
+            raise SourceError(f"source {m.group('file')!r}, key {exc}") from None
         if m.group("key").partition("*")[0].endswith("_s"):
             val *= UNIT_SCALE[m.group("unit")]
         shown = m.group("num").replace(",", "")
@@ -354,7 +369,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if len(argv) in (2, 3) and argv[0] == "sources" and argv[2:] in ([], ["--write"]):
         path = Path(argv[1])
-        text = fill_sources(path.read_text(encoding="utf-8"))
+        try:
+            text = fill_sources(path.read_text(encoding="utf-8"))
+        except SourceError as exc:
+            print(f"python -m nnilc_opt.docs_gen sources: {path}: {exc.args[0]}", file=sys.stderr)
+            return 2
         if argv[2:]:
             path.write_text(text, encoding="utf-8")
         else:

@@ -58,14 +58,16 @@ What runs, by rule:
 
 **Numbers in prose name their run.** A measured number in the prose is followed by the HTML comment
 ``<!-- source: FILE KEY -->``: ``FILE`` a JSON record in the repository (``docs/report/metrics.json``
-of the committed ``nnilc-opt reproduce`` run, or a record under ``docs/runs/`` written by
-``python -m nnilc_opt.docs_gen record NAME``), ``KEY`` a dotted path into it (``timings_s.kalman``; a
-list element by its ``name``, ``cases[stability-check-robust].median_s``; ``sum:timings_s`` for the sum
-of a table). The number must equal the recorded value rounded to the digits shown, in the unit written
-after it (``s``, ``ms``, ``µs``, ``min``: the record holds seconds for keys ending in ``_s``). Every
-timing in a sentence (or table row) of the prose that cites a run (``docs/report``, ``REPORT.md``,
-``metrics.json`` of the report, ``make reproduce``, ``nnilc-opt reproduce``, ``docs/runs/``), and every
-timing on ``docs/stability.md``, must carry such a comment.
+of the committed ``nnilc-opt reproduce`` run, ``docs/sweep/summary.json`` of the committed sweep, or a
+record under ``docs/runs/`` written by ``python -m nnilc_opt.docs_gen record NAME``), ``KEY`` a dotted
+path into it (``timings_s.kalman``; a list element by its ``name``,
+``cases[stability-check-robust].median_s``; ``sum:timings_s`` for the sum of a table; ``KEY*FACTOR``).
+The number must equal the recorded value rounded to the digits shown, in the unit written after it
+(``s``, ``ms``, ``µs``, ``min`` convert a key in seconds, one ending in ``_s``; any other key is in the
+record's own unit). ``python -m nnilc_opt.docs_gen sources PAGE --write`` refills them after a new
+record. Every timing in a sentence (or table row) of the prose that cites a run (``docs/report``,
+``REPORT.md``, ``make reproduce``, ``nnilc-opt reproduce``, ``docs/runs/``, ``docs/sweep/``,
+``nnilc-opt bench``), and every timing on ``docs/stability.md``, must carry such a comment.
 
 Also here: ``docs/cli.md`` is exactly what ``python -m nnilc_opt.docs_gen cli`` writes for the
 current parser, every CLI argument has a description, ``simulate``'s help names every reference form
@@ -290,7 +292,7 @@ from nnilc_opt.docs_gen import record_value  # noqa: E402
 
 _TIMING = re.compile(r"(?<![\w.])\d[\d,]*(?:\.\d+)?(?:\s*[–-]\s*\d+(?:\.\d+)?)?\s+(?:µs|ms|s|min)\b(?!\s*⁻)")
 _SENTENCE_END = re.compile(r"(?<=[.;])\s+(?=[A-Z`*(\[])")
-_CITES_RUN = re.compile(r"docs/report|REPORT\.md|make reproduce|nnilc-opt reproduce|docs/runs/")
+_CITES_RUN = re.compile(r"docs/report|REPORT\.md|make reproduce|nnilc-opt reproduce|docs/runs/|docs/sweep/|nnilc-opt bench")
 
 
 def prose(text: str, code: bool = False) -> str:
@@ -367,14 +369,11 @@ def source_mismatches(page: str, text: str) -> list[str]:
             key = m.group("key")
             try:
                 val = record_value(doc, key)
-            except (KeyError, IndexError, ValueError, TypeError) as exc:
+            except (LookupError, ValueError, TypeError) as exc:
                 bad.append(f"{page}:{line}: {m.group('file')} has no number at {key!r} ({exc})")
                 continue
             unit = m.group("unit")
-            seconds = key.partition("*")[0].endswith("_s")
-            if unit and unit not in ("s", "MiB") and not seconds:
-                bad.append(f"{page}:{line}: {m.group('num')} {unit}: {key!r} is not in seconds (no _s)")
-                continue
+            seconds = key.partition("*")[0].endswith("_s")  # else the record's own unit, as written
             shown = m.group("num").replace(",", "")
             want = val * _UNIT_SCALE[unit] if seconds else val
             if not abs(float(shown) - want) <= _shown_tolerance(shown):
