@@ -31,9 +31,9 @@ What runs, by rule:
   is run by ``bash -c`` with ``nnilc-opt`` replaced by ``<this python> -m nnilc_opt.cli`` and the
   test's Python first on ``PATH`` (so a ``python`` inside ``$(...)`` is the test's too). A line
   ``export NAME=VALUE`` is run by ``bash`` too, and ``NAME`` keeps the value it gets for the rest of
-  the page; so is ``mkdir -p DIR`` (e.g. ``out/`` for a command that refuses a missing folder). All lines of one page run in page order in one folder (so ``session init`` →
-  ``session emulate-trial`` → ``session next`` chain); each must exit with status 0 within its
-  timeout. Every other line is **skipped by rule**: ``make``, ``pip``, ``python -m venv`` / ``build``
+  the page; so is ``mkdir -p DIR`` (e.g. ``out/`` for a command that refuses a missing folder). All
+  lines of one page run in page order in one folder (so ``session init`` → ``session emulate-trial``
+  → ``session next`` chain); each must exit with status 0 within its timeout. Every other line is **skipped by rule**: ``make``, ``pip``, ``python -m venv`` / ``build``
   and activation lines set up the environment this test already runs in.
 * **Python blocks.** The blocks of one page are concatenated in order (a later block may use the
   names of an earlier one) and run as one script in a subprocess, in the page's folder, with a
