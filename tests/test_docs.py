@@ -83,7 +83,6 @@ import decimal
 import importlib
 import inspect
 import json
-import math
 import os
 import pkgutil
 import re
@@ -220,8 +219,8 @@ def shell_commands(block: Block) -> tuple[list[str], list[str]]:
 _NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
 
-def _words(text: str) -> list[str | float]:
-    """Whitespace-separated words, each split into numbers (kept as their text) and the rest."""
+def _words(text: str) -> list[str | tuple[str, str]]:
+    """Whitespace-separated words, each split into numbers (``("num", text)``) and the rest."""
     out: list = []
     for word in text.split():
         if word == "...":
@@ -637,7 +636,7 @@ def test_output_comparison_rules():
     assert _written_back("ok /data/x/emps/a.mat: 4", {"NNILC_OPT_DATA_DIR": "/data/x"}) == "ok $NNILC_OPT_DATA_DIR/emps/a.mat: 4"
 
 
-def test_prose_source_rules(tmp_path):
+def test_prose_source_rules():
     rec = {"wall_s": 112.95, "timings_s": {"a": 1.2, "b": 2.6}, "cases": [{"name": "c1", "median_s": 0.4312}]}
     assert record_value(rec, "sum:timings_s") == pytest.approx(3.8)
     assert record_value(rec, "cases[c1].median_s") == 0.4312
@@ -650,6 +649,22 @@ def test_prose_source_rules(tmp_path):
     assert unsourced_timings("p", "`make reproduce` took 113 s.\n") == ["p:1: '113 s' in '`…` took 113 s.'"]
     assert unsourced_timings("p", "a 6 s trial, no run cited\n") == []
     assert unsourced_timings("docs/stability.md", "the check takes 0.39–0.45 s\n")
+
+
+def test_docs_gen_names_its_records_and_refuses_others(capsys):
+    from nnilc_opt.docs_gen import RECORDS, SourceError, fill_sources, main, record
+
+    assert {"bench-stability", "check-cli"} <= set(RECORDS)
+    for name in RECORDS:  # every record the docs cite exists, made by the command that names it
+        doc = json.loads((REPO / "docs" / "runs" / f"{name}.json").read_text(encoding="utf-8"))
+        assert doc["name"] == name and doc["what"] == RECORDS[name] and "load_average_1min" in doc
+    with pytest.raises(KeyError, match="not one of"):
+        record("bench-nothing")
+    assert main(["record", "bench-nothing"]) == 2 and "record" in capsys.readouterr().err
+    with pytest.raises(SourceError, match=r"'docs/runs/none.json': no such record"):
+        fill_sources("1 s<!-- source: docs/runs/none.json wall_s -->")
+    with pytest.raises(SourceError, match=r"'docs/report/metrics.json', key wall: no 'wall'"):
+        fill_sources("1 s<!-- source: docs/report/metrics.json wall -->")
 
 
 def test_sourced_numbers_are_filled_from_their_records(capsys, tmp_path):
