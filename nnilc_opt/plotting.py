@@ -24,9 +24,9 @@ def _save(fig, ax, path, title: str) -> Path:
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    return p
+    from .atomic import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_trial(trial, path: str | Path, title: str = "", ts: float = 1e-3,

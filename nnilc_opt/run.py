@@ -77,14 +77,17 @@ class RunFolder:
         return self.out / "journal" / variant
 
     def previous(self) -> dict | None:
+        from .validation import SIDECAR_MAX_BYTES, read_text
+
         if not self.manifest.exists():
             return None
         try:
-            doc = json.loads(self.manifest.read_text())
+            doc = json.loads(read_text(self.manifest, ConfigError, "--out: ", "run manifest (run.json)",
+                                       max_bytes=SIDECAR_MAX_BYTES))
             if doc.get("format") != RUN_FORMAT:
                 raise ValueError("format")
             return doc
-        except (ValueError, OSError, UnicodeDecodeError):
+        except (ValueError, OSError):  # ConfigError is a ValueError: a FIFO, a huge or a non-UTF-8 run.json
             return {"complete": False, "corrupt": True}
 
     def finished(self) -> dict | None:
@@ -92,14 +95,64 @@ class RunFolder:
         prev = self.previous()
         if prev is None or not prev.get("complete") or prev.get("config_sha256") != self.digest:
             return None
+        from .validation import SIDECAR_MAX_BYTES, read_text
+
         try:
-            return json.loads((self.out / "metrics.json").read_text())
+            doc = json.loads(read_text(self.out / "metrics.json", ConfigError, "--out: ", "metrics file",
+                                       max_bytes=16 * SIDECAR_MAX_BYTES))
         except (OSError, ValueError):
             return None
+        self.clean()
+        return doc
+
+    def planned(self) -> list[str]:
+        """The names of the files (and the folder ``journal``) a run of the configuration writes here."""
+        names = ["run.json", "metrics.json", "mse.png", "stop.json", "effort_model.nnilc", "journal"]
+        for v in self.cfg.variants:
+            names += [f"{v.name}.h5", f"{v.name}_last_trial.png"]
+        return names
+
+    def check_files(self, prev: dict | None) -> None:
+        """The output-path rule (:mod:`nnilc_opt.outputs`) for the run's files: none is an input of the
+        configuration (the TOML file, its ``csv:`` references) or a FIFO, device or folder where a file goes;
+        and a folder that holds no run (no ``run.json`` of one) holds none of the files the run writes."""
+        from .atomic import refuse_special
+        from .outputs import config_inputs, same_file
+
+        ins = config_inputs(self.cfg)
+        for name in self.planned():
+            p = self.out / name
+            for k, q in ins.items():
+                if same_file(p, q):
+                    raise ConfigError(f"--out: {p} is the input {k} ({q}); the run would overwrite it (choose "
+                                      "another --out)")
+            if name == "journal":
+                if p.exists() and (prev is None or not p.is_dir()):
+                    raise ConfigError(f"--out: {p} exists and {self.out} holds no run (no run.json); refusing to "
+                                      "replace it (remove it or choose another --out)")
+                continue
+            refuse_special(p, "--out")
+            if prev is None and p.exists() and p.stat().st_size > 0:
+                raise ConfigError(f"--out: {p} exists and {self.out} holds no run (no run.json lists it); refusing "
+                                  "to replace it (remove it or choose another --out)")
+
+    def clean(self) -> None:
+        """Remove the temporary files killed writes left in the folder and its journal (:mod:`nnilc_opt.atomic`)."""
+        from .atomic import clean_stale_temps
+
+        clean_stale_temps(self.out)
+        jd = self.out / "journal"
+        if jd.is_dir():
+            for d in jd.iterdir():
+                if d.is_dir() and not d.is_symlink():
+                    clean_stale_temps(d)
 
     def open(self, resume: bool) -> bool:
         """Prepare the folder; return True when an earlier run is continued."""
         prev = self.previous()
+        self.check_files(prev)
+        if prev is not None:
+            self.clean()
         if prev is not None and prev.get("corrupt"):
             raise ConfigError(f"--out: {self.manifest} is unreadable; remove the folder or choose another --out")
         if resume and prev is not None and not prev.get("complete", False):

@@ -269,6 +269,12 @@ class Reference:
         return self.amplitude_mm * np.where(up, s, 1.0 - s)
 
 
+#: Bound of a ``csv:`` reference file's size: header and comments, then each of its N rows (a row of
+#: twenty ``%.17g`` columns is 500 bytes).
+REFERENCE_CSV_HEAD_BYTES = 2**20
+REFERENCE_CSV_ROW_BYTES = 512
+
+
 def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
                     base_dir: str | None = None) -> "Reference | SampledReference":
     """Any of :data:`REFERENCE_FORMS`; ``csv:PATH[:COLUMN]`` gives a :class:`SampledReference`.
@@ -293,10 +299,11 @@ def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
     p = Path(path)
     if base_dir is not None and not p.is_absolute():
         p = Path(base_dir) / p
-    try:
-        lines = p.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SignalError(f"reference: {text!r}: cannot read {p} ({getattr(exc, 'strerror', None) or exc})") from None
+    from .validation import read_text
+
+    n = int(round(duration_s / ts))
+    lines = read_text(p, SignalError, f"reference: {text!r}: ", "reference CSV file",
+                      max_bytes=REFERENCE_CSV_HEAD_BYTES + n * REFERENCE_CSV_ROW_BYTES).splitlines()
     rows = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
     header = None
     try:
@@ -315,11 +322,11 @@ def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
         vals = np.array([float(r.split(",")[idx]) for r in rows])
     except (ValueError, IndexError):
         raise SignalError(f"reference: {text!r}: {p} column {idx} must hold one number per row") from None
-    n = int(round(duration_s / ts))
     if vals.size != n:
         raise SignalError(f"reference: {text!r}: {p} holds {vals.size} samples, the trial has {n} "
                           f"(duration_s {duration_s:g} s at ts {ts:g} s); nothing is resampled")
-    return SampledReference(values=vals, ts=ts, name=f"csv:{p.name}" + (f":{col}" if col is not None else ""))
+    return SampledReference(values=vals, ts=ts, name=f"csv:{p.name}" + (f":{col}" if col is not None else ""),
+                            source=str(p))
 
 
 @dataclass(frozen=True, eq=False)
@@ -334,11 +341,14 @@ class SampledReference:
         Its sampling time; :meth:`samples` refuses another one.
     name : str
         Label used in results (reference identifier).
+    source : str, optional
+        The file it was read from (``csv:PATH``): an input no command may overwrite.
     """
 
     values: np.ndarray
     ts: float
     name: str = "sampled"
+    source: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "values", as_signal(self.values, "reference.values").copy())

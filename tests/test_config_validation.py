@@ -300,7 +300,7 @@ def test_os_error_on_an_output_of_another_command_is_one_line(tmp_path, capsys):
     """``train-nn --out`` has no argument type of its own; its mkdir fails on a file in the path."""
     (tmp_path / "afile").write_text("x")
     rc = main(["train-nn", str(EX / "train_nn.toml"), "--out", str(tmp_path / "afile" / "sub")])
-    _check_one_line(rc, capsys.readouterr().err, "train-nn", "afile", "Not a directory")
+    _check_one_line(rc, capsys.readouterr().err, "train-nn", "afile", "is a file, not a directory")
 
 
 # --------------------------------------------------------------------------------------------

@@ -19,7 +19,12 @@ def _cmd_simulate(args) -> int:
     ref = Reference.parse(args.reference, args.duration)
     r = ref.samples(rig.ts)
     tr = simulate_trial(rig, r, seed=args.seed)
+    from ..atomic import atomic_write_text
+    from ..outputs import Output, check_outputs
+
     out = Path(args.out)
+    check_outputs([Output(out / "metrics.json", "json", "--out"), Output(out / "trial.png", "figure", "--out")],
+                  {"--reference": ref.source if hasattr(ref, "source") else None})
     out.mkdir(parents=True, exist_ok=True)
     # peak velocity of the sine, m/s
     diag = rig.diagnostic(velocity_scale_m_s=2 * 3.141592653589793 * ref.frequency_hz * ref.amplitude_mm * 1e-3,
@@ -38,7 +43,7 @@ def _cmd_simulate(args) -> int:
         "sim_time_s": tr.meta["sim_time_s"],
         "friction_diagnostic": diag.to_dict(),
     }
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    atomic_write_text(out / "metrics.json", json.dumps(m, indent=2), what="--out")
     plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts,
                limits=(rig.v_min, rig.v_max))
     print(json.dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))

@@ -5,7 +5,8 @@
     :func:`nnilc_opt.io.load.load_log` and writes the selected trials with
     :func:`nnilc_opt.io.write_campaign` (temporary file in the
     output's folder, ``fsync``, ``os.replace``: a file already at ``--out`` is
-    never left half-written). ``--out`` may not be the input.
+    never left half-written). ``--out`` may not be an input (the log, the MAP
+    file), and replaces only an earlier campaign log (:mod:`nnilc_opt.outputs`).
 ``nnilc-opt log validate LOG [--map MAP]``
     Reads every trial (partial ones included) and prints one line: trials,
     samples, channels.
@@ -50,6 +51,12 @@ def _cmd_convert(args) -> int:
         raise ConfigError(f"--out {str(out)!r} is a folder, expected a file path such as LOG.h5")
     if not out.parent.is_dir():
         raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
+    from ..outputs import Output, check_outputs
+
+    inputs = {"IN": src, "--map": args.map}
+    if src.is_dir():  # a folder of CSV trials: each is an input
+        inputs.update({f"IN/{f.name}": f for f in sorted(src.glob("trial_*.csv"))})
+    check_outputs([Output(out, "campaign-log", "--out")], inputs)
     full = load_log(src, args.map, include_partial=True)
     campaign = select_trials(full, args.trials, args.include_partial, file=str(src))
     _warn(campaign)

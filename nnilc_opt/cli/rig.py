@@ -38,6 +38,11 @@ def _cmd_emulate(args) -> int:
         rig, seed = rig_preset(), 0 if args.seed is None else args.seed
     if args.speed < 0:
         raise ConfigError(f"--speed: expected a number >= 0, got {args.speed!r}")
+    from ..outputs import Output, check_outputs
+
+    check_outputs([Output(args.port_file, "port-file", "--port-file")]
+                  + ([Output(args.state_file, "json", "--state-file")] if args.state_file else []),
+                  {"--config": args.config})
     fault = FaultPlan(kind=args.fault, trial=args.fault_trial, frame=args.fault_frame, delay_s=args.delay_s,
                       link_bytes_per_s=args.link_bytes_per_s)
     emu = RigEmulator(rig, seed=seed, speed=args.speed, fault=fault, state_file=args.state_file)

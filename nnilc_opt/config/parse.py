@@ -334,15 +334,10 @@ def load_config(path: str | Path) -> RunConfig:
         The file is missing, a directory, unreadable, not UTF-8 text, empty, not valid TOML, or its
         content is invalid; the message names the file and, for content, the key.
     """
-    from ..validation import read_bytes
+    from ..validation import CONFIG_MAX_BYTES, read_text
 
     p = Path(path)
-    data = read_bytes(p, ConfigError, "", "configuration file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{p}: not a UTF-8 text file (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
-                          f"expected a TOML configuration") from None
+    text = read_text(p, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES)
     if not text.strip():
         raise ConfigError(f"{p}: the file is empty; expected at least a [law] (or [variants.NAME]) table, and a "
                           f"[task] table to run it")

@@ -15,6 +15,7 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import os
 import re
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -66,6 +67,26 @@ def _where(trial: Any, fld: str, file: str | None = None) -> str:
 
 def _fail(trial: Any, fld: str, msg: str, file: str | None = None) -> LogFormatError:
     return LogFormatError(f"{_where(trial, fld, file)}: {msg}")
+
+
+def check_log_file(path: str | Path) -> None:
+    """Refuse, from ``os.stat`` alone (nothing is opened), a log path that is missing, a FIFO, a device or a
+    socket, or a file larger than :data:`~nnilc_opt.validation.LOG_MAX_BYTES` (a log is read whole)."""
+    from ..validation import LOG_MAX_BYTES, _node_kind, _size
+
+    file = str(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise _fail(None, "<file>", "does not exist", file) from None
+    except OSError as exc:
+        raise _fail(None, "<file>", f"cannot be read: {exc.strerror or exc}", file) from None
+    node = _node_kind(st.st_mode)
+    if node is not None and node != "a directory":
+        raise _fail(None, "<file>", f"is {node}, expected a log file or a folder of CSV files", file)
+    if node is None and st.st_size > LOG_MAX_BYTES:
+        raise _fail(None, "<file>", f"{_size(st.st_size)}, larger than a log can be (at most "
+                    f"{_size(LOG_MAX_BYTES)}: a log is read whole into memory)", file)
 
 
 @contextlib.contextmanager

@@ -134,6 +134,18 @@ _HDR_KEYS = {"format_version", "ts", "architecture", "command_limits", "controll
 _THDR_KEYS = {"index", "reference_id", "complete", "t0", "timestamp", "attrs", "n_samples", "channels", "has_time"}
 
 
+def _read_csv_text(p: Path) -> str:
+    """A CSV log's text through the bounded reader (regular file, at most a log's size, UTF-8 with or without
+    a byte-order mark); a refusal names the file."""
+    from ..validation import LOG_MAX_BYTES, read_text
+
+    try:
+        return read_text(p, LogFormatError, "", "CSV log", max_bytes=LOG_MAX_BYTES)
+    except LogFormatError as exc:
+        msg, head = str(exc), f"{p}: "
+        raise _fail(None, "<file>", msg[len(head):] if msg.startswith(head) else msg, str(p)) from None
+
+
 def _campaign_from_header(h: Mapping[str, Any], trials: tuple[TrialLog, ...]) -> CampaignLog:
     lim = h["command_limits"]
     if not isinstance(lim, list) or len(lim) != 2:
@@ -146,10 +158,7 @@ def _campaign_from_header(h: Mapping[str, Any], trials: tuple[TrialLog, ...]) ->
 
 
 def _read_own_csv(fp: Path) -> tuple[dict[str, Any], str, list[TrialLog]]:
-    try:
-        text = fp.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise _fail(None, "<file>", f"cannot be read: {exc}") from None
+    text = _read_csv_text(fp)
     lines = text.splitlines()
     if not lines or not lines[0].startswith(CSV_MAGIC):
         raise _fail(None, "format_version", f"first line is not '{CSV_MAGIC} {FORMAT_VERSION}'; "
@@ -247,10 +256,7 @@ def _read_own_csv(fp: Path) -> tuple[dict[str, Any], str, list[TrialLog]]:
 
 def _read_foreign_csv(p: Path, delimiter: str) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     file = str(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise _fail(None, "<file>", f"cannot be read: {exc}", file) from None
+    text = _read_csv_text(p)
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise _fail(None, "<header>", "no header row", file)

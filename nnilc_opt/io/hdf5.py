@@ -3,10 +3,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +12,7 @@ import numpy as np
 
 from nnilc_opt.errors import LogFormatError
 
-from .campaign import CampaignLog, FORMAT_NAME, FORMAT_VERSION, SUPPORTED_VERSIONS, TrialLog, _ROOT_ATTRS, _TRIAL_ATTRS, _TRIAL_GROUP, _fail, _file_context, content_digest
+from .campaign import CampaignLog, FORMAT_NAME, FORMAT_VERSION, SUPPORTED_VERSIONS, TrialLog, _ROOT_ATTRS, _TRIAL_ATTRS, _TRIAL_GROUP, _fail, _file_context, check_log_file, content_digest
 
 __all__ = ['write_campaign', 'read_campaign']
 
@@ -44,10 +42,10 @@ def write_campaign(path: str | Path, campaign: CampaignLog) -> Path:
     if not isinstance(campaign, CampaignLog):
         raise TypeError(f"campaign must be a CampaignLog, got {type(campaign).__name__}")
     h5py = _h5py()
+    from ..atomic import atomic_path
+
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent or ".")
-    os.close(fd)
-    try:
+    with atomic_path(target, "--out") as tmp:
         with h5py.File(tmp, "w", libver="latest") as f:
             hdr = campaign.header()
             f.attrs["format"] = FORMAT_NAME
@@ -80,14 +78,7 @@ def write_campaign(path: str | Path, campaign: CampaignLog) -> Path:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
-        _fsync_path(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):  # make the rename durable (not possible on every platform)
-        _fsync_path(target.parent if str(target.parent) else Path("."), directory=True)
+        # atomic_path fsyncs the file, refuses a FIFO/device/folder at the target, renames, fsyncs the folder
     return target
 
 
@@ -129,6 +120,7 @@ def read_campaign(path: str | Path) -> CampaignLog:
     file = str(p)
     if not p.is_file():
         raise _fail(None, "<file>", "does not exist or is not a regular file", file)
+    check_log_file(p)
     h5py = _h5py()
     try:
         f = h5py.File(p, "r")

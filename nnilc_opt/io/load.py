@@ -26,10 +26,12 @@ from nnilc_opt.errors import LogFormatError
 from . import mapfile as _mapfile
 from . import campaign as _campaign
 from .csvlog import import_csv
+from .campaign import check_log_file
 from .hdf5 import read_campaign
 from .mapped import import_mat
 
-__all__ = ["load_log", "select_trials", "parse_trial_spec", "log_kind", "requires_map", "summary_line"]
+__all__ = ["load_log", "select_trials", "parse_trial_spec", "log_kind", "requires_map", "summary_line",
+           "check_log_file", "trial_ranges", "SPEC_ITEMS_MAX"]
 
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _SPEC_ITEM = re.compile(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?\Z")
@@ -56,10 +58,9 @@ def log_kind(path: str | Path) -> str:
     """
     p = Path(path)
     file = str(p)
+    check_log_file(p)
     if p.is_dir():
         return "csv-dir"
-    if not p.is_file():
-        raise _fail(file, None, "<file>", "does not exist or is not a regular file or folder")
     suffix = p.suffix.lower()
     if suffix == ".mat":
         return "mat"
@@ -91,8 +92,61 @@ def requires_map(path: str | Path) -> bool:
     return False
 
 
+#: Most items (``a`` or ``a-b``) in a trial selection string.
+SPEC_ITEMS_MAX = 10_000
+
+
+def trial_ranges(spec: TrialSpec, *, file: str = "<in-memory>") -> tuple[tuple[int, int], ...]:
+    """The inclusive ranges ``(a, b)`` named by ``spec``, never expanded (``"0-999999999"`` is one pair).
+
+    Raises
+    ------
+    LogFormatError
+        For a malformed spec, an empty one, a reversed range or more than :data:`SPEC_ITEMS_MAX` items.
+    """
+    ranges: list[tuple[int, int]] = []
+    if isinstance(spec, bool):
+        raise _fail(file, None, "trials", f"is {spec!r}, expected '0-2', '1,3' or a sequence of ints")
+    if isinstance(spec, int):
+        if spec < 0:
+            raise _fail(file, None, "trials", f"is {spec!r}, expected a non-negative integer index")
+        ranges = [(spec, spec)]
+    elif isinstance(spec, str):
+        if not spec.strip():
+            raise _fail(file, None, "trials", "is empty, expected e.g. '0-2' or '1,3'")
+        if spec.count(",") >= SPEC_ITEMS_MAX:
+            raise _fail(file, None, "trials", f"has more than {SPEC_ITEMS_MAX} items; give ranges such as '0-99'")
+        for item in spec.split(","):
+            m = _SPEC_ITEM.match(item)
+            if not m:
+                shown = item.strip() if len(item) <= 40 else item.strip()[:40] + "..."
+                raise _fail(file, None, "trials", f"item {shown!r} is not an index or a range 'a-b' "
+                            "(expected e.g. '0-2' or '1,3')")
+            a = int(m.group(1))
+            b = a if m.group(2) is None else int(m.group(2))
+            if b < a:
+                raise _fail(file, None, "trials", f"range {item.strip()!r} is reversed (expected a-b with a <= b)")
+            ranges.append((a, b))
+    elif isinstance(spec, Sequence):
+        if len(spec) > SPEC_ITEMS_MAX:
+            raise _fail(file, None, "trials", f"has {len(spec)} items, more than {SPEC_ITEMS_MAX}")
+        for v in spec:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise _fail(file, None, "trials", f"contains {v!r}, expected non-negative integer indices")
+            ranges.append((int(v), int(v)))
+        if not ranges:
+            raise _fail(file, None, "trials", "is an empty sequence, expected at least one trial index")
+    else:
+        raise _fail(file, None, "trials", f"is {type(spec).__name__}, expected '0-2', '1,3' or a sequence of ints")
+    return tuple(ranges)
+
+
 def parse_trial_spec(spec: TrialSpec, available: Sequence[int], *, file: str = "<in-memory>") -> tuple[int, ...]:
     """Trial indices named by ``spec``, sorted, each checked against ``available``.
+
+    The selection is kept as ranges (:func:`trial_ranges`) and intersected with the trials the log
+    holds: its cost is bounded by the size of the log, whatever the numbers in ``spec``
+    (``"0-999999999"`` names a billion trials; the first one the log lacks is reported).
 
     Parameters
     ----------
@@ -111,38 +165,23 @@ def parse_trial_spec(spec: TrialSpec, available: Sequence[int], *, file: str = "
         For a malformed spec, an empty selection, a reversed range or an
         index the log does not have.
     """
-    have = set(int(j) for j in available)
-    wanted: list[int] = []
-    if isinstance(spec, bool):
-        raise _fail(file, None, "trials", f"is {spec!r}, expected '0-2', '1,3' or a sequence of ints")
-    if isinstance(spec, int):
-        wanted = [spec]
-    elif isinstance(spec, str):
-        if not spec.strip():
-            raise _fail(file, None, "trials", "is empty, expected e.g. '0-2' or '1,3'")
-        for item in spec.split(","):
-            m = _SPEC_ITEM.match(item)
-            if not m:
-                raise _fail(file, None, "trials", f"item {item.strip()!r} of {spec!r} is not an index or a "
-                            "range 'a-b' (expected e.g. '0-2' or '1,3')")
-            a = int(m.group(1))
-            b = a if m.group(2) is None else int(m.group(2))
-            if b < a:
-                raise _fail(file, None, "trials", f"range {item.strip()!r} is reversed (expected a-b with a <= b)")
-            wanted.extend(range(a, b + 1))
-    elif isinstance(spec, Sequence):
-        for v in spec:
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise _fail(file, None, "trials", f"contains {v!r}, expected non-negative integer indices")
-            wanted.append(int(v))
-        if not wanted:
-            raise _fail(file, None, "trials", "is an empty sequence, expected at least one trial index")
-    else:
-        raise _fail(file, None, "trials", f"is {type(spec).__name__}, expected '0-2', '1,3' or a sequence of ints")
-    for j in wanted:
-        if j not in have:
-            raise _fail(file, j, "trials", f"no such trial in the log (trials: {sorted(have)})")
-    return tuple(sorted(set(wanted)))
+    import bisect
+
+    have = sorted(set(int(j) for j in available))
+    chosen: set[int] = set()
+    for a, b in trial_ranges(spec, file=file):
+        lo = bisect.bisect_left(have, a)
+        hi = bisect.bisect_right(have, b)
+        inside = have[lo:hi]
+        if len(inside) != b - a + 1:  # the first index of [a, b] the log lacks
+            missing = a
+            for j in inside:
+                if j != missing:
+                    break
+                missing += 1
+            raise _fail(file, missing, "trials", f"no such trial in the log (trials: {have})")
+        chosen.update(inside)
+    return tuple(sorted(chosen))
 
 
 def load_log(

@@ -315,11 +315,10 @@ def load_map(path: str | Path) -> MapSpec:
         If the file is missing, is not TOML, or breaks the schema of
         ``docs/log-format.md``; the message names the map file and the key.
     """
+    from ..validation import MAP_MAX_BYTES, read_text
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise LogFormatError(f"map file {str(p)!r}: cannot be read ({exc})") from None
+    text = read_text(p, LogFormatError, "map file ", "MAP file (TOML)", max_bytes=MAP_MAX_BYTES)
     return parse_map(text, path=str(p))
 
 

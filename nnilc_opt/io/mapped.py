@@ -12,7 +12,7 @@ import numpy as np
 from nnilc_opt.errors import LogFormatError
 
 from . import mapfile as _mapfile
-from .campaign import CampaignLog, REQUIRED_CHANNELS, TIME_RTOL, TrialLog, _fail, _file_context, _ordered_names, _where
+from .campaign import CampaignLog, REQUIRED_CHANNELS, TIME_RTOL, TrialLog, _fail, _file_context, _ordered_names, _where, check_log_file
 
 __all__ = ['import_mat']
 
@@ -45,6 +45,7 @@ def import_mat(path: str | Path, map: str | Path | _mapfile.MapSpec) -> Campaign
         raise LogFormatError(f"map file {spec.path!r}, key 'format': is {spec.fmt!r}, expected 'mat' for {file!r}")
     if not p.is_file():
         raise _fail(None, "<file>", "does not exist or is not a regular file", file)
+    check_log_file(p)
     import scipy.io
 
     try:

@@ -7,18 +7,17 @@ of :meth:`nnilc_opt.nn.TrainedEffortModel.save` and ``.load``.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
 import os
-import tempfile
 from typing import Any
 
 import numpy as np
 
 from .. import __version__ as _NNILC_VERSION
 from ..errors import ConfigError, ModelFileError
+from ..validation import read_bytes
 from .domain import TrainingDomain
 from .features import Normalizer, check_ts
 from .records import TrainingRecord, utc_now
@@ -56,17 +55,9 @@ def write_container(path: str | os.PathLike[str], meta: dict[str, Any], arrays: 
     sha = digest(meta_bytes, members)
     members["meta"] = np.frombuffer(meta_bytes, dtype=np.uint8)
     members["sha256"] = np.frombuffer(sha.encode("ascii"), dtype=np.uint8)
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".nnilc-model-", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **members)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    from ..atomic import atomic_write
+
+    atomic_write(os.fspath(path), lambda f: np.savez(f, **members), what="model file")
 
 
 def read_container(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -75,10 +66,11 @@ def read_container(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[s
     if not os.path.isfile(where):
         raise ModelFileError(f"{where}: model file does not exist")
     try:
-        with open(where, "rb") as f:
-            raw = f.read()
+        raw = read_bytes(where, ModelFileError, "", "model file")
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             members = {name: z[name] for name in z.files}
+    except ModelFileError:
+        raise
     except Exception as exc:  # any failure to parse the archive is a bad file
         raise ModelFileError(
             f"{where}: not a readable model file (truncated or corrupt .npz archive: {type(exc).__name__}: {exc})"

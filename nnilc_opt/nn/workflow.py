@@ -332,9 +332,9 @@ def plot_training_curve(model, path: Path, title: str = "effort network: trainin
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    from ..atomic import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def train_main(config_path, out, quiet: bool = False, workers: int | None = None) -> dict:
@@ -348,7 +348,13 @@ def train_main(config_path, out, quiet: bool = False, workers: int | None = None
     spec = parse_nn(cfg)
     if spec is None or spec.train_law is None:
         raise ConfigError(f"{config_path}: needs an [nn] table with 'train_law' to train a network")
+    from ..atomic import atomic_write_text
+    from ..outputs import Output, check_outputs, config_inputs
+
     out = Path(out)
+    check_outputs([Output(out / "effort_model.nnilc", "nn-model", "--out"),
+                   Output(out / "training.json", "json", "--out"),
+                   Output(out / "training_curve.png", "figure", "--out")], config_inputs(cfg))
     out.mkdir(parents=True, exist_ok=True)
     model, info = obtain_effort_model(cfg, spec, progress=not quiet, workers=workers)
     path = out / "effort_model.nnilc"
@@ -358,5 +364,5 @@ def train_main(config_path, out, quiet: bool = False, workers: int | None = None
     doc = {"model": str(path), **info, "final_loss": model.training.final_loss,
            "final_rmse": model.training.final_rmse, "epochs": run.epochs_completed,
            "loss_curve": list(model.training.loss_curve), "training_curve": curve.name}
-    (out / "training.json").write_text(json.dumps(doc, indent=2, default=str))
+    atomic_write_text(out / "training.json", json.dumps(doc, indent=2, default=str), what="--out")
     return doc

@@ -42,6 +42,8 @@ __all__ = ["LogCheck", "trial_from_log", "check_log_header", "write_next_signal"
            "session_init", "session_next", "emulate_trial", "replay_once", "load_any_log"]
 
 SIGNAL_FORMAT = "nnilc_opt next learned signal v2"
+#: Most rows of a next-signal CSV (the longest trial of a configuration).
+_ROWS_MAX = 2**20
 _POS_SCALE = {"mm": 1.0, "m": 1e3, "um": 1e-3}
 
 
@@ -231,9 +233,10 @@ def write_next_signal(path, u, v_pred, ts: float, unit: str, meta: dict) -> dict
     np.savetxt(buf, np.column_stack([k, k * ts, u, v_pred]), delimiter=",", fmt=["%d", "%.6f", "%.17g", "%.17g"])
     data = buf.getvalue().encode("ascii")
     side = _sidecar(path)
+    # the header names the sidecar, whose name may be any Unicode text: UTF-8 (never the locale's encoding)
     header = (f"# {SIGNAL_FORMAT}\n# rows={u.size}; data_sha256={sha256_bytes(data)}; sidecar={side.name}; "
               f"trial={meta.get('trial')}; architecture={meta.get('architecture')}; ts={ts!r}\n"
-              f"# k,t_s,learned_signal_{unit},predicted_command_V\n").encode("ascii")
+              f"# k,t_s,learned_signal_{unit},predicted_command_V\n").encode("utf-8")
     blob = header + data
     if side.exists():
         side.unlink()
@@ -246,22 +249,29 @@ def write_next_signal(path, u, v_pred, ts: float, unit: str, meta: dict) -> dict
 
 def read_next_signal(path) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read and verify a file written by :func:`write_next_signal`: ``(u, v_pred, sidecar)``."""
+    from ..validation import SIDECAR_MAX_BYTES, read_bytes, read_text
+
     path = Path(path)
-    try:
-        blob = path.read_bytes()
-    except OSError as exc:
-        raise LogFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     side = _sidecar(path)
+    text = read_text(side, LogFormatError, "", "next-signal sidecar (JSON)", max_bytes=SIDECAR_MAX_BYTES)
     try:
-        doc = json.loads(side.read_text())
-    except (OSError, ValueError) as exc:
-        raise LogFormatError(f"{side}: missing or unreadable sidecar ({exc})") from None
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise LogFormatError(f"{side}: unreadable sidecar ({exc})") from None
+    rows = doc.get("rows") if isinstance(doc, dict) else None
+    if isinstance(rows, bool) or not isinstance(rows, int) or not 0 < rows <= _ROWS_MAX:
+        raise LogFormatError(f"{side}: field 'rows' is {rows!r}, expected an integer in [1, {_ROWS_MAX}]")
+    # the CSV is bounded by its row count: the header, then at most 4 numbers of %.17g per row
+    blob = read_bytes(path, LogFormatError, "", "next-signal CSV", max_bytes=4096 + 2 * len(str(side)) + 96 * rows)
     if doc.get("csv_sha256") != sha256_bytes(blob):
         raise LogFormatError(f"{path}: does not match its sidecar {side.name} (csv_sha256): stale or modified")
     lines = blob.split(b"\n", 3)
     if len(lines) < 4 or lines[0].decode("ascii", "replace") != f"# {SIGNAL_FORMAT}":
         raise LogFormatError(f"{path}: not a {SIGNAL_FORMAT!r} file")
-    fields = dict(p.split("=", 1) for p in lines[1].decode("ascii").lstrip("# ").split("; ") if "=" in p)
+    try:
+        fields = dict(p.split("=", 1) for p in lines[1].decode("utf-8").lstrip("# ").split("; ") if "=" in p)
+    except UnicodeDecodeError:
+        raise LogFormatError(f"{path}: header line 2 is not UTF-8 text") from None
     data = lines[3]
     if fields.get("data_sha256") != sha256_bytes(data):
         raise LogFormatError(f"{path}: data checksum mismatch (data_sha256)")
@@ -360,9 +370,25 @@ def _finish(sess, cfg, out, session_path, allow_violation, extra: dict) -> dict:
     return doc
 
 
+def _signal_outputs(out: Path) -> list:
+    """The next signal and its sidecar, as outputs of the output-path rule (:mod:`nnilc_opt.outputs`)."""
+    from ..outputs import Output
+
+    return [Output(out, "next-signal", "--out"), Output(_sidecar(out), "next-signal-sidecar", "--out (sidecar)")]
+
+
+def _clean(*folders: Path) -> None:
+    """Remove the temporary files killed writes left in the folders of a session (:mod:`nnilc_opt.atomic`)."""
+    from ..atomic import clean_stale_temps
+
+    for d in {Path(f).parent if not Path(f).is_dir() else Path(f) for f in folders}:
+        clean_stale_temps(d)
+
+
 def session_init(config_path, session_path, out, variant=None, force: bool = False) -> dict:
     """``nnilc-opt session init``: a new session; writes the first trial's learned signal."""
     from ..config import load_config
+    from ..outputs import Output, check_outputs, config_inputs
 
     session_path, out = Path(session_path), Path(out)
     refuse_same_file(out, {"CONFIG": config_path, "--session": session_path})
@@ -371,6 +397,13 @@ def session_init(config_path, session_path, out, variant=None, force: bool = Fal
         raise ConfigError(f"--session: {session_path} exists; a session is initialised once (use --force to start over)")
     cfg = load_config(config_path)
     v = _variant(cfg, variant)
+    state = [Output(session_path, "state", "--session", force_needed=True),
+             Output(_meta_path(session_path), "session-meta", "--session (meta file)", force_needed=True)]
+    if v.seeding:
+        state.append(Output(Path(str(session_path) + ".nnilc"), "nn-model", "--session (model file)",
+                            force_needed=True))
+    check_outputs(state + _signal_outputs(out), config_inputs(cfg), force=force)
+    _clean(session_path, out)
     if cfg.schedule is None:
         raise ConfigError(f"{cfg.path}: missing [task] table (needed to know the reference and the trial length)")
     r, label = _reference(cfg, 0)
@@ -382,16 +415,54 @@ def session_init(config_path, session_path, out, variant=None, force: bool = Fal
     return _finish(sess, cfg, out, session_path, False, {"reference": label, "status": "initial"})
 
 
+def _read_meta(session_path: Path) -> dict:
+    """The session's meta file (``SESSION.meta.json``), through the bounded reader."""
+    from ..session import SessionFileError
+    from ..validation import SIDECAR_MAX_BYTES, read_text
+
+    mp = _meta_path(session_path)
+    try:
+        meta = json.loads(read_text(mp, SessionFileError, "--session: ", "session meta file",
+                                    max_bytes=SIDECAR_MAX_BYTES))
+    except SessionFileError as exc:
+        raise SessionFileError(f"{exc} (run 'nnilc-opt session init')") from None
+    except ValueError:
+        raise SessionFileError(f"--session: {session_path}: unreadable {mp.name} (run 'nnilc-opt session init')") from None
+    return meta
+
+
+def _session_inputs(session_path: Path, config_path) -> dict:
+    """Every file a session command reads: the state, its meta and model files, the configuration (the
+    one given, else the one the meta names) and the configuration's references."""
+    from ..config import load_config
+    from ..outputs import config_inputs
+
+    session_path = Path(session_path)
+    ins = {"--session": session_path, "the session's meta file": _meta_path(session_path),
+           "the session's model file": Path(str(session_path) + ".nnilc")}
+    cfg_path = config_path
+    if cfg_path is None:
+        try:
+            meta = _read_meta(session_path)
+            cfg_path = meta.get("config") if isinstance(meta, dict) and isinstance(meta.get("config"), str) else None
+        except Exception:  # noqa: BLE001 - a bad meta file is reported by _open_session
+            cfg_path = None
+    if cfg_path is not None:
+        ins["--config" if config_path is not None else "the session's configuration"] = Path(cfg_path)
+        try:
+            ins.update({k: v for k, v in config_inputs(load_config(cfg_path)).items() if k != "CONFIG"})
+        except Exception:  # noqa: BLE001 - a bad configuration is reported when the session opens
+            pass
+    return ins
+
+
 def _open_session(session_path, config_path=None, variant=None):
     from ..config import load_config
     from ..session import SessionFileError
 
     session_path = Path(session_path)
-    mp = _meta_path(session_path)
-    try:
-        meta = json.loads(mp.read_text())
-    except (OSError, ValueError):
-        raise SessionFileError(f"--session: {session_path}: missing or unreadable {mp.name} (run 'nnilc-opt session init')") from None
+    meta = _read_meta(session_path)
+    _clean(session_path)
     cfg = load_config(config_path or meta["config"])
     v = _variant(cfg, variant or meta["variant"])
     sess = _build_session(cfg, v, int(meta["N"]), session_path.parent,
@@ -403,8 +474,13 @@ def _open_session(session_path, config_path=None, variant=None):
 def session_next(log_path, session_path, out, *, config_path=None, variant=None, map_path=None,
                  allow_violation: bool = False, check: LogCheck = LogCheck()) -> dict:
     """``nnilc-opt session next``: observe the logged trial the session issued; write the next signal."""
+    from ..outputs import check_outputs
+
     out = Path(out)
     refuse_same_file(out, {"LOG": log_path, "--session": session_path, "--config": config_path, "--map": map_path})
+    check_outputs(_signal_outputs(out), {"LOG": log_path, "--map": map_path,
+                                         **_session_inputs(Path(session_path), config_path)})
+    _clean(out)
     sess, cfg = _open_session(session_path, config_path, variant)
     if not sess.issued:
         raise ConfigError(f"--session: {session_path}: no trial is awaiting its log")
@@ -426,9 +502,13 @@ def replay_once(log_path, config_path, out, *, variant=None, map_path=None, allo
     from ..config import load_config
     from ..session import ILCSession
 
+    from ..outputs import check_outputs, config_inputs
+
     out = Path(out)
     refuse_same_file(out, {"LOG": log_path, "--config": config_path, "--map": map_path})
     cfg = load_config(config_path)
+    check_outputs(_signal_outputs(out), {"LOG": log_path, "--map": map_path, **config_inputs(cfg, "--config")})
+    _clean(out)
     v = _variant(cfg, variant)
     log = load_any_log(log_path, map_path, trials=trials, include_partial=include_partial)
     last = log.trials[-1]
@@ -453,6 +533,11 @@ def emulate_trial(session_path, signal_path, log_path, *, config_path=None) -> d
     from ..io import read_campaign, write_campaign
     from .next_trial import campaign_to_log
 
+    from ..outputs import Output, check_outputs
+
+    check_outputs([Output(Path(log_path), "campaign-log", "--log")],
+                  {"--signal": signal_path, "--signal (sidecar)": _sidecar(Path(signal_path)),
+                   **_session_inputs(Path(session_path), config_path)})
     sess, cfg = _open_session(session_path, config_path)
     u, _, doc = read_next_signal(signal_path)
     if doc.get("trial") != sess.j:

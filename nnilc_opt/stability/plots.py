@@ -37,7 +37,9 @@ def _save(fig, ax, path: Path, paths: list[Path], which: str = "both") -> None:
     """Grid, legend, write ``path`` and add it to ``paths`` (every figure of :func:`plot_report` ends so)."""
     ax.grid(True, which=which, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(path)
+    from ..atomic import save_figure
+
+    save_figure(fig, path)
     paths.append(path)
 
 

@@ -39,9 +39,9 @@ def plot_check_vs_simulation(table, path) -> Path | None:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    from ..atomic import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_worst_members(table, path, k: int = 8) -> Path | None:
@@ -63,6 +63,6 @@ def plot_worst_members(table, path, k: int = 8) -> Path | None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6, loc="best")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    from ..atomic import save_figure
+
+    return save_figure(fig, path, dpi=110)
