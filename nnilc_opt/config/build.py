@@ -15,7 +15,8 @@ from ..errors import ConfigError, NnilcError
 from ..filters import QFilter
 from ..friction import LuGreFriction, StaticFriction
 from ..plant import Actuator, Rig, Sensor, rig_preset
-from .tables import ACTUATOR, LAW_TYPES, LAWS, Q_KEYS, Q_TABLES, Q_TYPES, RIG, SENSOR, SERIES
+from .tables import (ACTUATOR, HALF_SPAN, LAW_TYPES, LAWS, Q_KEYS, Q_TABLES, Q_TYPES, RIG, SENSOR, SERIES,
+                     V_SPAN_MIN)
 from .values import as_float, as_str, describe, rewrap, take
 
 __all__ = ["build_q", "build_law", "build_rig"]
@@ -76,17 +77,36 @@ def build_law(spec: Any, ts: float, where: str = "law", limits: tuple[float, flo
     s = dict(take(spec, where, entry.table.allowed() | {"type"}))
     s.pop("type")
     kw: dict[str, Any] = {}
-    for key, value in s.items():
-        if entry.table[key].kind == "custom":  # the Q-filter table
-            kw[key] = build_q(value, ts, f"{where}.{key}")
-        else:
-            kw[key] = entry.table.parse(key, value, where)
+    for key in ("v_min", "v_max"):  # first: the margins are bounded by the law's own span
+        if key in s:
+            kw[key] = entry.table.parse(key, s[key], where)
     if limits is not None:
         lo, hi = limits
         if "v_min" in kw and kw["v_min"] < lo:
             raise ConfigError(f"{where}.v_min: expected a value >= the rig's v_min = {lo:g} V, got {kw['v_min']:g}")
         if "v_max" in kw and kw["v_max"] > hi:
             raise ConfigError(f"{where}.v_max: expected a value <= the rig's v_max = {hi:g} V, got {kw['v_max']:g}")
+        lo, hi = kw.get("v_min", lo), kw.get("v_max", hi)
+        if hi - lo < V_SPAN_MIN:
+            raise ConfigError(f"{where}.v_max: expected v_max - v_min >= {V_SPAN_MIN:g} V (the planned command span), "
+                              f"got [{lo:g}, {hi:g}] V")
+        half = 0.5 * (hi - lo)
+    else:
+        half = None
+    for key, value in s.items():
+        if key in kw:
+            continue
+        k = entry.table[key]
+        if k.kind == "custom":  # the Q-filter table
+            kw[key] = build_q(value, ts, f"{where}.{key}")
+        elif k.hi == HALF_SPAN:
+            if half is not None and isinstance(value, (int, float)) and not isinstance(value, bool) \
+                    and value >= half:
+                raise ConfigError(f"{where}.{key}: expected a number in [0, {half:g}) V (below half the command "
+                                  f"span [{lo:g}, {hi:g}] V), got {value!r}")
+            kw[key] = entry.table.parse(key, value, where, hi=None)
+        else:
+            kw[key] = entry.table.parse(key, value, where)
     try:
         return entry.cls(**kw)
     except NnilcError as exc:
@@ -143,6 +163,9 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
         rig = rig.with_(**kw) if kw else rig
     except NnilcError as exc:
         raise rewrap(exc, where) from None
+    if rig.v_max - rig.v_min < V_SPAN_MIN:
+        raise ConfigError(f"{where}.v_max: expected v_max - v_min >= {V_SPAN_MIN:g} V (the command span), got "
+                          f"[{rig.v_min:g}, {rig.v_max:g}] V")
     poles = rig.closed_loop().poles()
     bad = poles[np.abs(poles) >= 1.0]
     if bad.size:

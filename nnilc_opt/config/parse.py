@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+
+import numpy as np
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -218,6 +220,20 @@ def _schedule(task: Any, ts: float, where: str = "task", base_dir: str | None = 
     return Schedule.single(_reference(task["reference"], dur, ts, f"{where}.reference", base_dir), trials)
 
 
+def _check_stroke(schedule: Schedule, task: dict, model: Rig, plant: Rig) -> None:
+    """Refuse a reference that leaves the sensor's stroke (``|r| <= stroke_mm / 2``, of the rig and of the
+    plant): the firmware refuses to arm it, and every learned signal would be cut at the bound."""
+    table, stroke = ("plant", plant.sensor.stroke_mm) if plant.sensor.stroke_mm < model.sensor.stroke_mm else \
+        ("rig", model.sensor.stroke_mm)
+    for i, (ref, _) in enumerate(schedule.segments):
+        r = ref.samples(model.ts)
+        k = int(np.argmax(np.abs(r)))
+        if abs(r[k]) > stroke / 2:
+            where = "task.reference" if "schedule" not in task else f"task.schedule[{i}].reference"
+            raise ConfigError(f"{where}: {ref.label!r} reaches {r[k]:.6g} mm at sample {k}; expected within the "
+                              f"sensor stroke ±{stroke / 2:g} mm ({table}.sensor.stroke_mm = {stroke:g} mm)")
+
+
 def _filter(spec: Any, where: str) -> FilterSettings:
     if spec is None:
         return FilterSettings()
@@ -274,6 +290,8 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
     limits = (max(model.v_min, plant.v_min), min(model.v_max, plant.v_max))
     base_dir = str(Path(path).parent) if path and not path.startswith("<") else None
     schedule = _schedule(raw["task"], model.ts, base_dir=base_dir) if "task" in raw else None
+    if schedule is not None:
+        _check_stroke(schedule, raw["task"], model, plant)
     default_filter = _filter(raw.get("filter"), "filter")
     variants = []
     if "law" in raw and "variants" in raw:

@@ -23,7 +23,8 @@ from .schema import Key, Table
 __all__ = ["MEMORY_BUDGET_BYTES", "TRIAL_CHANNELS", "LAWS", "LawEntry", "LAW_TYPES",
            "LAW_WORKSPACE_BYTES_PER_SAMPLE", "N_MAX", "TRIALS_MAX", "FILTER_ORDER_MAX", "SEED_MAX", "VARIANTS_MAX",
            "TOP", "RIG", "ACTUATOR", "SENSOR", "SERIES", "TASK", "SEGMENT", "FILTER", "Q_TYPES", "Q_TABLES", "Q_KEYS",
-           "VARIANT", "SEEDING", "SEEDING_MODES", "STABILITY", "UNCERTAINTY", "GRID_MEMBERS_MAX"]
+           "VARIANT", "SEEDING", "SEEDING_MODES", "STABILITY", "UNCERTAINTY", "GRID_MEMBERS_MAX", "V_LIMIT_MAX",
+           "V_SPAN_MIN", "VERIFY_TOL_MAX_V", "HALF_SPAN"]
 
 #: Memory a configuration may plan to use (trial records + law workspace + NN training set), bytes.
 MEMORY_BUDGET_BYTES = 2 * 2**30
@@ -41,6 +42,21 @@ SEED_MAX = 2**32
 VARIANTS_MAX = 64
 #: Most members of a grid uncertainty set of ``[stability.uncertainty]``.
 GRID_MEMBERS_MAX = 10_000
+#: Largest magnitude of a command limit, V. Amplifier inputs are ±10 V (the industrial standard; the EMPS
+#: drive) or less (the ±1.5 V voice coil); 100 V leaves room for a power stage driven directly and refuses
+#: absurd limits (±1e300 V scales every tolerance derived from the span to ~1e297 V).
+V_LIMIT_MAX = 100.0
+#: Smallest command span ``v_max - v_min``, V: 10 mV is two steps of a 12-bit ±10 V DAC; below it the
+#: command is quantization noise and the tolerances derived from the span (0.2 %: 20 µV) are below any
+#: DAC's resolution (±1e-9 V limits make every QP infeasible).
+V_SPAN_MIN = 0.01
+#: Largest ``verify_tol_V`` of the independent check of a QP answer, V: 1 mV, about 3 steps of a 16-bit
+#: ±10 V DAC (the default is 1e-6 V); a larger tolerance accepts plans beyond the limits by more than the
+#: DAC resolves, and ``verify_tol_V = 1e9`` switches the check off.
+VERIFY_TOL_MAX_V = 1e-3
+#: A margin or tolerance of a constrained law is below half the command span: the band
+#: ``[v_min + margin, v_max - margin]`` the plan must keep to is then not empty.
+HALF_SPAN = "(v_max − v_min)/2"
 
 _V = "V"
 
@@ -119,30 +135,32 @@ LAWS: dict[str, LawEntry] = {
             default='`"riccati"`', meaning="Riccati recursion, or the lifted (dense) solution"))), 512),
     "constrained-noilc": LawEntry(ConstrainedNormOptimalILC, Table("law.constrained-noilc", (
         _WE, _WDU, _WU,
-        Key("v_min", "float", note="V, inside the rig's and the plant's limits, `v_min < v_max`",
+        Key("v_min", "float", note=f"V, inside the rig's and the plant's limits, `v_max − v_min` ≥ {V_SPAN_MIN:g} V",
             default="the rig's", meaning="limits of the planned total command"),
-        Key("v_max", "float", note="V, inside the rig's and the plant's limits, `v_min < v_max`",
+        Key("v_max", "float", note=f"V, inside the rig's and the plant's limits, `v_max − v_min` ≥ {V_SPAN_MIN:g} V",
             default="the rig's", meaning="limits of the planned total command"),
         Key("slew_V_per_sample", "float", 0.0, lo_open=True, note=_V, default="none",
             meaning="largest change of the command per sample"),
         Key("u_min", "float", note="`u_min < u_max`", default="none", meaning="bounds of the learned signal"),
         Key("u_max", "float", note="`u_min < u_max`", default="none", meaning="bounds of the learned signal"),
-        Key("margin_V", "float", 0.0, note=_V, default="0.05", meaning="margin kept from the limits"),
+        Key("margin_V", "float", 0.0, HALF_SPAN, hi_open=True, unit=_V, default="0.05",
+            meaning="margin kept from the limits"),
         Key("margin_factor", "float", 0.0, lo_open=True, default="1.5",
             meaning="factor on the observed prediction error"),
-        Key("margin_min_V", "float", 0.0, note=_V, default="0.01",
+        Key("margin_min_V", "float", 0.0, HALF_SPAN, hi_open=True, unit=_V, default="0.01",
             meaning="ε₀, the noise floor of the prediction error"),
-        Key("margin_max_V", "float", 0.0, note=_V, default="95 % of the half range",
+        Key("margin_max_V", "float", 0.0, HALF_SPAN, hi_open=True, unit=_V, default="95 % of the half range",
             meaning="the largest margin reserved (the trust radius shrinks to fit)"),
         Key("ratio_prior", "float", 0.0, lo_open=True, note="V per mm of predicted output change", default="0.15",
             meaning="the command-to-output ratio assumed before any observation"),
         Key("margin_memory", "int", 1, 100, default="3", meaning="past error ratios the margin takes the largest of"),
-        Key("limit_tol_V", "float", 0.0, note=_V, default="0.02", meaning="tolerance of the `limit-missed` status"),
+        Key("limit_tol_V", "float", 0.0, HALF_SPAN, hi_open=True, unit=_V, default="0.02",
+            meaning="tolerance of the `limit-missed` status"),
         Key("max_marked_trials", "int", 1, 1000, default="3",
             meaning="marked trials in a row after which the law holds"),
         Key("backend", "str", choices=("default", *BACKENDS), default='`"default"` (banded)',
             meaning="QP solver (`docs/problem.md`)"),
-        Key("verify_tol_V", "float", 0.0, note=_V, default="1e-6",
+        Key("verify_tol_V", "float", 0.0, VERIFY_TOL_MAX_V, unit=_V, default="1e-6",
             meaning="tolerance of the independent check of the solution"))), 4096),
     "pd-type": LawEntry(PDTypeILC, Table("law.pd-type", (
         Key("kp", "float", 0.0, note="`kp + kd > 0` (kp in mm/mm serial, V/mm parallel)",
@@ -183,10 +201,10 @@ RIG = Table("rig", (
         meaning="friction model preset"),
     Key("architecture", "str", choices=("serial", "parallel"), value="serial",
         meaning="`u` added to the reference (mm) or to the PI output (V)"),
-    Key("v_min", "float", unit=_V, default="preset's (±1.5 V; EMPS ±10 V)",
-        meaning="limits of the total command; `v_min < v_max`, the interval contains 0"),
-    Key("v_max", "float", unit=_V, default="preset's (±1.5 V; EMPS ±10 V)",
-        meaning="limits of the total command; `v_min < v_max`, the interval contains 0"),
+    Key("v_min", "float", -V_LIMIT_MAX, 0.0, unit=_V, note=f"`v_max − v_min` ≥ {V_SPAN_MIN:g} V",
+        default="preset's (±1.5 V; EMPS ±10 V)", meaning="lower limit of the total command"),
+    Key("v_max", "float", 0.0, V_LIMIT_MAX, unit=_V, note=f"`v_max − v_min` ≥ {V_SPAN_MIN:g} V",
+        default="preset's (±1.5 V; EMPS ±10 V)", meaning="upper limit of the total command"),
     Key("name", "str", default="preset name", meaning="label of the rig"),
     Key("actuator", "table", sub=ACTUATOR),
     Key("sensor", "table", sub=SENSOR),

@@ -10,10 +10,21 @@ from __future__ import annotations
 from ..config import SEED_MAX, TRIALS_MAX
 from ..config.schema import Key, Table, register_table
 
-__all__ = ["NN", "TRAIN_FREQUENCIES", "REFERENCES_MAX", "PRESET_NAMES"]
+__all__ = ["NN", "TRAIN_FREQUENCIES", "REFERENCES_MAX", "PRESET_NAMES", "TRAINING_BUDGET_S",
+           "TRIAL_SECONDS_PER_SAMPLE", "EPOCH_SECONDS_PER_SAMPLE"]
 
 #: Most training references (sines) of one ``[nn]`` table.
 REFERENCES_MAX = 1000
+#: Longest training a configuration may plan, s (4 h): a training beyond it is refused when the file is
+#: loaded, with its estimate ``references × N × (train_trials × TRIAL + epochs × EPOCH)``.
+TRAINING_BUDGET_S = 4 * 3600
+#: Time of one sample of a training trial (nonlinear simulation and the law's update), s: measured 5.2 µs
+#: (plant inversion, voice coil, N = 6000, the 2-core test machine); the estimate takes 2 µs, a lower bound
+#: on a faster machine, so that only trainings certainly beyond the budget are refused.
+TRIAL_SECONDS_PER_SAMPLE = 2e-6
+#: Time of one sample in one epoch of the network's training (Adam, batch 128, 8-16-8), s: measured 19 µs
+#: on the same machine; the estimate takes 0.5 µs (a lower bound).
+EPOCH_SECONDS_PER_SAMPLE = 5e-7
 #: The training designs of ``preset`` (:data:`nnilc_opt.nn.workflow.PRESETS`, in its order).
 PRESET_NAMES = ("paper", "default")
 

@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import RunConfig, as_int, as_list, as_str, build_law, load_config, take
-from .table import NN, REFERENCES_MAX, TRAIN_FREQUENCIES
+from .table import (EPOCH_SECONDS_PER_SAMPLE, NN, REFERENCES_MAX, TRAIN_FREQUENCIES, TRAINING_BUDGET_S,
+                    TRIAL_SECONDS_PER_SAMPLE)
 from ..errors import ConfigError, ModelFileError, NnilcError
 from ..loop import SimulatedPlant
 from ..signals import Reference
@@ -165,6 +166,15 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
         NN.parse("train_trials", raw["train_trials"], where)
     dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
     N = int(round(dur / ts))
+    trials = int(raw.get("train_trials", 15))
+    epochs = int(settings.get("epochs", 100))
+    est = count * N * (trials * TRIAL_SECONDS_PER_SAMPLE + epochs * EPOCH_SECONDS_PER_SAMPLE)
+    if est > TRAINING_BUDGET_S:
+        raise ConfigError(f"{where}: estimated training time {est / 3600:.3g} h ({count} references × {N} samples × "
+                          f"({trials} trials × {TRIAL_SECONDS_PER_SAMPLE * 1e6:g} µs + {epochs} epochs × "
+                          f"{EPOCH_SECONDS_PER_SAMPLE * 1e6:g} µs)) exceeds the budget of "
+                          f"{TRAINING_BUDGET_S / 3600:g} h; reduce the training references, {where}.train_trials, "
+                          f"{where}.epochs or task.duration_s")
     n_feat = len(settings.get("features", ("position", "velocity")))
     return count * N * (n_feat + 2) * _NN_BYTES_PER_SAMPLE_COLUMN
 

@@ -69,8 +69,15 @@ class LogCheck:
     signal_rel_tol: float = 1e-6
 
     def tolerance(self, model) -> float:
-        """The command tolerance for ``model`` (V)."""
-        return 2e-3 * (model.v_max - model.v_min) if self.consistency_tol_V is None else float(self.consistency_tol_V)
+        """The command tolerance for ``model`` (V): at most 5 % of the command span (a larger one would
+        accept a log of another controller or a wrong unit; the real EMPS log needs 0.06 %)."""
+        span = model.v_max - model.v_min
+        if self.consistency_tol_V is None:
+            return 2e-3 * span
+        if self.consistency_tol_V > 0.05 * span:
+            raise ConfigError(f"--consistency-tol: expected a tolerance in (0, {0.05 * span:g}] V (5 % of the command "
+                              f"span [{model.v_min:g}, {model.v_max:g}] V), got {self.consistency_tol_V:g}")
+        return float(self.consistency_tol_V)
 
     def __post_init__(self):
         for f in ("consistency_tol_V", "signal_rel_tol"):
