@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from nnilc_opt.atomic import save_figure
 from nnilc_opt.nn import LinearPart, converged_efforts
 from nnilc_opt.config import load_config
 from nnilc_opt.laws.plant_inversion import PlantInversionILC
@@ -233,7 +234,7 @@ def _figure(path, t, panels, title):
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
     np.atleast_1d(axes)[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     return Path(path)
 
 

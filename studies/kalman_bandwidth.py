@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnilc_opt.atomic import save_figure
 from nnilc_opt.filters import QFilter
 from nnilc_opt.laws import PlantInversionILC
 from nnilc_opt.loop import FilterSettings, Schedule, SimulatedPlant, run_campaign
@@ -79,7 +80,7 @@ def _figure_bandwidth(path, table, bws, noises):
     np.atleast_1d(axes)[-1].legend(fontsize=7, loc="upper right")
     fig.suptitle("Steady-state MSE against Q bandwidth (plant-inversion ILC, LuGre friction)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     return Path(path)
 
 
@@ -107,7 +108,7 @@ def _figure_mechanism(path, ts, recs, rev):
     ax3.set_ylabel("estimated friction force [N]")
     ax3.set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     return Path(path)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnilc_opt.atomic import save_figure
 from nnilc_opt import nn
 from nnilc_opt.nn import NNSeeder, law_q
 from nnilc_opt.filters import QFilter
@@ -153,7 +154,7 @@ def main(out: Path, quick: bool = False, cache=None, nn_seed: int = 0, designs_o
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     f1 = Path(out) / "nn_generalization.png"
-    fig.savefig(f1, dpi=110)
+    save_figure(fig, f1, dpi=110)
     f2 = plot_training_curve(models[best], Path(out) / "nn_training_curve.png",
                              title=f"training curve: {best} ({epochs} epochs)")
 

@@ -415,6 +415,29 @@ def test_stale_temporary_files_of_dead_writers_are_cleaned_and_live_ones_kept(tm
     assert not dead.exists() and live.exists() and other.exists()
 
 
+def test_a_write_killed_by_sigkill_leaves_a_temporary_file_the_next_open_removes(tmp_path):
+    """A real SIGKILL in the middle of an atomic write: the target keeps its old bytes, the temporary file
+    stays until the folder is opened again (a session command, a run folder's open)."""
+    import signal
+
+    target = tmp_path / "metrics.json"
+    target.write_text("{}\n")
+    script = ("import sys\nfrom nnilc_opt.atomic import atomic_path\n"
+              f"with atomic_path({str(target)!r}) as tmp:\n"
+              "    tmp.write_bytes(b'half of a file')\n    print(tmp, flush=True)\n    sys.stdin.read()\n")
+    p = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    tmp = Path(p.stdout.readline().strip())
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    p.stdin.close()
+    p.stdout.close()
+    assert tmp.exists() and tmp.parent == tmp_path and target.read_text() == "{}\n"
+    from nnilc_opt.rig.session_io import _clean
+
+    _clean(tmp_path / "s.state")  # what every session command does first with the folders it writes in
+    assert not tmp.exists() and target.read_text() == "{}\n"
+
+
 def test_a_run_folder_is_cleaned_of_killed_writes_when_it_is_opened_again(tmp_path):
     from nnilc_opt.atomic import _host_tag
     from nnilc_opt.config import parse_config

@@ -80,6 +80,13 @@ def _cmd_check(args) -> int:
     from ..config import load_config
 
     cfg = load_config(args.config)
+    if args.plot:
+        from pathlib import Path
+
+        from ..outputs import Output, check_outputs, config_inputs
+
+        check_outputs([Output(Path(args.plot) / f"stability_{n}.png", "figure", "--plot")
+                       for n in ("bode", "nyquist", "singular_values", "robust")], config_inputs(cfg))
     report = check_config(cfg, variant=args.variant, N=args.N, robust=not args.no_robust)
     doc = report.to_json_dict()
     if args.plot:

@@ -85,7 +85,7 @@ def requires_map(path: str | Path) -> bool:
     if kind == "csv":
         try:
             with open(path, encoding="utf-8", errors="replace") as fh:
-                first = fh.readline()
+                first = fh.readline(4096)  # a bounded read: a huge file without line breaks is not read whole
         except OSError:
             return False
         return not first.startswith(_campaign.CSV_MAGIC)

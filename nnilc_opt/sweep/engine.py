@@ -157,8 +157,10 @@ def _prepare_out(out: Path, manifest: dict, resume: bool) -> None:
         if not resume:
             raise ConfigError(f"--out: {out} already holds a sweep ({len(parts)} finished batches); pass --resume to "
                               f"continue it or choose another --out")
+        from ..validation import SIDECAR_MAX_BYTES, read_text
+
         try:
-            old = json.loads(mpath.read_text())
+            old = json.loads(read_text(mpath, ConfigError, "--out: ", "sweep manifest", max_bytes=SIDECAR_MAX_BYTES))
         except (OSError, ValueError):
             old = None
         if old is not None:
@@ -171,6 +173,9 @@ def _prepare_out(out: Path, manifest: dict, resume: bool) -> None:
     for stale in (out / "parts").glob(".batch-*.tmp"):  # a killed writer's temporary file (ours)
         with contextlib.suppress(OSError):
             stale.unlink()
+    from ..atomic import clean_stale_temps
+
+    clean_stale_temps(out)  # a killed write of sweep.json, members.parquet, summary.json or a figure
     atomic_write_text(mpath, json.dumps(manifest, indent=2) + "\n", what="--out")
 
 
@@ -258,7 +263,10 @@ def run_sweep(config, out, *, members: int | None = None, workers: int | None = 
     history: list = []
     if resume and (out / "summary.json").exists():  # the runs before this one (a resumed or re-summarized sweep)
         with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-            old = json.loads((out / "summary.json").read_text())
+            from ..validation import SIDECAR_MAX_BYTES, read_text
+
+            old = json.loads(read_text(out / "summary.json", ConfigError, "--out: ", "sweep summary",
+                                       max_bytes=16 * SIDECAR_MAX_BYTES))
             history = old.get("timing_history", []) + [old["timing"]]
     summary.update({
         "config": str(cfg.path), "members_requested": spec.members, "batch_size": bs,
