@@ -103,6 +103,14 @@ def _build_workspace(w: Path) -> None:
     inner = w / "innen"  # a folder whose configuration is where the run writes its metrics
     inner.mkdir()
     (inner / "metrics.json").write_text(CFG, encoding="utf-8")
+    os.link(w / "cfg.toml", w / "harter-link.csv")  # the configuration under another name (a hard link)
+    (w / "weicher-link.csv").symlink_to("rig.h5")  # the log through a symbolic link
+    cwd = os.getcwd()
+    os.chdir(w)
+    try:
+        assert cli.main(["run", "cfg.toml", "--out", "fertig", "--quiet"]) == 0  # another run's folder
+    finally:
+        os.chdir(cwd)
     sim = w / "sim"  # simulate --out: metrics.json there is a session meta file
     sim.mkdir()
     shutil.copyfile(w / "sitz.state.meta.json", sim / "metrics.json")
@@ -122,6 +130,14 @@ CASES = [
     ("S4-out-is-a-log-by-signature", ["session", "next", "rig.h5", *S, "--out", "log-unter-anderem-namen.csv"],
      ["log-unter-anderem-namen.csv", "campaign log"]),
     ("out-is-a-foreign-file", ["session", "next", "rig.h5", *S, "--out", "notiz.txt"], ["notiz.txt", "did not write"]),
+    ("out-is-the-config-by-hard-link", ["session", "next", "rig.h5", *S, "--out", "harter-link.csv"],
+     ["harter-link.csv", "input"]),
+    ("out-is-the-log-by-symlink", ["session", "next", "rig.h5", *S, "--out", "weicher-link.csv"],
+     ["weicher-link.csv", "input"]),
+    ("out-in-another-runs-folder", ["session", "next", "rig.h5", *S, "--out", "fertig/metrics.json"],
+     ["fertig/metrics.json", "run folder"]),
+    ("convert-over-another-runs-log", ["log", "convert", "rig.h5", "--out", "fertig/noilc.h5"],
+     ["fertig/noilc.h5", "run folder"]),
     ("out-is-the-session", ["session", "next", "rig.h5", *S, "--out", "sitz.state"], ["sitz.state", "input"]),
     ("C9-out-is-a-fifo", ["session", "next", "rig.h5", *S, "--out", "röhre.fifo"], ["röhre.fifo", "FIFO"]),
     ("C9-out-is-a-device", ["session", "next", "rig.h5", *S, "--out", "gerät"], ["gerät", "character device"]),
@@ -182,6 +198,8 @@ CASES = [
                                   "0-999999999"], ["trials", "no such trial"]),
     ("C2-convert-trials-huge", ["log", "convert", "rig.h5", "--out", "n8.h5", "--trials",
                                 "0-99999999999999999999999"], ["trials", "no such trial"]),
+    ("trials-too-many-items", ["replay", "rig.h5", "--config", "cfg.toml", "--out", "n10.csv", "--trials",
+                               ",".join(["0"] * 10_001)], ["trials", "more than 10000 items"]),
     # ---- sanity bounds (C4 and the physical bounds of docs/config.md)
     ("bound-v-limits-1e300", ["check", "v-huge.toml"], ["rig.v_min", "[-100, 0]"]),
     ("bound-v-limits-1e-9", ["check", "v-tiny.toml"], ["rig.v_max", "0.01 V"]),
