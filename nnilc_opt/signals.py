@@ -275,6 +275,23 @@ REFERENCE_CSV_HEAD_BYTES = 2**20
 REFERENCE_CSV_ROW_BYTES = 512
 
 
+def csv_reference_path(text: str, base_dir: str | None = None):
+    """``(path, column)`` of a ``csv:PATH[:COLUMN]`` reference (``column`` ``None`` when not given); ``PATH``
+    relative to ``base_dir``."""
+    from pathlib import Path
+
+    body = str(text)[4:]
+    path, col = body, None
+    if ":" in body:
+        head, _, tail = body.rpartition(":")
+        if head and "/" not in tail and "\\" not in tail:
+            path, col = head, tail
+    p = Path(path)
+    if base_dir is not None and not p.is_absolute():
+        p = Path(base_dir) / p
+    return p, col
+
+
 def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
                     base_dir: str | None = None) -> "Reference | SampledReference":
     """Any of :data:`REFERENCE_FORMS`; ``csv:PATH[:COLUMN]`` gives a :class:`SampledReference`.
@@ -288,17 +305,7 @@ def parse_reference(text: str, duration_s: float = 6.0, ts: float | None = None,
         return Reference.parse(text, duration_s)
     if ts is None:
         raise SignalError(f"reference: a 'csv:' reference needs the sampling time, got {text!r}")
-    body = text[4:]
-    path, col = body, None
-    if ":" in body:
-        head, _, tail = body.rpartition(":")
-        if head and "/" not in tail and "\\" not in tail:
-            path, col = head, tail
-    from pathlib import Path
-
-    p = Path(path)
-    if base_dir is not None and not p.is_absolute():
-        p = Path(base_dir) / p
+    p, col = csv_reference_path(text, base_dir)
     from .validation import read_text
 
     n = int(round(duration_s / ts))

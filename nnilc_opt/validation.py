@@ -24,7 +24,7 @@ from typing import Any
 
 from .errors import ParameterError
 
-__all__ = ["real", "integer", "sampling_time", "range_text", "read_bytes", "read_text", "decode_text", "READ_MAX_BYTES",
+__all__ = ["real", "integer", "sampling_time", "range_text", "read_bytes", "read_text", "decode_text", "check_file", "READ_MAX_BYTES",
            "CONFIG_MAX_BYTES", "MAP_MAX_BYTES", "SIDECAR_MAX_BYTES", "LOG_MAX_BYTES"]
 
 
@@ -109,6 +109,25 @@ def _size(n: int) -> str:
         if n >= k:
             return f"{n / k:.3g} {unit}"
     return f"{n} B"
+
+
+def check_file(path: Any, error: type[Exception], prefix: str, kind: str, *, max_bytes: int = READ_MAX_BYTES,
+               directory: bool = False) -> None:
+    """The refusals of :func:`read_bytes` that ``os.stat`` alone decides (nothing is opened): a FIFO, a
+    device, a socket (a directory too unless ``directory``), a file larger than ``max_bytes``. A missing
+    or unreadable path passes (its reader reports it). The command line applies it to every input
+    argument before the modules that read the file are imported, so that a refusal is immediate."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return
+    node = _node_kind(st.st_mode)
+    if node == "a directory" and directory:
+        return
+    if node is not None:
+        raise error(f"{prefix}{path}: is {node}, expected a {kind} (a regular file)")
+    if st.st_size > max_bytes:
+        raise error(f"{prefix}{path}: {_size(st.st_size)}, larger than a {kind} can be (at most {_size(max_bytes)})")
 
 
 def read_bytes(path: Any, error: type[Exception], prefix: str, kind: str, *,

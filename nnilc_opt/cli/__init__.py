@@ -49,6 +49,62 @@ def _extra_commands(sub) -> None:
         group.register(sub)
 
 
+def _check_references(config: str) -> None:
+    """The stat-only refusals for the ``csv:`` references of a configuration (found in its TOML before the
+    configuration package is imported; the loader checks them again, with their size bound of N rows)."""
+    import tomllib
+    from pathlib import Path
+
+    from ..errors import ConfigError
+    from ..validation import CONFIG_MAX_BYTES, read_text
+
+    try:
+        raw = tomllib.loads(read_text(config, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES))
+    except (ConfigError, tomllib.TOMLDecodeError):
+        return  # the loader reports it
+    task = raw.get("task") if isinstance(raw.get("task"), dict) else {}
+    items = [("task.reference", task.get("reference"))]
+    if isinstance(task.get("schedule"), list):
+        items += [(f"task.schedule[{i}].reference", s.get("reference")) for i, s in enumerate(task["schedule"])
+                  if isinstance(s, dict)]
+    refs = [(w, r) for w, r in items if isinstance(r, str) and r.startswith("csv:")]
+    if refs:
+        from ..signals import csv_reference_path
+        from ..validation import check_file
+
+        for where, text in refs:
+            check_file(csv_reference_path(text, str(Path(config).parent))[0], ConfigError, f"{where}: {text!r}: ",
+                       "reference CSV file")
+
+
+def _check_inputs(args) -> None:
+    """The stat-only refusals of the bounded reader (:func:`nnilc_opt.validation.check_file`) for every input
+    argument, before a command imports its modules: a FIFO, a device or an oversized file as an input is
+    refused at once (the readers refuse it again, and check what ``os.stat`` cannot)."""
+    from ..errors import ConfigError, LogFormatError
+    from ..validation import CONFIG_MAX_BYTES, LOG_MAX_BYTES, MAP_MAX_BYTES, SIDECAR_MAX_BYTES, check_file
+
+    sub = getattr(args, "session_cmd", None) or getattr(args, "rig_cmd", None) or getattr(args, "log_cmd", None)
+    if getattr(args, "config", None):
+        check_file(args.config, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES)
+        _check_references(args.config)
+    for name in ("map", "validate_map"):
+        if getattr(args, name, None):
+            check_file(getattr(args, name), LogFormatError, "map file ", "MAP file (TOML)", max_bytes=MAP_MAX_BYTES)
+    logs = ("input", "validate") + (() if sub == "emulate-trial" else ("log",))  # emulate-trial's --log is written
+    for name in logs:
+        v = getattr(args, name, None)
+        if isinstance(v, str) and v:
+            check_file(v, LogFormatError, "", "log file or folder of CSV files", max_bytes=LOG_MAX_BYTES,
+                       directory=True)
+    if args.cmd in ("session", "replay") and sub != "init" and getattr(args, "session", None):
+        check_file(args.session, ConfigError, "session: ", "session file")
+        check_file(f"{args.session}.meta.json", ConfigError, "--session: ", "session meta file",
+                   max_bytes=SIDECAR_MAX_BYTES)
+    if getattr(args, "signal", None):
+        check_file(args.signal, LogFormatError, "", "next-signal CSV")
+
+
 def main(argv=None) -> int:
     """Run ``nnilc-opt``; every expected error is one line ``nnilc-opt CMD: error: ...`` and exit status 2.
 
@@ -59,6 +115,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_inputs(args)
         return int(args.func(args) or 0)
     except BrokenPipeError:
         # the reader of our output went away (``nnilc-opt session show | head``): not an error of ours

@@ -441,9 +441,6 @@ def _read_meta(session_path: Path) -> dict:
 def _session_inputs(session_path: Path, config_path) -> dict:
     """Every file a session command reads: the state, its meta and model files, the configuration (the
     one given, else the one the meta names) and the configuration's references."""
-    from ..config import load_config
-    from ..outputs import config_inputs
-
     session_path = Path(session_path)
     ins = {"--session": session_path, "the session's meta file": _meta_path(session_path),
            "the session's model file": Path(str(session_path) + ".nnilc")}
@@ -456,6 +453,9 @@ def _session_inputs(session_path: Path, config_path) -> dict:
             cfg_path = None
     if cfg_path is not None:
         ins["--config" if config_path is not None else "the session's configuration"] = Path(cfg_path)
+        from ..config import load_config
+        from ..outputs import config_inputs
+
         try:
             ins.update({k: v for k, v in config_inputs(load_config(cfg_path)).items() if k != "CONFIG"})
         except Exception:  # noqa: BLE001 - a bad configuration is reported when the session opens
