@@ -40,7 +40,7 @@ from typing import Iterable, Mapping
 from .atomic import refuse_special
 from .errors import ConfigError
 
-__all__ = ["KINDS", "Output", "classify", "check_outputs", "config_inputs", "same_file"]
+__all__ = ["KINDS", "Output", "classify", "check_outputs", "config_inputs", "config_file_references", "same_file"]
 
 #: The kinds of file the rule tells apart, and how messages name them.
 KINDS = {
@@ -213,6 +213,26 @@ def config_inputs(cfg, name: str = "CONFIG") -> dict[str, str]:
             if src:
                 out[f"the reference CSV of task segment {i}"] = src
     return out
+
+
+def config_file_references(config: str | Path) -> list[tuple[str, Path]]:
+    """``(key, path)`` of every ``csv:`` reference of the configuration file ``config``, read from its TOML
+    alone (bounded reader; nothing is built): for commands that must know the inputs before (or without)
+    loading the configuration. A file that cannot be read or parsed has none (its loader reports it)."""
+    from .signals import csv_reference_path
+    from .validation import CONFIG_MAX_BYTES, read_text
+
+    try:
+        raw = tomllib.loads(read_text(config, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES))
+    except (ConfigError, tomllib.TOMLDecodeError):
+        return []
+    task = raw.get("task") if isinstance(raw.get("task"), dict) else {}
+    items = [("task.reference", task.get("reference"))]
+    if isinstance(task.get("schedule"), list):
+        items += [(f"task.schedule[{i}].reference", s.get("reference")) for i, s in enumerate(task["schedule"])
+                  if isinstance(s, dict)]
+    base = str(Path(config).parent)
+    return [(w, csv_reference_path(r, base)[0]) for w, r in items if isinstance(r, str) and r.startswith("csv:")]
 
 
 def check_outputs(outputs: Iterable[Output], inputs: Mapping[str, str | Path | None] | None = None, *,

@@ -194,6 +194,14 @@ CASES = [
      ["rohr.state.meta.json", "FIFO"]),
     ("signal-10GiB", ["session", "emulate-trial", *S, "--signal", "groß.csv", "--log", "neu.h5"],
      ["groß.csv", "larger than"]),
+    ("replay-log-10GiB", ["replay", "groß.h5", "--config", "cfg.toml", "--out", "n11.csv"], ["groß.h5", "larger than"]),
+    ("emulate-signal-fifo", ["session", "emulate-trial", *S, "--signal", "röhre.fifo", "--log", "neu.h5"],
+     ["röhre.fifo", "FIFO"]),
+    ("run-config-fifo", ["run", "röhre.fifo", "--out", "neu-lauf", "--quiet"], ["röhre.fifo", "FIFO"]),
+    ("rig-run-config-dev-zero", ["rig", "run", "/dev/zero", "--port", "/dev/null", "--out", "neu-lauf2"],
+     ["/dev/zero", "character device"]),
+    ("sweep-config-10GiB", ["sweep", "groß.toml", "--out", "neu-sweep"], ["groß.toml", "larger than"]),
+    ("identify-validate-fifo", ["identify", "rig.h5", "--validate", "röhre.fifo"], ["röhre.fifo", "FIFO"]),
     ("C2-replay-trials-billion", ["replay", "rig.h5", "--config", "cfg.toml", "--out", "n7.csv", "--trials",
                                   "0-999999999"], ["trials", "no such trial"]),
     ("C2-convert-trials-huge", ["log", "convert", "rig.h5", "--out", "n8.h5", "--trials",
@@ -220,6 +228,9 @@ DRIVER = textwrap.dedent(r'''
     import hashlib, json, os, signal, stat, sys, time
     import numpy, h5py, scipy.io  # noqa: F401 - loaded before the forks
     import nnilc_opt.cli as cli, nnilc_opt.config, nnilc_opt.rig.session_io, nnilc_opt.io.load  # noqa: F401
+    import nnilc_opt.outputs, nnilc_opt.session, nnilc_opt.run, nnilc_opt.plotting, nnilc_opt.io.hdf5  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    cli.build_parser()  # every command module imported once, before the forks
     work, cases = sys.argv[1], json.loads(sys.argv[2])
     os.chdir(work)
 
@@ -284,14 +295,18 @@ def workspace(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def driven(workspace):
     """The results of every CLI case, per locale (one driver process each)."""
-    out = {}
-    for name, loc in LOCALES.items():
+    procs = {}
+    for name, loc in LOCALES.items():  # the two locales at once: each driver only reads the workspace
         env = {k: v for k, v in os.environ.items() if not k.startswith("LC_") and k not in ("LANG", "PYTHONUTF8")}
         env.update(LC_ALL=loc, LANG=loc, PYTHONIOENCODING="")
-        p = subprocess.run([sys.executable, "-c", DRIVER, str(workspace), json.dumps([[c[0], c[1]] for c in CASES])],
-                           env=env, capture_output=True, timeout=600)
-        assert p.returncode == 0, p.stderr.decode("utf-8", "replace")
-        out[name] = {r["id"]: r for r in json.loads(p.stdout)}
+        procs[name] = subprocess.Popen([sys.executable, "-c", DRIVER, str(workspace),
+                                        json.dumps([[c[0], c[1]] for c in CASES])],
+                                       env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out = {}
+    for name, p in procs.items():
+        stdout, stderr = p.communicate(timeout=600)
+        assert p.returncode == 0, stderr.decode("utf-8", "replace")
+        out[name] = {r["id"]: r for r in json.loads(stdout)}
     return out
 
 
@@ -321,14 +336,9 @@ def test_the_fast_refusals_are_measured(driven):
 
 
 # ---------------------------------------------------------------------------------------------- M1 locale
-@pytest.mark.parametrize("loc", sorted(LOCALES.values()))
-def test_a_session_with_non_ascii_names_runs_under_the_locale(tmp_path, loc):
-    """``session init``/``next`` with ``--out nächst.csv`` in a non-ASCII folder, as a subprocess."""
-    w = tmp_path / "sitzungsordner-ü"
-    w.mkdir()
-    (w / "kfg.toml").write_text(CFG, encoding="utf-8")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("LC_") and k not in ("LANG", "PYTHONUTF8")}
-    env.update(LC_ALL=loc, LANG=loc)
+def test_a_session_with_non_ascii_names_runs_under_both_locales(tmp_path):
+    """``session init``/``emulate-trial``/``next`` with ``--out nächst.csv`` in a non-ASCII folder, as a
+    subprocess under ``LC_ALL=C`` and under ``C.UTF-8`` (at once, each in its own folder)."""
     script = textwrap.dedent("""
         import sys
         from nnilc_opt.cli import main
@@ -339,13 +349,23 @@ def test_a_session_with_non_ascii_names_runs_under_the_locale(tmp_path, loc):
             if rc:
                 sys.exit(rc)
     """)
-    p = subprocess.run([sys.executable, "-c", script], cwd=w, env=env, capture_output=True, timeout=300)
-    assert p.returncode == 0, p.stderr.decode("utf-8", "replace")
+    procs = {}
+    for loc in sorted(LOCALES.values()):
+        w = tmp_path / f"sitzungsordner-ü-{loc}"
+        w.mkdir()
+        (w / "kfg.toml").write_text(CFG, encoding="utf-8")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("LC_") and k not in ("LANG", "PYTHONUTF8")}
+        env.update(LC_ALL=loc, LANG=loc)
+        procs[w] = subprocess.Popen([sys.executable, "-c", script], cwd=w, env=env, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE)
     from nnilc_opt.rig.session_io import read_next_signal
 
-    u, v, doc = read_next_signal(w / "nächst.csv")
-    assert doc["trial"] == 1 and doc["csv"] == "nächst.csv" and u.size == 300
-    assert "sidecar=nächst.csv.json" in (w / "nächst.csv").read_bytes().decode("utf-8")
+    for w, p in procs.items():
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode("utf-8", "replace")
+        u, v, doc = read_next_signal(w / "nächst.csv")
+        assert doc["trial"] == 1 and doc["csv"] == "nächst.csv" and u.size == 300
+        assert "sidecar=nächst.csv.json" in (w / "nächst.csv").read_bytes().decode("utf-8")
 
 
 # ---------------------------------------------------------------------------------------------- readers

@@ -52,29 +52,12 @@ def _extra_commands(sub) -> None:
 def _check_references(config: str) -> None:
     """The stat-only refusals for the ``csv:`` references of a configuration (found in its TOML before the
     configuration package is imported; the loader checks them again, with their size bound of N rows)."""
-    import tomllib
-    from pathlib import Path
-
     from ..errors import ConfigError
-    from ..validation import CONFIG_MAX_BYTES, read_text
+    from ..outputs import config_file_references
+    from ..validation import check_file
 
-    try:
-        raw = tomllib.loads(read_text(config, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES))
-    except (ConfigError, tomllib.TOMLDecodeError):
-        return  # the loader reports it
-    task = raw.get("task") if isinstance(raw.get("task"), dict) else {}
-    items = [("task.reference", task.get("reference"))]
-    if isinstance(task.get("schedule"), list):
-        items += [(f"task.schedule[{i}].reference", s.get("reference")) for i, s in enumerate(task["schedule"])
-                  if isinstance(s, dict)]
-    refs = [(w, r) for w, r in items if isinstance(r, str) and r.startswith("csv:")]
-    if refs:
-        from ..signals import csv_reference_path
-        from ..validation import check_file
-
-        for where, text in refs:
-            check_file(csv_reference_path(text, str(Path(config).parent))[0], ConfigError, f"{where}: {text!r}: ",
-                       "reference CSV file")
+    for where, path in config_file_references(config):
+        check_file(path, ConfigError, f"{where}: ", "reference CSV file")
 
 
 def _check_inputs(args) -> None:

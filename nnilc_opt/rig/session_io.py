@@ -453,13 +453,9 @@ def _session_inputs(session_path: Path, config_path) -> dict:
             cfg_path = None
     if cfg_path is not None:
         ins["--config" if config_path is not None else "the session's configuration"] = Path(cfg_path)
-        from ..config import load_config
-        from ..outputs import config_inputs
+        from ..outputs import config_file_references
 
-        try:
-            ins.update({k: v for k, v in config_inputs(load_config(cfg_path)).items() if k != "CONFIG"})
-        except Exception:  # noqa: BLE001 - a bad configuration is reported when the session opens
-            pass
+        ins.update({f"the reference CSV of {k}": p for k, p in config_file_references(cfg_path)})
     return ins
 
 
