@@ -203,10 +203,16 @@ def same_file(a: str | Path, b: str | Path) -> bool:
 
 
 def config_inputs(cfg, name: str = "CONFIG") -> dict[str, str]:
-    """The files a configuration was read from: the TOML file and its ``csv:`` references."""
+    """The files a configuration reads: the TOML file, its ``csv:`` references and its ``[nn] model``."""
     out: dict[str, str] = {}
     if cfg.path and not str(cfg.path).startswith("<"):
         out[name] = str(cfg.path)
+    nn = cfg.raw.get("nn") if isinstance(getattr(cfg, "raw", None), dict) else None
+    if isinstance(nn, dict) and isinstance(nn.get("model"), str):
+        m = Path(nn["model"])
+        if not m.is_absolute() and cfg.path and not str(cfg.path).startswith("<"):
+            m = Path(cfg.path).parent / m
+        out["nn.model"] = str(m)
     if cfg.schedule is not None:
         for i, (ref, _) in enumerate(cfg.schedule.segments):
             src = getattr(ref, "source", None)

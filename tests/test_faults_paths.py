@@ -549,3 +549,16 @@ def test_a_next_signal_replaces_the_previous_one_and_init_force_replaces_only_a_
         assert hashlib.sha256((tmp_path / "r.h5").read_bytes()).hexdigest() == h
     finally:
         os.chdir(cwd)
+
+
+def test_the_inputs_of_a_configuration_include_its_references_and_network(tmp_path):
+    from nnilc_opt.config import load_config
+    from nnilc_opt.outputs import config_file_references, config_inputs
+
+    np.savetxt(tmp_path / "r.csv", 5 * np.sin(np.arange(300) * 2e-3 * np.pi))
+    text = CFG.replace('"smooth-sine:1:10"', '"csv:r.csv"').replace('type = "noilc"', 'type = "plant-inversion"')
+    (tmp_path / "c.toml").write_text(text + '[seeding]\nmode = "nn"\n[nn]\nmodel = "netz.nnilc"\n', encoding="utf-8")
+    ins = config_inputs(load_config(tmp_path / "c.toml"))
+    assert ins["CONFIG"] == str(tmp_path / "c.toml") and ins["nn.model"] == str(tmp_path / "netz.nnilc")
+    assert str(tmp_path / "r.csv") in ins.values()
+    assert config_file_references(tmp_path / "c.toml") == [("task.reference", tmp_path / "r.csv")]
