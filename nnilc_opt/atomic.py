@@ -33,7 +33,7 @@ from .errors import ConfigError
 
 __all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "atomic_path", "sha256_bytes",
            "sha256_file", "refuse_same_file", "fsync_dir", "refuse_special", "clean_stale_temps", "temp_prefix",
-           "save_figure"]
+           "save_figure", "default_mode"]
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -190,12 +190,12 @@ def save_figure(fig, path: str | Path, what: str = "figure", **kw) -> Path:
     none), never a 0-byte or truncated image. The format follows ``path``'s suffix (default PNG)."""
     p = Path(path)
     fmt = p.suffix[1:].lower() or "png"
-    with atomic_path(p, what, mode=_default_mode()) as tmp:
+    with atomic_path(p, what, mode=default_mode()) as tmp:
         fig.savefig(tmp, format=fmt, **kw)
     return p
 
 
-def _default_mode() -> int:
+def default_mode() -> int:
     """The permission bits of a file created by ``open`` (0666 less the umask)."""
     umask = os.umask(0)
     os.umask(umask)
@@ -207,9 +207,9 @@ def atomic_write_bytes(path: str | Path, data: bytes, what: str = "out", mode: i
     return atomic_write(path, lambda f: f.write(data), what=what, mode=mode)
 
 
-def atomic_write_text(path: str | Path, text: str, what: str = "out") -> Path:
-    """Atomically replace ``path`` by ``text`` (UTF-8)."""
-    return atomic_write_bytes(path, text.encode("utf-8"), what=what)
+def atomic_write_text(path: str | Path, text: str, what: str = "out", mode: int | None = None) -> Path:
+    """Atomically replace ``path`` by ``text`` (UTF-8; permission bits ``mode``, see :func:`atomic_path`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"), what=what, mode=mode)
 
 
 def refuse_same_file(out: str | Path, inputs: dict[str, str | Path | None], what: str = "--out") -> None:

@@ -104,9 +104,9 @@ def write_report(results: list[dict], out: Path, quick: bool, timings: dict, wal
             lines += [f"![{r['name']}]({f})", ""]
         if r.get("deviations"):
             lines += ["**Deviations and their causes.**", ""] + [f"- {d}" for d in r["deviations"]] + [""]
-    p = out / "REPORT.md"
-    p.write_text("\n".join(lines))
-    return p
+    from .atomic import atomic_write_text, default_mode
+
+    return atomic_write_text(out / "REPORT.md", "\n".join(lines), what="--out", mode=default_mode())
 
 
 #: Scheduling hint only (the order in which ``jobs > 1`` hands the studies to the processes; studies not
@@ -207,7 +207,10 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
     metrics["wall_s"] = wall
     metrics["jobs"] = jobs
     metrics["quick"] = quick
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=float))
+    from .atomic import atomic_write_text, default_mode
+
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=float), what="--out",
+                      mode=default_mode())
     rep = write_report(results, out, quick, timings, wall=wall, jobs=jobs)
     print(f"wrote {rep}, {out / 'metrics.json'} and {sum(len(r.get('figures', [])) for r in results)} figures",
           file=sys.stderr)

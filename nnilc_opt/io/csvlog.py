@@ -69,9 +69,11 @@ def export_csv(campaign: CampaignLog, path_or_dir: str | Path) -> list[Path]:
         target.mkdir(parents=True, exist_ok=True)
         groups = [(target / f"trial_{tr.index:06d}.csv", [tr]) for tr in campaign.trials]
     digest = content_digest(campaign)
-    for path, trials in groups:
-        with open(path, "w", encoding="utf-8", newline="") as fh:
-            fh.writelines(_csv_lines(campaign, trials, digest))
+    from ..atomic import atomic_write_bytes, default_mode
+
+    for path, trials in groups:  # atomically: a CSV log is never left half-written, nor written over a FIFO
+        atomic_write_bytes(path, "".join(_csv_lines(campaign, trials, digest)).encode("utf-8"), what="path",
+                           mode=default_mode())
     return [p for p, _ in groups]
 
 

@@ -205,6 +205,11 @@ class RigEmulator:
     def _write_state(self) -> None:
         if self.state_file is None:
             return
+        from ...atomic import refuse_special
+
+        # written on every event: a rename without fsync (a test's view of the rig, not a record); never over
+        # a FIFO, a device or a folder
+        refuse_special(self.state_file, "--state-file")
         tmp = self.state_file.with_name(self.state_file.name + f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(self.report(), indent=1))
         os.replace(tmp, self.state_file)
