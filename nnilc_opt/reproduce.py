@@ -181,7 +181,11 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
     share one :class:`~nnilc_opt.studycache.StudyCache` in ``OUT/.cache``, emptied before and removed after
     the run.
     """
+    from .outputs import Output, check_outputs
+
     out = Path(out)
+    # the output-path rule for the files of the report (a run folder's or a session's files are not replaced)
+    check_outputs([Output(out / "metrics.json", "json", "--out")])
     out.mkdir(parents=True, exist_ok=True)
     jobs = default_jobs() if jobs is None else int(jobs)
     if jobs < 1:

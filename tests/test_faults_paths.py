@@ -167,6 +167,8 @@ CASES = [
     ("run-writes-over-its-config", ["run", "innen/metrics.json", "--out", "innen", "--quiet"],
      ["metrics.json", "input"]),
     ("simulate-over-a-session-meta", ["simulate", "--out", "sim", "--duration", "1.0"], ["metrics.json", "session meta"]),
+    ("reproduce-over-a-session-meta", ["reproduce", "--out", "sim", "--only", "no-such-study"],
+     ["metrics.json", "session meta"]),
     ("emulate-port-file-is-the-config", ["rig", "emulate", "--port-file", "cfg.toml", "--config", "cfg.toml"],
      ["--port-file", "cfg.toml"]),
     # ---- readers: devices, FIFOs, 10 GiB files, non-UTF-8, huge selections
