@@ -95,12 +95,18 @@ class Output:
 
 
 def _head(p: Path) -> bytes:
-    """The first bytes of a regular file (non-blocking open; ``b""`` when it cannot be read)."""
+    """The first bytes of a regular file (non-blocking open; ``b""`` when it is not one or cannot be read)."""
+    import stat
+
     try:
+        if not stat.S_ISREG(os.stat(p).st_mode):
+            return b""
         fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError:
         return b""
     try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return b""
         return os.read(fd, _HEAD_BYTES + 1)
     except OSError:
         return b""
