@@ -105,9 +105,9 @@ def write_report(results: list[dict], out: Path, quick: bool, timings: dict, wal
             lines += [f"![{r['name']}]({f})", ""]
         if r.get("deviations"):
             lines += ["**Deviations and their causes.**", ""] + [f"- {d}" for d in r["deviations"]] + [""]
-    p = out / "REPORT.md"
-    p.write_text("\n".join(lines))
-    return p
+    from .atomic import atomic_write_text, default_mode
+
+    return atomic_write_text(out / "REPORT.md", "\n".join(lines), what="--out", mode=default_mode())
 
 
 #: Scheduling hint only (the order in which ``jobs > 1`` hands the studies to the processes; studies not
@@ -182,7 +182,11 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
     share one :class:`~nnilc_opt.studycache.StudyCache` in ``OUT/.cache``, emptied before and removed after
     the run.
     """
+    from .outputs import Output, check_outputs
+
     out = Path(out)
+    # the output-path rule for the files of the report (a run folder's or a session's files are not replaced)
+    check_outputs([Output(out / "metrics.json", "json", "--out")])
     out.mkdir(parents=True, exist_ok=True)
     jobs = default_jobs() if jobs is None else int(jobs)
     if jobs < 1:
@@ -208,7 +212,9 @@ def reproduce(out: str | Path = "results", quick: bool = False, only: str | None
     metrics["wall_s"] = wall
     metrics["jobs"] = jobs
     metrics["quick"] = quick
-    (out / "metrics.json").write_text(dumps(metrics, indent=1))
+    from .atomic import atomic_write_text, default_mode
+
+    atomic_write_text(out / "metrics.json", dumps(metrics, indent=1), what="--out", mode=default_mode())
     rep = write_report(results, out, quick, timings, wall=wall, jobs=jobs)
     print(f"wrote {rep}, {out / 'metrics.json'} and {sum(len(r.get('figures', [])) for r in results)} figures",
           file=sys.stderr)

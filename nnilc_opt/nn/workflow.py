@@ -38,7 +38,8 @@ import numpy as np
 
 from ..jsonout import dumps
 from ..config import RunConfig, as_int, as_list, as_str, build_law, load_config, take
-from .table import NN, REFERENCES_MAX, TRAIN_FREQUENCIES
+from .table import (EPOCH_SECONDS_PER_SAMPLE, NN, REFERENCES_MAX, TRAIN_FREQUENCIES, TRAINING_BUDGET_S,
+                    TRIAL_SECONDS_PER_SAMPLE)
 from ..errors import ConfigError, ModelFileError, NnilcError
 from ..loop import SimulatedPlant
 from ..signals import Reference
@@ -165,6 +166,15 @@ def validate_nn(raw, cfg: RunConfig, where: str = "nn") -> int:
         NN.parse("train_trials", raw["train_trials"], where)
     dur = cfg.schedule.segments[0][0].duration_s if cfg.schedule is not None else 6.0
     N = int(round(dur / ts))
+    trials = int(raw.get("train_trials", 15))
+    epochs = int(settings.get("epochs", 100))
+    est = count * N * (trials * TRIAL_SECONDS_PER_SAMPLE + epochs * EPOCH_SECONDS_PER_SAMPLE)
+    if est > TRAINING_BUDGET_S:
+        raise ConfigError(f"{where}: estimated training time {est / 3600:.3g} h ({count} references × {N} samples × "
+                          f"({trials} trials × {TRIAL_SECONDS_PER_SAMPLE * 1e6:g} µs + {epochs} epochs × "
+                          f"{EPOCH_SECONDS_PER_SAMPLE * 1e6:g} µs)) exceeds the budget of "
+                          f"{TRAINING_BUDGET_S / 3600:g} h; reduce the training references, {where}.train_trials, "
+                          f"{where}.epochs or task.duration_s")
     n_feat = len(settings.get("features", ("position", "velocity")))
     return count * N * (n_feat + 2) * _NN_BYTES_PER_SAMPLE_COLUMN
 
@@ -332,9 +342,9 @@ def plot_training_curve(model, path: Path, title: str = "effort network: trainin
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    return path
+    from ..atomic import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def train_main(config_path, out, quiet: bool = False, workers: int | None = None) -> dict:
@@ -348,7 +358,13 @@ def train_main(config_path, out, quiet: bool = False, workers: int | None = None
     spec = parse_nn(cfg)
     if spec is None or spec.train_law is None:
         raise ConfigError(f"{config_path}: needs an [nn] table with 'train_law' to train a network")
+    from ..atomic import atomic_write_text
+    from ..outputs import Output, check_outputs, config_inputs
+
     out = Path(out)
+    check_outputs([Output(out / "effort_model.nnilc", "nn-model", "--out"),
+                   Output(out / "training.json", "json", "--out"),
+                   Output(out / "training_curve.png", "figure", "--out")], config_inputs(cfg))
     out.mkdir(parents=True, exist_ok=True)
     model, info = obtain_effort_model(cfg, spec, progress=not quiet, workers=workers)
     path = out / "effort_model.nnilc"
@@ -358,5 +374,5 @@ def train_main(config_path, out, quiet: bool = False, workers: int | None = None
     doc = {"model": str(path), **info, "final_loss": model.training.final_loss,
            "final_rmse": model.training.final_rmse, "epochs": run.epochs_completed,
            "loss_curve": list(model.training.loss_curve), "training_curve": curve.name}
-    (out / "training.json").write_text(dumps(doc, indent=2))
+    atomic_write_text(out / "training.json", dumps(doc, indent=2), what="--out")
     return doc
