@@ -134,7 +134,7 @@ def _content_kind(data: bytes) -> str:
     """The kind of a file from its first bytes (see :func:`classify`)."""
     from .io.campaign import CSV_MAGIC
     from .rig.session_io import SIGNAL_FORMAT
-    from .session import SESSION_MAGIC
+    from .statefile import SESSION_MAGIC
 
     if data.startswith(_HDF5) or data.startswith(CSV_MAGIC.encode()):
         return "campaign-log"

@@ -240,6 +240,8 @@ DRIVER = textwrap.dedent(r'''
         out = {}
         for dp, dns, fns in os.walk(work):
             for n in dns + fns:
+                if n.endswith(".lock"):
+                    continue  # a session's or run folder's writer lock (nnilc_opt.lockfile): owned, its holder line changes
                 p = os.path.join(dp, n)
                 st = os.lstat(p)
                 if stat.S_ISREG(st.st_mode) and st.st_size < 2**30:
@@ -298,10 +300,14 @@ def workspace(tmp_path_factory) -> Path:
 def driven(workspace):
     """The results of every CLI case, per locale (one driver process each)."""
     procs = {}
-    for name, loc in LOCALES.items():  # the two locales at once: each driver only reads the workspace
+    for name, loc in LOCALES.items():  # the two locales at once, each in a workspace of its own, built alike
+        # (a session command takes the session's writer lock: two drivers on one session would refuse each other)
+        ws = workspace.parent / f"{workspace.name}-{name}"
+        if not ws.exists():
+            _build_workspace(ws)
         env = {k: v for k, v in os.environ.items() if not k.startswith("LC_") and k not in ("LANG", "PYTHONUTF8")}
         env.update(LC_ALL=loc, LANG=loc, PYTHONIOENCODING="")
-        procs[name] = subprocess.Popen([sys.executable, "-c", DRIVER, str(workspace),
+        procs[name] = subprocess.Popen([sys.executable, "-c", DRIVER, str(ws),
                                         json.dumps([[c[0], c[1]] for c in CASES])],
                                        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     out = {}
