@@ -270,7 +270,7 @@ META = {
     "not-json": (lambda d, m: m.write_text("{config"), "not JSON"),
     "not-utf8": (lambda d, m: m.write_bytes(b"\xff\xfe{}"), "not JSON"),
     "huge": (lambda d, m: m.write_bytes(b" " * (1 << 20) + b"{}"), "larger than"),
-    "a-fifo": (lambda d, m: (m.unlink(), os.mkfifo(m)), "not a regular file"),
+    "a-fifo": (lambda d, m: (m.unlink(), os.mkfifo(m)), "a regular file"),  # "not a regular file" (meta reader) or "is a FIFO (named pipe), expected ... (a regular file)" (the CLI's pre-check)
     "config-deleted": (lambda d, m: (d / "cfg.toml").unlink(), "field 'config'"),
     "config-edited": (lambda d, m: (d / "cfg.toml").write_text((d / "cfg.toml").read_text().replace("trials = 4", "trials = 9")),
                       "field 'config_sha256'"),
