@@ -18,12 +18,13 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.rigemu import EmulatedRig
 
 from nnilc_opt.cli import main
 from nnilc_opt.statefile import SESSION_MAGIC
@@ -359,29 +360,6 @@ def test_crafted_journal_entry_runs_nothing(killed_run, tmp_path, capsys, name, 
 
 
 # --------------------------------------------------------------------------- S2 + C3: one trial check, streamed trials
-class _Rig:
-    """An emulator serving a pty in a thread (as in tests/test_rig_serial.py)."""
-
-    def __init__(self, cfg, tmp_path, **kw):
-        from nnilc_opt.rig.serial.emulator import RigEmulator, open_pty
-
-        self.state = tmp_path / "rig_state.json"
-        self.emu = RigEmulator(cfg.plant, seed=cfg.seed, state_file=self.state, keep_tables=True, **kw)
-        self.master, self.slave, self.path = open_pty()
-        self.stop = threading.Event()
-        self.th = threading.Thread(target=self.emu.serve, args=(self.master, self.stop), daemon=True)
-        self.th.start()
-
-    def close(self):
-        self.stop.set()
-        self.th.join(10)
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-
 def _load(d: Path, text: str):
     from nnilc_opt.config import load_config
 
@@ -424,7 +402,7 @@ def test_a_lying_stream_is_not_learned_from_and_resume_completes(tmp_path, kind,
     d = tmp_path / "prüfung"
     cfg = _load(d, _cfg_text(trials=4))
     out, st = d / "out", LinkSettings(timeout_s=1.0, stop_timeout_s=5.0)
-    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind=kind, trial=1, frame=3))
+    rig = EmulatedRig(cfg, tmp_path, fault=FaultPlan(kind=kind, trial=1, frame=3))
     try:
         with pytest.raises(RigStoppedError) as ei:
             run_rig_campaign(cfg, rig.path, out, settings=st)
@@ -440,7 +418,7 @@ def test_a_lying_stream_is_not_learned_from_and_resume_completes(tmp_path, kind,
     state, records = RunFolder(out, cfg).load_journal(name)
     assert [t.index for t in log.trials] == [r.j for r in records] == [0] and state["j"] == 1
     assert json.loads((out / "stop.json").read_text())["completed_trials"] == 1
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
     finally:
@@ -542,7 +520,7 @@ def test_rig_run_resume_with_more_trials_extends(tmp_path, uninterrupted):
     d = tmp_path / "prüfung"
     cfg = _load(d, _cfg_text(trials=4))
     st = LinkSettings(timeout_s=1.0, stop_timeout_s=5.0)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         first = run_rig_campaign(cfg, rig.path, d / "out", trials=2, settings=st)
         doc = run_rig_campaign(cfg, rig.path, d / "out", trials=4, settings=st, resume=True)

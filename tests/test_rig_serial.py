@@ -10,12 +10,13 @@ import struct
 import subprocess
 import sys
 import shutil
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.rigemu import EmulatedRig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -149,32 +150,6 @@ def _cfg(tmp_path, dur=0.5, trials=3):
     return load_config(p)
 
 
-class _Rig:
-    """An emulator serving a pty in a thread."""
-
-    def __init__(self, cfg, tmp_path, **kw):
-        from nnilc_opt.rig.serial.emulator import RigEmulator, open_pty
-
-        self.state = tmp_path / "rig_state.json"
-        self.emu = RigEmulator(cfg.plant, seed=cfg.seed, state_file=self.state, keep_tables=True, **kw)
-        self.master, self.slave, self.path = open_pty()
-        self.stop = threading.Event()
-        self.th = threading.Thread(target=self.emu.serve, args=(self.master, self.stop), daemon=True)
-        self.th.start()
-
-    def close(self):
-        self.stop.set()
-        self.th.join(5)
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def report(self):
-        return json.loads(self.state.read_text())
-
-
 def test_campaign_through_the_emulator_equals_the_in_process_campaign(tmp_path):
     from nnilc_opt.loop import SimulatedPlant, run_campaign
     from nnilc_opt.io import read_campaign
@@ -182,7 +157,7 @@ def test_campaign_through_the_emulator_equals_the_in_process_campaign(tmp_path):
     from nnilc_opt.session import learned_signal_bounds
 
     cfg = _cfg(tmp_path, dur=1.0, trials=10)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         doc = run_rig_campaign(cfg, rig.path, tmp_path / "out")
     finally:
@@ -255,7 +230,7 @@ def test_every_fault_stops_safely(kind, tmp_path):
     opts = dict(opts)
     speed = opts.pop("speed", 0.0)
     cfg = _cfg(tmp_path)
-    rig = _Rig(cfg, tmp_path, speed=speed, fault=FaultPlan(kind=kind, trial=1, frame=3, **opts))
+    rig = EmulatedRig(cfg, tmp_path, speed=speed, fault=FaultPlan(kind=kind, trial=1, frame=3, **opts))
     out = tmp_path / "out"
     try:
         with pytest.raises(RigStoppedError, match=pattern) as ei:
@@ -292,7 +267,7 @@ def test_firmware_refuses_to_arm_a_table_outside_the_limits_or_with_another_crc(
     from nnilc_opt.rig.serial.runner import HostLink, LinkSettings, open_serial
 
     cfg = _cfg(tmp_path)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         link = HostLink(open_serial(rig.path, 1.0), LinkSettings(timeout_s=1.0))
         info = link.hello()
@@ -387,7 +362,7 @@ def test_a_stopped_rig_run_resumes_from_its_journal(tmp_path):
     cfg = _cfg(tmp_path, dur=0.5, trials=4)
     out = tmp_path / "out"
     st = _link(2.0)
-    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))
+    rig = EmulatedRig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))
     try:
         with pytest.raises(RigStoppedError, match="stopped safely at trial 2"):
             run_rig_campaign(cfg, rig.path, out, settings=st)
@@ -395,7 +370,7 @@ def test_a_stopped_rig_run_resumes_from_its_journal(tmp_path):
         rig.close()
     with pytest.raises(ConfigError, match="incomplete run"):  # no silent restart over a stopped run
         run_rig_campaign(cfg, "/nonexistent-port", out, settings=st)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
     finally:
@@ -451,13 +426,13 @@ def test_a_seeded_rig_run_resumes_with_the_network_it_started_with(tmp_path):
     p.write_text(SEEDED_CFG.format(dur=0.5))
     cfg = load_config(p)
     st = _link(2.0)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         whole = run_rig_campaign(cfg, rig.path, tmp_path / "whole", settings=st)
     finally:
         rig.close()
     out = tmp_path / "out"
-    rig = _Rig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))  # the seeded trial
+    rig = EmulatedRig(cfg, tmp_path, fault=FaultPlan(kind="corrupt", trial=2, frame=3))  # the seeded trial
     try:
         with pytest.raises(RigStoppedError, match="stopped safely at trial 2"):
             run_rig_campaign(cfg, rig.path, out, settings=st)
@@ -470,7 +445,7 @@ def test_a_seeded_rig_run_resumes_with_the_network_it_started_with(tmp_path):
                           nn.TrainedEffortModel.load(tmp_path / "whole" / "effort_model.nnilc").state.params.numpy())
     swapped = tmp_path / "swapped"
     shutil.copytree(out, swapped)
-    rig = _Rig(cfg, tmp_path)
+    rig = EmulatedRig(cfg, tmp_path)
     try:
         doc = run_rig_campaign(cfg, rig.path, out, settings=st, resume=True)
     finally:
