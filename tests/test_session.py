@@ -300,3 +300,14 @@ def test_resume_of_a_finished_run_does_nothing(tmp_path, capsys):
     assert main(["run", str(cfg), "--out", str(out), "--quiet", "--resume"]) == 0
     after = {p.name: p.stat().st_mtime_ns for p in out.iterdir() if p.is_file()}
     assert before == after
+
+
+def test_session_init_creates_the_folders_it_writes_into(tmp_path):
+    """``session init --session out/rig.state --out out2/next.csv`` with neither folder there (as the real-rig
+    how-to runs it): the session's folder is made before its writer lock is taken, the signal's by its writer."""
+    from nnilc_opt.cli import main
+
+    cfg = Path(__file__).resolve().parents[1] / "examples" / "constrained_noilc.toml"
+    assert main(["session", "init", str(cfg), "--session", str(tmp_path / "a" / "rig.state"),
+                 "--out", str(tmp_path / "b" / "next.csv")]) == 0
+    assert (tmp_path / "a" / "rig.state").is_file() and (tmp_path / "b" / "next.csv").is_file()

@@ -391,6 +391,7 @@ def _clean(*folders: Path) -> None:
 
 def session_init(config_path, session_path, out, variant=None, force: bool = False) -> dict:
     """``nnilc-opt session init``: a new session; writes the first trial's learned signal."""
+    Path(session_path).parent.mkdir(parents=True, exist_ok=True)  # the lock file lives beside the session
     with session_lock(session_path):
         return _session_init(config_path, session_path, out, variant, force)
 
