@@ -28,7 +28,7 @@ Usage::
 
     python tests/portability.py [noavx512|noavx2|load|all] [-- PYTEST_ARGS...]
 
-Without PYTEST_ARGS, the suite runs as ``make test`` runs it (``-q -m "not slow"``). The exit
+Without PYTEST_ARGS, the suite runs as ``make test`` runs it (``-q -m "not slow" -n 2``). The exit
 status is the first non-zero pytest status, else 0.
 """
 
@@ -43,7 +43,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 MODES = ("noavx512", "noavx2", "load")
-DEFAULT_PYTEST = ["-q", "-m", "not slow"]
+DEFAULT_PYTEST = ["-q", "-m", "not slow", "-n", "2"]  # as make test runs it
 
 _PROBE = r"""
 import ctypes, glob, json, os
