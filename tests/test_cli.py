@@ -44,7 +44,7 @@ def test_bad_reference_and_config_give_specific_errors(tmp_path, capsys):
 def test_check_json_keys_and_plots(tmp_path, capsys):
     from pathlib import Path
 
-    cfg = Path(__file__).resolve().parents[1] / "examples" / "paper_single_task.toml"
+    cfg = Path(__file__).resolve().parents[1] / "examples" / "plant_inversion.toml"
     assert main(["check", str(cfg), "--json", "--plot", str(tmp_path), "--N", "2000"]) == 0
     doc = json.loads(capsys.readouterr().out)
     for k in ("asymptotic", "spectral_radius", "monotonic", "lifted_norm", "frequency_condition", "frequency_sup",

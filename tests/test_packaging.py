@@ -229,7 +229,7 @@ def test_core_imports_and_checks_without_torch(no_torch_env, tmp_path):
             "try:\n    import torch\nexcept ImportError:\n    print('torch-blocked')\n")
     p = _run([sys.executable, "-c", code], cwd=tmp_path, env=no_torch_env)
     assert p.stdout.strip() == "torch-blocked", p.stdout
-    p = _run([sys.executable, "-m", "nnilc_opt.cli", "check", ROOT / "examples" / "paper_single_task.toml", "--json"],
+    p = _run([sys.executable, "-m", "nnilc_opt.cli", "check", ROOT / "examples" / "plant_inversion.toml", "--json"],
              cwd=tmp_path, env=no_torch_env)
     doc = json.loads(p.stdout)
     assert doc["verdict"] and doc["spectral_radius"] is not None

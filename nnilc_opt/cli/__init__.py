@@ -43,9 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extra_commands(sub) -> None:
     """Every command group registers its sub-commands; their work modules are imported when a command runs."""
-    from . import campaign, check, log, nn, reproduce, rig, session, sweep
+    from . import campaign, check, commission, log, nn, reproduce, rig, session, sweep
 
-    for group in (campaign, check, log, nn, reproduce, session, rig, sweep):
+    for group in (campaign, check, commission, log, nn, reproduce, session, rig, sweep):
         group.register(sub)
 
 

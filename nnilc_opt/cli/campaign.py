@@ -15,22 +15,38 @@ def _cmd_simulate(args) -> int:
     from ..signals import Reference
     from ..sim import simulate_trial
 
-    rig = rig_preset(args.preset, args.friction, args.architecture)
-    ref = Reference.parse(args.reference, args.duration)
-    r = ref.samples(rig.ts)
-    tr = simulate_trial(rig, r, seed=args.seed)
     from ..atomic import atomic_write_text
     from ..outputs import Output, check_outputs
 
+    if args.config is not None:  # the configuration's true plant ([plant], else [rig]) stands in for a rig
+        from ..config import load_config
+
+        if args.preset is not None or args.friction is not None:
+            from ..errors import ConfigError
+
+            raise ConfigError("--config: the rig is the configuration's; --preset and --friction are not allowed with it")
+        cfg = load_config(args.config)
+        rig = cfg.plant if args.architecture is None else cfg.plant.with_(architecture=args.architecture)
+        name = cfg.raw.get("name") or Path(args.config).stem
+    else:
+        rig = rig_preset(args.preset or "voice-coil", args.friction, args.architecture or "serial")
+        name = args.preset or "voice-coil"
+    ref = Reference.parse(args.reference, args.duration)
+    r = ref.samples(rig.ts)
     out = Path(args.out)
-    check_outputs([Output(out / "metrics.json", "json", "--out"), Output(out / "trial.png", "figure", "--out")],
-                  {"--reference": ref.source if hasattr(ref, "source") else None})
+    outs = [Output(out / "metrics.json", "json", "--out"), Output(out / "trial.png", "figure", "--out")]
+    if args.log is not None:
+        outs.append(Output(Path(args.log), "campaign-log", "--log"))
+    check_outputs(outs, {"--reference": ref.source if hasattr(ref, "source") else None, "--config": args.config})
+    tr = simulate_trial(rig, r, seed=args.seed)
     out.mkdir(parents=True, exist_ok=True)
+    if args.log is not None:
+        _write_log(Path(args.log), tr, rig, ref.label, name)
     # peak velocity of the sine, m/s
     diag = rig.diagnostic(velocity_scale_m_s=2 * 3.141592653589793 * ref.frequency_hz * ref.amplitude_mm * 1e-3,
                           stroke_mm=ref.amplitude_mm)
     m = {
-        "preset": args.preset,
+        "preset": name,
         "friction": rig.friction.kind if args.friction is None else args.friction,
         "architecture": rig.architecture,
         "reference": ref.label,
@@ -44,12 +60,25 @@ def _cmd_simulate(args) -> int:
         "friction_diagnostic": diag.to_dict(),
     }
     atomic_write_text(out / "metrics.json", dumps(m, indent=2), what="--out")
-    plot_trial(tr, out / "trial.png", title=f"{args.preset} / {m['friction']}: {ref.label} (PI only)", ts=rig.ts,
+    plot_trial(tr, out / "trial.png", title=f"{name} / {m['friction']}: {ref.label} (feedback only)", ts=rig.ts,
                limits=(rig.v_min, rig.v_max))
     print(dumps({k: m[k] for k in ("rmse_mm", "max_abs_command_V", "saturated_fraction")}))
     for w in diag.warnings:
         print(f"warning: {w}", file=sys.stderr)
     return 0
+
+
+def _write_log(path: Path, trial, rig, label: str, name: str) -> None:
+    """The feedback-only trial as a one-trial campaign log (HDF5), as a rig writes it (``docs/log-format.md``)."""
+    import numpy as np
+
+    from ..io import write_campaign
+    from ..rig.next_trial import campaign_to_log
+    from ..signals import Campaign, TrialRecord
+
+    rec = TrialRecord(j=0, trial=trial, y_filtered=trial.y, u_next=np.zeros_like(trial.r), reference_label=label,
+                      status="simulated", update_time_s=0.0)
+    write_campaign(path, campaign_to_log(Campaign(law="feedback", records=(rec,)), rig, name=f"simulated {name}"))
 
 
 def _cmd_run(args) -> int:
@@ -81,13 +110,20 @@ def register(sub) -> None:
     from ..friction import FRICTION_PRESETS
     from ..signals import REFERENCE_FORMS
 
-    s = sub.add_parser("simulate", help="one PI-only trial of a rig preset on the nonlinear simulator")
-    s.add_argument("--preset", default="voice-coil")
+    s = sub.add_parser("simulate", help="one feedback-only trial (u = 0) of a rig preset or of a configuration's "
+                                        "plant on the nonlinear simulator")
+    s.add_argument("--preset", default=None, help="a rig preset (default voice-coil); not with --config")
+    s.add_argument("--config", default=None,
+                   help="simulate this configuration's true plant ([plant], else [rig]: its controller, ts, limits)")
+    s.add_argument("--log", default=None, metavar="LOG.h5",
+                   help="also write the trial as a campaign log (HDF5), as a rig logs it: input of identify and "
+                        "commission")
     s.add_argument("--friction", default=None,
                    help=f"friction preset of the simulated plant: {', '.join(f'`{k}`' for k in sorted(FRICTION_PRESETS))} "
                         "(default: the preset's own: `default`, the calibrated LuGre, on voice-coil; the identified "
                         "static friction on emps)")
-    s.add_argument("--architecture", default="serial", choices=["serial", "parallel"])
+    s.add_argument("--architecture", default=None, choices=["serial", "parallel"],
+                   help="default: serial, or the configuration's")
     forms = [f for f in REFERENCE_FORMS if not f.startswith("csv:")]  # Reference.parse: no sampled references
     s.add_argument("--reference", default="sine:0.5:20",
                    help=f"reference (mm, Hz, s), one of {', '.join(f'`{f}`' for f in forms)} (`docs/config.md`; a `csv:` reference "

@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from ..jsonout import dumps
 
+#: Exit status of ``check`` (and ``commission``) when every condition holds.
+EXIT_GO = 0
+#: Exit status on bad input (every :class:`~nnilc_opt.errors.NnilcError`; ``nnilc_opt.cli.main``).
+EXIT_BAD_INPUT = 2
+#: Exit status when the check runs and a condition fails (NO-GO).
+EXIT_NO_GO = 3
+
 
 def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
     """The stability check of one variant of a run configuration (``[stability]`` table optional).
@@ -71,6 +78,9 @@ def _check_text(report) -> str:
             lines.append(f"    with the task's reference: MSE {nz.mse_e0_mm2:.3g} mm² (feedback) -> "
                          f"{nz.mse_total_mm2:.3g} mm² converged ({nz.mse_converged_mm2:.3g} noise-free + floor); "
                          f"largest noise-free |v| {nz.v_det_max_V:.3g} V")
+    cg = report.constrained
+    if cg is not None:
+        lines.append(f"  constrained: {'ok' if cg.ok else 'NO-GO'}: {cg.verdict}")
     for r in report.go_reasons:
         lines.append(f"  no-go: {r}")
     return "\n".join(lines)
@@ -97,14 +107,16 @@ def _cmd_check(args) -> int:
         print(dumps(doc, indent=2))
     else:
         print(_check_text(report))
-    return 0
+    return EXIT_GO if report.go else EXIT_NO_GO
 
 
 def register(sub) -> None:
     """Add ``check``."""
     from .types import horizon
 
-    p = sub.add_parser("check", help="stability check of a configured loop (lifted, frequency, robust)")
+    p = sub.add_parser("check", help="stability check of a configured loop (lifted, frequency, robust)",
+                       description="Exit status: 0 GO, 3 NO-GO (a condition fails: the output says which), "
+                                   "2 bad input or arguments.")
     p.add_argument("config")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", default=None, metavar="DIR")

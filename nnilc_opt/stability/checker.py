@@ -7,6 +7,7 @@ norm-optimal, robust and noise analyses of this package on it and return a
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Literal
 
@@ -22,7 +23,7 @@ from .lifted import lifted_analysis
 from .noise import NoiseModel, noise_analysis
 from .norm_optimal import noilc_analysis, noilc_nominal_lifted
 from .operators import as_qfilter, law_q, law_update, linear_workspace
-from .report import StabilityReport
+from .report import ConstrainedGuarantee, StabilityReport
 from .robust import UncertaintySet, butterworth_family, robust_analysis
 
 __all__ = ["check", "check_operators", "source_rig"]
@@ -312,10 +313,33 @@ def check(model: "Rig | ILCProblem", law, N: int, *, uncertainty: UncertaintySet
     q_family = None
     if not isinstance(law, LearningFilter) and hasattr(law, "q"):
         q_family = butterworth_family(upd.q, model.ts)
-    return _assemble(name=name, N=N, ts=model.ts, arch=model.architecture, upd=upd, model_sys=model_sys, G_true=G_true,
+    report = _assemble(name=name, N=N, ts=model.ts, arch=model.architecture, upd=upd, model_sys=model_sys, G_true=G_true,
                      G_freq=lambda f: freqresp(true_sys, f), base_rig=plant_rig,
                      uncertainty=uncertainty,
                      reference_hz=reference_hz, n_freq=n_freq, spectrum_k=spectrum_k, dense_max_n=dense_max_n,
                      lifted_top_k=lifted_top_k, beta_search=beta_search, seed=seed, lanczos_m=lanczos_m,
                      make_update=make, harte_inverse=upd.inverse_based, noilc_nominal=noilc_nominal,
                      constrained=upd.constrained, extra_notes=extra, q_family=q_family, noise=noise, reference=reference)
+    if upd.constrained and hasattr(law, "prior_margin"):
+        report = dataclasses.replace(report, constrained=constrained_guarantee(law, model, true_rig, plant_rig,
+                                                                               reference, report.noise))
+    return report
+
+
+def constrained_guarantee(law, model, true_rig, plant_rig, reference, noise) -> ConstrainedGuarantee:
+    """The :class:`~nnilc_opt.stability.report.ConstrainedGuarantee` of a constrained law on the task.
+
+    The band is the law's limits (default: the tighter of the model's and the plant's) less its
+    prior margin; the feedback-alone command is the linear loop's ``v`` for ``u = 0`` on the
+    reference (:meth:`~nnilc_opt.plant.DiscreteSS.simulate` of the closed loop's ``r -> v``).
+    """
+    lo = max(model.v_min, true_rig.v_min) if law.v_min is None else law.v_min
+    hi = min(model.v_max, true_rig.v_max) if law.v_max is None else law.v_max
+    m = float(law.prior_margin(model, lo, hi))
+    rng = None
+    if reference is not None and plant_rig is not None:
+        v0 = plant_rig.closed_loop().siso(1, 0).simulate(reference)
+        rng = (float(np.min(v0)), float(np.max(v0)))
+    peak = None if noise is None or noise.v_det_max_V is None else float(noise.v_det_max_V)
+    return ConstrainedGuarantee(band=(lo + m, hi - m), limits=(lo, hi), margin_V=m, v0_range_V=rng,
+                                unconstrained_peak_V=peak)

@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # annotations only: the result types live with their analyses
     from .norm_optimal import NormOptimalResult
     from .robust import RobustResult
 
-__all__ = ["certified_verdict", "StabilityReport"]
+__all__ = ["certified_verdict", "ConstrainedGuarantee", "StabilityReport"]
 
 
 def certified_verdict(lr: LiftedResult) -> tuple[str, str]:
@@ -76,6 +76,76 @@ def certified_verdict(lr: LiftedResult) -> tuple[str, str]:
                             f"non-normal operator is not certified{bound}")
 
 
+@dataclass(frozen=True)
+class ConstrainedGuarantee:
+    r"""The guarantee of constrained norm-optimal ILC, checked on the configured task.
+
+    The law plans every trial's total command inside the band
+    :math:`[v_{min} + m, v_{max} - m]` (``docs/theory.md``, constrained NOILC): its QP
+    keeps :math:`\hat v_{j+1} = v_j + \Delta v` in the band, and an answer outside it is
+    refused before it reaches the rig. The plan exists on every trial when the
+    feedback loop alone (``u = 0``) keeps the command inside the band: ``u = 0`` is then
+    a feasible point of every QP. ``v0_peak_V`` is the largest :math:`|v|` the linear
+    loop requests on the task's reference with ``u = 0`` (friction-free: the friction
+    margin :math:`m` covers the friction the model knows of).
+
+    Attributes
+    ----------
+    band : (float, float)
+        The band the plan keeps to, V.
+    limits : (float, float)
+        The law's limits, V.
+    margin_V : float
+        The prior margin :math:`m` (``margin_V``, or :math:`\kappa F_s / K`).
+    v0_range_V : (float, float) or None
+        Smallest and largest feedback-alone command on the reference, V; None without a reference.
+    unconstrained_peak_V : float or None
+        Peak of the unconstrained counterpart's converged command (the noise analysis), V.
+    """
+
+    band: tuple
+    limits: tuple
+    margin_V: float
+    v0_range_V: tuple | None
+    unconstrained_peak_V: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """False only when the feedback loop alone already leaves the band (no plan can keep to it)."""
+        if self.v0_range_V is None:
+            return True
+        lo, hi = self.band
+        return lo <= self.v0_range_V[0] and self.v0_range_V[1] <= hi
+
+    @property
+    def binding(self) -> bool:
+        """The unconstrained counterpart's converged command leaves the band: the limits will bind."""
+        lo, hi = self.band
+        return self.unconstrained_peak_V is not None and self.unconstrained_peak_V > min(-lo, hi)
+
+    @property
+    def verdict(self) -> str:
+        lo, hi = self.band
+        if self.v0_range_V is None:
+            return (f"planned command within [{lo:.4g}, {hi:.4g}] V by construction (no reference given: the "
+                    "feedback command is not checked against the band)")
+        if not self.ok:
+            return (f"not guaranteed: the feedback loop alone requests v in [{self.v0_range_V[0]:.4g}, "
+                    f"{self.v0_range_V[1]:.4g}] V on the reference, outside the band [{lo:.4g}, {hi:.4g}] V (limits minus the margin "
+                    f"{self.margin_V:.3g} V): no learned signal is needed to leave it; lower the reference's speed or "
+                    "amplitude, or widen the limits")
+        bind = (f"; the limits bind: the unconstrained law would need up to {self.unconstrained_peak_V:.4g} V, so the "
+                "converged error stays above the linear prediction") if self.binding else ""
+        return (f"planned command within [{lo:.4g}, {hi:.4g}] V on every trial (u = 0 is feasible: feedback alone "
+                f"needs v in [{self.v0_range_V[0]:.4g}, {self.v0_range_V[1]:.4g}] V){bind}")
+
+    def to_json_dict(self) -> dict:
+        return jsonify({"ok": self.ok, "verdict": self.verdict, "band_V": list(self.band),
+                        "limits_V": list(self.limits), "margin_V": self.margin_V,
+                        "v0_range_V": None if self.v0_range_V is None else list(self.v0_range_V),
+                        "unconstrained_peak_V": self.unconstrained_peak_V, "binding": self.binding})
+
+
 @dataclass(frozen=True, eq=False)
 class StabilityReport:
     r"""Everything :func:`check` found about one configured loop.
@@ -102,6 +172,7 @@ class StabilityReport:
     timings: dict
     notes: tuple
     noise: "NoiseResult | None" = None
+    constrained: "ConstrainedGuarantee | None" = None
 
     # --- the headline numbers -------------------------------------------------
     @property
@@ -174,7 +245,13 @@ class StabilityReport:
         if self.robust is not None and self.nominal_verdict != "monotonic":
             out.append(f"nominal: {self.nominal_verdict}: {self.nominal_reason}")
         if self.noise is not None and not self.noise.ok:
-            out.append(f"noise: {self.noise.verdict}")
+            flags = self.noise.verdict.split("; ")
+            if self.constrained is not None:  # the constrained law stops at its band: judged by its own guarantee
+                flags = [f for f in flags if f != "command leaves the limits"]
+            if flags:
+                out.append(f"noise: {'; '.join(flags)}")
+        if self.constrained is not None and not self.constrained.ok:
+            out.append(f"constrained: {self.constrained.verdict}")
         return tuple(out)
 
     @property
@@ -210,6 +287,7 @@ class StabilityReport:
             "lifted": lf.to_json_dict(),
             "robust": self.robust.to_json_dict(include_members) if self.robust is not None else None,
             "noise": self.noise.to_json_dict() if self.noise is not None else None,
+            "constrained": self.constrained.to_json_dict() if self.constrained is not None else None,
             "timings": self.timings,
             "notes": list(self.notes),
         }
