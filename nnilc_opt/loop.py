@@ -228,6 +228,9 @@ def _filter_model(fs: FilterSettings, model: Rig):
     """
     from .estimation import KalmanSettings, actuator_disturbance_model, actuator_two_state_model
 
+    if fs.model != "kinematic" and getattr(model, "linear", None) is not None:
+        model.require_rigid_body(f"the Kalman filter model {fs.model!r} (filter.model; \"kinematic\" works with any "
+                                 "plant)")
     a = model.actuator
     if fs.model == "kinematic":
         ks = KalmanSettings(Qn=fs.Qn, R=fs.r_for(model))

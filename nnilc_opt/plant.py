@@ -37,11 +37,13 @@ from .validation import real
 
 __all__ = [
     "Actuator",
+    "LinearPlant",
     "Controller",
     "Sensor",
     "Rig",
     "DiscreteSS",
     "closed_loop",
+    "preset_controller",
     "rig_preset",
     "RIG_PRESETS",
 ]
@@ -216,6 +218,215 @@ class Actuator:
         return DiscreteSS(Ad, Bd, C, D, ts)
 
 
+def _poly(v, where: str, name: str) -> np.ndarray:
+    """Finite 1-D polynomial coefficients (descending powers), leading zeros removed."""
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    if a.ndim != 1 or not a.size or not np.all(np.isfinite(a)):
+        raise ParameterError(f"{where}.{name}: expected a finite 1-D list of coefficients, got {v!r}")
+    nz = np.flatnonzero(a)
+    if not nz.size:
+        raise ParameterError(f"{where}.{name}: expected a non-zero polynomial, got {list(a)}")
+    return a[nz[0]:]
+
+
+def _canonical(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Controllable canonical form ``(A, B, C, D)`` of a proper ``num/den`` (any domain: the form is the same
+    in ``s`` and ``z``); ``den`` has a non-zero leading coefficient."""
+    ss = tf_to_ss(num, den, 1.0)
+    return ss.A, ss.B, ss.C, float(ss.D[0, 0])
+
+
+def _d2c(Ad: np.ndarray, Bd: np.ndarray, ts: float, where: str) -> tuple[np.ndarray, np.ndarray]:
+    r"""The continuous ``(A, B)`` whose ZOH at ``ts`` is ``(Ad, Bd)``: the real matrix logarithm
+    :math:`\log \begin{bmatrix} A_d & B_d \\ 0 & I \end{bmatrix} / t_s = \begin{bmatrix} A & B \\ 0 & 0 \end{bmatrix}`
+    (exists when no pole lies on the negative real axis or at 0)."""
+    from scipy.linalg import expm, logm
+
+    n, m = Bd.shape
+    M = np.block([[Ad, Bd], [np.zeros((m, n)), np.eye(m)]])
+    with np.errstate(all="ignore"):
+        L = logm(M)
+    L = np.asarray(L)
+    ok = np.all(np.isfinite(L)) and np.max(np.abs(L.imag)) <= 1e-9 * max(1.0, np.max(np.abs(L)))
+    L = L.real / ts
+    if ok:
+        ok = np.allclose(expm(L * ts), M, rtol=1e-8, atol=1e-10)
+    if not ok:
+        raise ParameterError(f"{where}: the discrete plant has no continuous equivalent (a pole at z = 0 or on the "
+                             "negative real axis); its pole and zero frequencies cannot be scaled: give it in "
+                             "domain \"s\", or set the uncertainty's poles = 0")
+    return L[:n, :n], L[:n, n:]
+
+
+@dataclass(frozen=True)
+class LinearPlant:
+    r"""A linear plant from the command (V) to the position (mm), of any order: a tf/ss ``[rig.plant]``.
+
+    .. math::
+
+        \dot x = A x + B v,\quad y_{mm} = C x \qquad (\text{domain } s), \qquad
+        x_{k+1} = A x_k + B v_k,\quad y_{mm,k} = C x_k \qquad (\text{domain } z, \text{ at } t_s),
+
+    strictly proper (``D = 0``: a position cannot follow a command instantly). A continuous plant is
+    discretized by zero-order hold (:func:`nnilc_opt.systems.zoh`) at the rig's sampling time; a
+    discrete one is defined at ``ts`` only. It takes no friction: a rig with friction is a rigid body
+    (:class:`Actuator`) with its extra dynamics in the rig's ``series`` filter.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B, C : (n,) array_like
+        Input column and output row (``y`` in mm, ``v`` in V).
+    domain : {"s", "z"}
+    ts : float or None
+        Sampling time of a ``"z"`` plant, s (``None`` for ``"s"``).
+    description : str
+        How it was given (e.g. the transfer function), for reports.
+    """
+
+    A: tuple
+    B: tuple
+    C: tuple
+    domain: Literal["s", "z"] = "s"
+    ts: float | None = None
+    description: str = ""
+
+    def __post_init__(self):
+        A = np.atleast_2d(np.asarray(self.A, dtype=float))
+        n = A.shape[0]
+        if A.shape != (n, n) or not 1 <= n <= 64 or not np.all(np.isfinite(A)):
+            raise ParameterError(f"plant.A: expected a finite square matrix of order 1 to 64, got shape {A.shape}")
+        vec = {}
+        for nm in ("B", "C"):
+            a = np.asarray(getattr(self, nm), dtype=float).reshape(-1)
+            if a.shape != (n,) or not np.all(np.isfinite(a)):
+                raise ParameterError(f"plant.{nm}: expected {n} finite values, got {getattr(self, nm)!r}")
+            vec[nm] = a
+        if not np.any(vec["C"]) or not np.any(vec["B"]):
+            raise ParameterError("plant.B/C: expected a non-zero input column and output row (the command must "
+                                 "reach the position)")
+        if self.domain not in ("s", "z"):
+            raise ParameterError(f"plant.domain: expected 's' or 'z', got {self.domain!r}")
+        if self.domain == "z":
+            real("plant.ts", self.ts, lo=0.0, lo_open=True)
+            object.__setattr__(self, "ts", float(self.ts))
+        elif self.ts is not None:
+            raise ParameterError(f"plant.ts: a continuous (domain 's') plant has no sampling time, got {self.ts!r}")
+        object.__setattr__(self, "A", tuple(tuple(float(x) for x in row) for row in A))
+        object.__setattr__(self, "B", tuple(float(x) for x in vec["B"]))
+        object.__setattr__(self, "C", tuple(float(x) for x in vec["C"]))
+
+    @classmethod
+    def from_tf(cls, num, den, domain: Literal["s", "z"] = "s", ts: float | None = None,
+                where: str = "plant") -> "LinearPlant":
+        r""":math:`G(\cdot) = \mathrm{num}/\mathrm{den}` (descending powers of ``s`` or ``z``), V -> mm;
+        strictly proper (degree of num < degree of den), realized in controllable canonical form."""
+        num, den = _poly(num, where, "num"), _poly(den, where, "den")
+        if num.size > den.size:
+            raise ParameterError(f"{where}: improper transfer function (num of degree {num.size - 1} > den of degree "
+                                 f"{den.size - 1}: a pole at infinity); expected degree of num < degree of den")
+        if num.size == den.size:
+            raise ParameterError(f"{where}: the transfer function is biproper (num and den of degree {den.size - 1}, "
+                                 "D != 0: the position would follow the command instantly); expected degree of num < "
+                                 "degree of den")
+        A, B, C, _ = _canonical(num, den)
+        var = domain if domain in ("s", "z") else "s"
+        desc = f"({' '.join(f'{c:+g}' for c in num)}) / ({' '.join(f'{c:+g}' for c in den)}) in {var}"
+        return cls(A, B[:, 0], C[0], domain, ts, desc)
+
+    @classmethod
+    def from_ss(cls, A, B, C, D=0.0, domain: Literal["s", "z"] = "s", ts: float | None = None,
+                where: str = "plant") -> "LinearPlant":
+        """State space ``(A, B, C, D)``, input V, output mm; ``D`` must be 0."""
+        d = np.asarray(D, dtype=float).reshape(-1)
+        if d.size != 1 or not np.isfinite(d[0]) or d[0] != 0.0:
+            raise ParameterError(f"{where}.D: expected 0 (a strictly proper plant: the position cannot follow the "
+                                 f"command instantly), got {D!r}")
+        return cls(A, B, C, domain, ts, f"state space of order {np.atleast_2d(np.asarray(A)).shape[0]} in {domain}")
+
+    @property
+    def nx(self) -> int:
+        return len(self.B)
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, C)`` as arrays (``B`` a column, ``C`` a row)."""
+        return np.array(self.A), np.array(self.B)[:, None], np.array(self.C)[None, :]
+
+    def continuous(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The continuous ``(A, B, C)`` (a ``"z"`` plant through :func:`_d2c`, the inverse of the ZOH)."""
+        A, B, C = self.matrices()
+        if self.domain == "s":
+            return A, B, C
+        Ac, Bc = _d2c(A, B, self.ts, "plant")
+        return Ac, Bc, C
+
+    def discrete(self, ts: float) -> DiscreteSS:
+        """The plant at ``ts``: the ZOH of a continuous plant, a discrete plant as it is (same ``ts`` only)."""
+        real("ts", ts, lo=0.0, lo_open=True)
+        A, B, C = self.matrices()
+        if self.domain == "z":
+            if abs(ts - self.ts) > 1e-12 * ts:
+                raise SamplingTimeError(f"plant.ts: a discrete (domain 'z') plant is defined at ts = {self.ts:g} s; "
+                                        f"expected the rig's ts, got {ts:g} s")
+            return DiscreteSS(A, B, C, np.zeros((1, 1)), ts)
+        from .systems import zoh  # systems imports this module
+
+        Ad, Bd = zoh(A, B, ts)
+        return DiscreteSS(Ad, Bd, C, np.zeros((1, 1)), ts)
+
+    def scaled(self, gain: float = 1.0, freq: float = 1.0) -> "LinearPlant":
+        r"""The plant with its gain times ``gain`` and every pole and zero frequency times ``freq``.
+
+        .. math::
+
+            A' = f A,\quad B' = f B,\quad C' = g C \quad\Rightarrow\quad G'(s) = g\, G(s / f)
+
+        (same DC gain times ``g``); a ``"z"`` plant through its continuous equivalent, re-discretized at its ``ts``.
+        """
+        real("gain", gain, lo=0.0, lo_open=True)
+        real("freq", freq, lo=0.0, lo_open=True)
+        if freq == 1.0:
+            A, B, C = self.matrices()
+            return LinearPlant(A, B[:, 0], gain * C[0], self.domain, self.ts, self.description)
+        A, B, C = self.continuous()
+        A, B, C = freq * A, freq * B, gain * C  # G'(s) = g G(s/f)
+        if self.domain == "s":
+            return LinearPlant(A, B[:, 0], C[0], "s", None, self.description)
+        from .systems import zoh
+
+        Ad, Bd = zoh(A, B, self.ts)
+        return LinearPlant(Ad, Bd[:, 0], C[0], "z", self.ts, self.description)
+
+
+def continuous_tf_to_z(num, den, ts: float, where: str = "rig.series") -> tuple[tuple, tuple]:
+    r"""A proper continuous transfer function ``num/den`` in ``s`` discretized by zero-order hold at ``ts``,
+    as ``(num_z, den_z)`` in descending powers of ``z`` (``den_z[0] = 1``).
+
+    .. math::
+
+        H(z) = C (zI - A_d)^{-1} B_d + D,\qquad A_d = e^{A t_s},\ B_d = \int_0^{t_s} e^{A\tau} d\tau\, B
+
+    with ``(A, B, C, D)`` the controllable canonical form of ``num/den`` (the same as
+    ``scipy.signal.cont2discrete(..., method="zoh")``).
+    """
+    from scipy.signal import ss2tf
+
+    from .systems import zoh
+
+    real("ts", ts, lo=0.0, lo_open=True)
+    num, den = _poly(num, where, "num"), _poly(den, where, "den")
+    if num.size > den.size:
+        raise ParameterError(f"{where}: improper transfer function (num of degree {num.size - 1} > den of degree "
+                             f"{den.size - 1}: a pole at infinity); a physical element is proper")
+    A, B, C, D = _canonical(num, den)
+    if den.size == 1:
+        return (float(num[0] / den[0]),), (1.0,)
+    Ad, Bd = zoh(A, B, ts)
+    nz, dz = ss2tf(Ad, Bd, C, np.array([[D]]))
+    nz = np.atleast_1d(np.asarray(nz, float).reshape(-1))
+    return tuple(float(x) for x in nz), tuple(float(x) for x in np.asarray(dz, float).reshape(-1))
+
+
 @dataclass(frozen=True)
 class Controller:
     """A two-degree-of-freedom discrete controller acting on positions in mm.
@@ -264,6 +475,166 @@ class Controller:
         real("controller.ki", ki, lo=0.0)
         return cls(((1.0,),), (ki,), (-ki,), (1.0,), kp, -kp, ts, integrator=0, name="pi",
                    description=f"C(z) = {kp:g} + {ki:g}/(z-1) on the error in mm (paper Eq. 17)")
+
+    @classmethod
+    def pid(cls, kp: float, ki: float = 0.0, kd: float = 0.0, tf: float = 0.0, ts: float = 1e-3,
+            anti_windup: bool = True, error_scale: float = 1.0) -> "Controller":
+        r"""A 1-DOF PID on the error :math:`e = r - y` (mm), gains per error unit, output V.
+
+        .. math::
+
+            v[k] = K_p \epsilon[k] + I[k] + D[k],\qquad I[k+1] = I[k] + k_i t_s \epsilon[k],\qquad
+            D(z) = k_d \frac{z - 1}{(t_f + t_s) z - t_f},
+
+        with :math:`\epsilon = s\,e` the error in the gains' unit (``error_scale`` :math:`s`: 1 for mm,
+        1e-3 for m, 1e3 for µm): the integrator by forward Euler (paper Eq. 17 with
+        :math:`K_i = k_i t_s`), the filtered derivative by backward Euler. States: the integrator
+        :math:`I` (index 0, held by the conditional anti-windup) when ``ki > 0``, then
+        :math:`q[k] = D[k] - b\,\epsilon[k]` with :math:`a = t_f/(t_f + t_s)`, :math:`b = k_d/(t_f + t_s)`,
+        :math:`q[k+1] = a q[k] + b (a - 1) \epsilon[k]` when ``kd > 0``; ``Dr = -Dy = (kp + b) s``.
+
+        Parameters
+        ----------
+        kp : float
+            Proportional gain, V per error unit (>= 0).
+        ki : float
+            Integral gain, V per (error unit · s) (>= 0; continuous-time, ``ki * ts`` per sample).
+        kd : float
+            Derivative gain, V·s per error unit (>= 0).
+        tf : float
+            Derivative filter time constant, s (>= 0; 0: unfiltered backward difference).
+        ts : float
+            Sampling time, s (> 0).
+        anti_windup : bool
+            Conditional integration of the integrator state.
+        error_scale : float
+            Error units per mm (> 0).
+        """
+        real("controller.kp", kp, lo=0.0)
+        real("controller.ki", ki, lo=0.0)
+        real("controller.kd", kd, lo=0.0)
+        real("controller.tf", tf, lo=0.0)
+        real("controller.ts", ts, lo=0.0, lo_open=True)
+        real("controller.error_scale", error_scale, lo=0.0, lo_open=True)
+        if not isinstance(anti_windup, (bool, np.bool_)):
+            raise ParameterError(f"controller.anti_windup: expected True or False, got {anti_windup!r}")
+        if kp + ki + kd <= 0:
+            raise ParameterError("controller.kp/ki/kd: expected at least one gain > 0, got kp = ki = kd = 0")
+        s = float(error_scale)
+        diag, bcol, cc = [], [], []
+        if ki > 0:
+            diag.append(1.0)
+            bcol.append(ki * ts * s)  # I[k+1] = I[k] + ki ts eps[k]
+            cc.append(1.0)
+        b = 0.0
+        if kd > 0:
+            a, b = tf / (tf + ts), kd / (tf + ts)
+            diag.append(a)
+            bcol.append(b * (a - 1.0) * s)  # q[k+1] = a q[k] + b (a - 1) eps[k]
+            cc.append(1.0)
+        if not diag:  # a pure P controller: one inert state (pole at 0)
+            diag, bcol, cc = [0.0], [0.0], [0.0]
+        n = len(diag)
+        Ac = tuple(tuple(diag[i] if i == j else 0.0 for j in range(n)) for i in range(n))
+        d = (kp + b) * s
+        integ = 0 if (ki > 0 and anti_windup) else None
+        name = "pi" if kd == 0 else "pid"
+        return cls(Ac, tuple(bcol), tuple(-x for x in bcol), tuple(cc), d, -d, ts, integrator=integ, name=name,
+                   description=f"PID kp={kp:g}, ki={ki:g}/s, kd={kd:g} s, tf={tf:g} s per error unit "
+                               f"({s:g} per mm), ts={ts:g} s")
+
+    @classmethod
+    def from_tf(cls, num, den, ts: float, anti_windup: bool = True, error_scale: float = 1.0) -> "Controller":
+        r"""A 1-DOF controller :math:`C(z) = \mathrm{num}/\mathrm{den}` (descending powers of ``z``, at ``ts``)
+        on the error :math:`\epsilon = s (r - y)`, output V; proper.
+
+        With a pole at :math:`z = 1` the integrator is its own state (index 0, held by the conditional
+        anti-windup when ``anti_windup``):
+
+        .. math::
+
+            C(z) = \frac{c}{z - 1} + \frac{q(z)}{d(z)},\qquad \mathrm{den} = (z - 1)\, d(z),\quad
+            c = \mathrm{num}(1)/d(1),\quad q = (\mathrm{num} - c\, d)/(z - 1),
+
+        the rest :math:`q/d` in controllable canonical form (:func:`tf_to_ss`).
+        """
+        real("controller.ts", ts, lo=0.0, lo_open=True)
+        real("controller.error_scale", error_scale, lo=0.0, lo_open=True)
+        num, den = _poly(num, "controller", "num"), _poly(den, "controller", "den")
+        if num.size > den.size:
+            raise ParameterError(f"controller: improper transfer function (num of degree {num.size - 1} > den of "
+                                 f"degree {den.size - 1}): a controller must be proper (causal)")
+        s = float(error_scale)
+        num, den = num / den[0], den / den[0]
+        blocks = []  # (A, B, C, D) in series-parallel: v = sum of the blocks' outputs
+        integ = None
+        if den.size > 1 and abs(np.polyval(den, 1.0)) <= 1e-12 * np.sum(np.abs(den)):
+            rest, _ = np.polydiv(den, [1.0, -1.0])
+            if abs(np.polyval(rest, 1.0)) > 1e-12 * np.sum(np.abs(rest)):
+                c = float(np.polyval(num, 1.0) / np.polyval(rest, 1.0))
+                numr = np.r_[np.zeros(den.size - num.size), num] - c * np.r_[0.0, rest]  # degree <= deg den
+                q, _ = np.polydiv(numr, [1.0, -1.0])  # exact up to rounding: numr(1) = 0
+                blocks.append((np.ones((1, 1)), np.array([[c]]), np.ones((1, 1)), 0.0))
+                integ = 0 if anti_windup else None
+                if rest.size == 1:  # C(z) = c/(z - 1) + q0: the rest is a gain
+                    blocks.append((np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), float(q[-1] / rest[0])))
+                else:
+                    ss = tf_to_ss(q, rest, ts, "controller")
+                    blocks.append((ss.A, ss.B, ss.C, float(ss.D[0, 0])))
+        if not blocks:
+            ss = tf_to_ss(num, den, ts, "controller")
+            if ss.nx == 0 or den.size == 1:
+                blocks.append((np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), float(ss.D[0, 0])))
+            else:
+                blocks.append((ss.A, ss.B, ss.C, float(ss.D[0, 0])))
+        n = sum(b[0].shape[0] for b in blocks)
+        A = np.zeros((n, n))
+        B = np.zeros(n)
+        C = np.zeros(n)
+        D = 0.0
+        i = 0
+        for Ab, Bb, Cb, Db in blocks:
+            m = Ab.shape[0]
+            A[i:i + m, i:i + m] = Ab
+            B[i:i + m] = Bb[:, 0]
+            C[i:i + m] = Cb[0]
+            D += Db
+            i += m
+        return cls.from_ss(A, B, C, D, ts, integ, error_scale=s, name="tf",
+                           description=f"C(z) = ({' '.join(f'{x:+g}' for x in num)}) / "
+                                       f"({' '.join(f'{x:+g}' for x in den)}) on the error ({s:g} per mm)")
+
+    @classmethod
+    def from_ss(cls, A, B, C, D, ts: float, integrator: int | None = None, error_scale: float = 1.0,
+                name: str = "ss", description: str = "") -> "Controller":
+        r"""A 1-DOF discrete controller in state space on the error :math:`\epsilon = s (r - y)`:
+
+        .. math::
+
+            x_c[k+1] = A x_c[k] + B \epsilon[k],\qquad v[k] = C x_c[k] + D \epsilon[k],
+
+        i.e. ``Br = s B``, ``By = -s B``, ``Dr = s D``, ``Dy = -s D`` (``Dr = -Dy``). ``integrator``: the index of
+        the state the conditional anti-windup holds (``None``: no anti-windup).
+        """
+        real("controller.error_scale", error_scale, lo=0.0, lo_open=True)
+        A = np.atleast_2d(np.asarray(A, dtype=float))
+        n = A.shape[0]
+        B = np.asarray(B, dtype=float).reshape(-1)
+        C = np.asarray(C, dtype=float).reshape(-1)
+        d = np.asarray(D, dtype=float).reshape(-1)
+        if d.size != 1:
+            raise ParameterError(f"controller.D: expected one number, got {D!r}")
+        if B.shape != (n,):
+            raise ParameterError(f"controller.B: expected {n} values (the order of A), got {B.size}")
+        if C.shape != (n,):
+            raise ParameterError(f"controller.C: expected {n} values (the order of A), got {C.size}")
+        if integrator is not None and (isinstance(integrator, bool) or not isinstance(integrator, (int, np.integer))):
+            raise ParameterError(f"controller.integrator: expected an integer state index or None, got {integrator!r}")
+        s = float(error_scale)
+        Ac = tuple(tuple(float(x) for x in row) for row in A)
+        return cls(Ac, tuple(float(x) for x in s * B), tuple(float(x) for x in -s * B), tuple(float(x) for x in C),
+                   float(s * d[0]), float(-s * d[0]), ts, integrator=None if integrator is None else int(integrator),
+                   name=name, description=description or f"state space of order {n} on the error ({s:g} per mm)")
 
     @classmethod
     def emps(cls, kp: float = 160.18, kv: float = 243.45, ts: float = 1e-3) -> "Controller":
@@ -438,6 +809,12 @@ class Rig:
     series : (num, den) or None
         A discrete transfer function in ``z`` (descending powers, at ``ts``) in series between
         the amplifier and the actuator (a resonance, an all-pass); stable, proper.
+    linear : LinearPlant or None
+        A tf/ss plant from command (V) to position (mm) in place of the rigid-body ``actuator``
+        (``None``: the actuator); it takes no friction (``friction`` must be :class:`NoFriction`).
+    series_continuous : (num, den) or None
+        A continuous ``series`` filter in ``s`` (e.g. ``1/(tau s + 1)``, ``wr²/(s² + 2ζ wr s + wr²)``):
+        ``series`` is then its ZOH at ``ts`` (:func:`continuous_tf_to_z`), recomputed when ``ts`` changes.
     """
 
     actuator: Actuator = field(default_factory=Actuator)
@@ -451,8 +828,23 @@ class Rig:
     name: str = "voice-coil"
     delay_samples: int = 0
     series: tuple | None = None
+    linear: LinearPlant | None = None
+    series_continuous: tuple | None = None
 
     def __post_init__(self):
+        if self.series_continuous is not None:
+            if not (isinstance(self.series_continuous, tuple) and len(self.series_continuous) == 2):
+                raise ParameterError(f"rig.series: expected (num, den) in s, got {self.series_continuous!r}")
+            real("rig.ts", self.ts, lo=0.0, lo_open=True)
+            num = tuple(float(x) for x in np.atleast_1d(self.series_continuous[0]))
+            den = tuple(float(x) for x in np.atleast_1d(self.series_continuous[1]))
+            object.__setattr__(self, "series_continuous", (num, den))
+            roots = np.roots(_poly(den, "rig.series", "den"))
+            if roots.size and np.max(roots.real) >= 0.0:
+                raise ParameterError(f"rig.series: expected a stable continuous filter (poles in the left half plane), "
+                                     f"largest real part {np.max(roots.real):.6g}")
+            # the discrete series filter is always the ZOH of the continuous one at this ts
+            object.__setattr__(self, "series", continuous_tf_to_z(num, den, self.ts, "rig.series"))
         if isinstance(self.delay_samples, bool) or not isinstance(self.delay_samples, (int, np.integer)) \
                 or not 0 <= self.delay_samples <= 1000:
             raise ParameterError(f"rig.delay_samples: expected an integer in [0, 1000], got {self.delay_samples!r}")
@@ -480,6 +872,28 @@ class Rig:
             raise ParameterError(f"rig.architecture: expected 'serial' or 'parallel', got {self.architecture!r}")
         if not isinstance(self.friction, (NoFriction, LuGreFriction, StaticFriction)):
             raise ParameterError(f"rig.friction: expected a friction model, got {type(self.friction).__name__}")
+        if self.linear is not None:
+            if not isinstance(self.linear, LinearPlant):
+                raise ParameterError(f"rig.linear: expected a LinearPlant or None, got {type(self.linear).__name__}")
+            if not isinstance(self.friction, NoFriction):
+                raise ParameterError(f"rig.friction: a tf/ss plant takes no friction; expected friction 'none', got "
+                                     f"{self.friction.kind!r} (for friction use [rig.plant] type = \"rigid-body\" with "
+                                     "the extra dynamics in [rig.series])")
+            if self.linear.domain == "z" and abs(self.linear.ts - self.ts) > 1e-12 * self.ts:
+                raise SamplingTimeError(f"plant.ts: the discrete (domain 'z') plant is defined at ts = "
+                                        f"{self.linear.ts:g} s; expected the rig's ts = {self.ts:g} s")
+
+    @property
+    def is_rigid_body(self) -> bool:
+        """True for the rigid-body actuator (:class:`Actuator`), False for a tf/ss plant (``linear``)."""
+        return self.linear is None
+
+    def require_rigid_body(self, what: str) -> None:
+        """Raise :class:`~nnilc_opt.errors.ParameterError` naming ``what`` when the rig's plant is tf/ss."""
+        if self.linear is not None:
+            raise ParameterError(f"{what} needs a rigid-body plant (M, C, Ks, gain); this rig's plant is a tf/ss "
+                                 f"[rig.plant] ({self.linear.description or 'linear'}): use type = \"rigid-body\" "
+                                 "with [rig.series] for the extra dynamics")
 
     def with_(self, **kw) -> "Rig":
         """A copy with some fields replaced (validated again)."""
@@ -491,8 +905,9 @@ class Rig:
 
     def plant(self) -> DiscreteSS:
         """The plant from command to position, V -> mm: the unmodelled delay ``z^-d`` of the
-        command, then the ``series`` filter, then the ZOH-discretized actuator."""
-        p = self.actuator.discretize(self.ts)
+        command, then the ``series`` filter, then the ZOH-discretized actuator (or the tf/ss plant
+        ``linear`` when set)."""
+        p = self.linear.discrete(self.ts) if self.linear is not None else self.actuator.discretize(self.ts)
         if self.series is not None:
             p = series_ss(tf_to_ss(*self.series, self.ts, "rig.series"), p)
         if self.delay_samples:
@@ -505,6 +920,7 @@ class Rig:
 
     def diagnostic(self, velocity_scale_m_s: float = 0.063, stroke_mm: float = 20.0):
         """Friction-actuator consistency report (see :func:`nnilc_opt.friction.diagnose`)."""
+        self.require_rigid_body("the friction diagnostic")
         a = self.actuator
         return diagnose(self.friction, a.M, a.C, a.gain, max(abs(self.v_min), abs(self.v_max)),
                         velocity_scale_m_s, stroke_mm)
@@ -569,6 +985,21 @@ def _emps_rig(architecture: Architecture = "serial") -> Rig:
         sensor=Sensor(noise_std_mm=0.0, bits=0),
         v_min=-10.0, v_max=10.0, ts=1e-3, architecture=architecture, name="emps",
     )
+
+
+def preset_controller(name: str, ts: float) -> Controller:
+    r"""The preset's feedback controller at the sampling time ``ts``.
+
+    ``voice-coil``: the PI of paper Eq. 17 with its continuous gains kept, :math:`K_p = 0.12` V/mm and
+    :math:`k_i = 0.5` V/(mm s), i.e. :math:`K_i = k_i t_s` per sample (``0.5e-3`` at 1 ms);
+    ``emps``: the cascade controller rebuilt at ``ts`` (:meth:`Controller.emps`).
+    """
+    real("ts", ts, lo=0.0, lo_open=True)
+    if name == "voice-coil":
+        return Controller.pi(0.12, 0.5 * ts, ts)
+    if name == "emps":
+        return Controller.emps(ts=ts)
+    raise ParameterError(f"preset: expected one of {sorted(RIG_PRESETS)}, got {name!r}")
 
 
 RIG_PRESETS = {

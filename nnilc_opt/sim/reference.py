@@ -30,7 +30,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
     Supports every friction kind of :data:`~nnilc_opt.sim.structure.SUPPORTED_FRICTION` and the options of
     :class:`SimOptions` that change the numbers (``substeps``, ``quantize``), with the
     same integrators as the kernel (ROS2 for LuGre, the implicit step for static friction,
-    the exact ZOH without friction).
+    the exact ZOH without friction and for a tf/ss plant, ``rig.linear``).
 
     Parameters
     ----------
@@ -65,7 +65,8 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
         sp = (a.M, a.C, a.Ks, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset)
     zoh = zoh_mechanics(rig) if kind == "none" else None
     lug = isinstance(fr, LuGreFriction)
-    xm = np.zeros(3 if lug else 2)
+    lin = rig.linear.discrete(rig.ts) if rig.linear is not None else None  # a tf/ss plant: its exact ZOH
+    xm = np.zeros(3 if lug else 2) if lin is None else np.zeros(lin.nx)
     xc = ctrl.initial_state()
     h = rig.ts / substeps
     out = np.empty(N)
@@ -102,7 +103,7 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
 
     eye = np.eye(xm.shape[0])
     for k in range(N):
-        x_mm = 1000.0 * xm[0]
+        x_mm = 1000.0 * xm[0] if lin is None else float(lin.C[0] @ xm)
         y = x_mm + sen.noise_std_mm * noise[k]
         if quantize and sen.bits:
             q = sen.lsb_mm
@@ -121,6 +122,9 @@ def python_reference_trial(rig: Rig, r, u=None, noise=None, substeps: int = DEFA
             v_eff = float(ser.C[0] @ xs_f) + float(ser.D[0, 0]) * v_del
             xs_f = ser.A @ xs_f + ser.B[:, 0] * v_del
         Fa = a.gain * v_eff
+        if lin is not None:
+            xm = lin.A @ xm + lin.B[:, 0] * v_eff  # x+ = Ap x + Bp v_eff
+            continue
         if kind == "none":
             E00, E01, E10, E11, G0, G1 = zoh
             xm = np.array([E00 * xm[0] + E01 * xm[1] + G0 * Fa, E10 * xm[0] + E11 * xm[1] + G1 * Fa])

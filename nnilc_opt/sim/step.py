@@ -78,13 +78,16 @@ def step_function(st: Structure) -> ca.Function:
     Inputs: state s (mechanics then controller), w = [r, u, noise], parameters p.
     Outputs: next state, o = [y_meas, x_mm, v_req, v_applied, saturated].
     """
-    nm = 3 if st.friction == "lugre" else 2
+    npl = st.n_plant
+    nm = npl if npl else 3 if st.friction == "lugre" else 2
     nc = st.nc
     if st.friction not in SUPPORTED_FRICTION:
         raise ParameterError(f"friction: expected one of {list(SUPPORTED_FRICTION)}, got {st.friction!r}")
+    if npl and st.friction != "none":
+        raise ParameterError(f"friction: a tf/ss plant takes no friction; expected 'none', got {st.friction!r}")
     names = list(PHYS) + list(FRIC[st.friction])
     nd, nsr = st.delay, st.n_series
-    npar = len(names) + nc * nc + 3 * nc + 2 + (nsr * nsr + 2 * nsr + 1 if nsr else 0)
+    npar = len(names) + nc * nc + 3 * nc + 2 + (nsr * nsr + 2 * nsr + 1 if nsr else 0) + (npl * npl + 2 * npl)
     p = ca.SX.sym("p", npar)
     P = {n: p[i] for i, n in enumerate(names)}
     o = len(names)
@@ -98,6 +101,11 @@ def step_function(st: Structure) -> ca.Function:
         As = ca.reshape(p[o:o + nsr * nsr], nsr, nsr).T
         o += nsr * nsr
         Bs, Cs, Ds = p[o:o + nsr], p[o + nsr:o + 2 * nsr], p[o + 2 * nsr]
+        o += 2 * nsr + 1
+    if npl:  # the tf/ss plant: x+ = Ap x + Bp v_eff, position Cp x (mm)
+        Ap = ca.reshape(p[o:o + npl * npl], npl, npl).T
+        o += npl * npl
+        Bp, Cp = p[o:o + npl], p[o + npl:o + 2 * npl]
     s = ca.SX.sym("s", nm + nc + nd + nsr)
     w = ca.SX.sym("w", 3)
     r, u, noise = w[0], w[1], w[2]
@@ -105,7 +113,7 @@ def step_function(st: Structure) -> ca.Function:
     xc = s[nm:nm + nc]
     xd = s[nm + nc:nm + nc + nd]
     xs = s[nm + nc + nd:]
-    x_mm = 1000.0 * xm[0]
+    x_mm = ca.dot(Cp, xm) if npl else 1000.0 * xm[0]
     y = x_mm + P["noise"] * noise
     if st.quantize:
         q = P["lsb"]
@@ -132,7 +140,9 @@ def step_function(st: Structure) -> ca.Function:
     else:
         v_eff, xs_next = v_del, ca.SX(0, 1)
     Fa = P["gain"] * v_eff
-    if st.friction == "none":
+    if npl:
+        xm_next = ca.mtimes(Ap, xm) + Bp * v_eff  # exact ZOH of the tf/ss plant
+    elif st.friction == "none":
         # exact ZOH of the linear mechanics (E, G precomputed from expm)
         xm_next = ca.vertcat(P["E00"] * xm[0] + P["E01"] * xm[1] + P["G0"] * Fa,
                              P["E10"] * xm[0] + P["E11"] * xm[1] + P["G1"] * Fa)

@@ -146,6 +146,7 @@ class RigidBodyFriction:
         ``M``, viscous ``C + Fv``, Coulomb ``Fc`` (set-valued here, the limit
         :math:`v_\\epsilon \\to 0` of the rig's smooth sign), ``offset``, and the Stribeck term when
         ``Fs > Fc``."""
+        rig.require_rigid_body("the stick-slip simulator (RigidBodyFriction.from_rig)")
         a, fr = rig.actuator, rig.friction
         if not isinstance(fr, StaticFriction) or a.Ks != 0.0:
             raise ParameterError(f"rig: expected static friction and actuator.Ks = 0 for a rigid body, got "

@@ -46,7 +46,12 @@ def check_bool(name: str, value) -> bool:
 
 @dataclass(frozen=True)
 class Structure:
-    """What the compiled kernel's code depends on (numbers are runtime parameters)."""
+    """What the compiled kernel's code depends on (numbers are runtime parameters).
+
+    ``n_plant``: the order of a tf/ss plant (:attr:`nnilc_opt.plant.Rig.linear`, friction ``"none"``),
+    advanced exactly by its ZOH :math:`x^+ = A_p x + B_p v_{eff}`, position :math:`C_p x` in mm;
+    0 for the rigid-body mechanics.
+    """
 
     friction: str
     nc: int
@@ -57,6 +62,7 @@ class Structure:
     solver_steps: int = 0
     delay: int = 0
     n_series: int = 0
+    n_plant: int = 0
 
 
 def friction_kind(rig: Rig) -> str:
@@ -77,7 +83,8 @@ def structure(rig: Rig, substeps: int, quantize: bool) -> Structure:
     ser = rig.series_ss()
     return Structure(kind, nc, rig.controller.integrator, rig.architecture,
                      bool(quantize and rig.sensor.bits), int(substeps), steps,
-                     int(rig.delay_samples), 0 if ser is None else int(ser.nx))
+                     int(rig.delay_samples), 0 if ser is None else int(ser.nx),
+                     0 if rig.linear is None else int(rig.linear.nx))
 
 
 #: Physical parameters of the kernel, in the order of :func:`params`.
@@ -89,7 +96,8 @@ FRIC = {"lugre": ("sigma0", "sigma1", "sigma2", "Fc", "dF", "ivs"),
 
 
 def params(rig: Rig, substeps: int) -> np.ndarray:
-    """Runtime parameter vector of the kernel for ``rig`` (layout: PHYS, friction, controller, series)."""
+    """Runtime parameter vector of the kernel for ``rig`` (layout: PHYS, friction, controller, series, then
+    a tf/ss plant's ``Ap`` (row-major), ``Bp``, ``Cp``; the mechanics' entries of PHYS and FRIC are unused then)."""
     a, fr, sen, ctrl = rig.actuator, rig.friction, rig.sensor, rig.controller
     lsb = sen.lsb_mm
     p = [1.0 / a.M, a.C, a.Ks, a.gain, rig.v_min, rig.v_max, sen.noise_std_mm, lsb,
@@ -98,6 +106,8 @@ def params(rig: Rig, substeps: int) -> np.ndarray:
         p += [fr.sigma0, fr.sigma1, fr.sigma2, fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs]
     elif isinstance(fr, StaticFriction):
         p += [fr.Fc, fr.Fs - fr.Fc, 1.0 / fr.vs, fr.Fv, fr.v_eps, fr.offset]
+    elif rig.linear is not None:
+        p += [0.0] * len(FRIC["none"])
     else:
         p += list(zoh_mechanics(rig))
     p += list(np.atleast_2d(np.asarray(ctrl.Ac, float)).reshape(-1))
@@ -106,6 +116,9 @@ def params(rig: Rig, substeps: int) -> np.ndarray:
     ser = rig.series_ss()
     if ser is not None:  # the series filter between amplifier and actuator: As (row-major), Bs, Cs, Ds
         p += list(ser.A.reshape(-1)) + list(ser.B.reshape(-1)) + list(ser.C.reshape(-1)) + [float(ser.D[0, 0])]
+    if rig.linear is not None:  # the tf/ss plant's exact ZOH at ts: Ap (row-major), Bp, Cp
+        lp = rig.linear.discrete(rig.ts)
+        p += list(lp.A.reshape(-1)) + list(lp.B.reshape(-1)) + list(lp.C.reshape(-1))
     return np.asarray(p, dtype=float)
 
 
@@ -120,7 +133,9 @@ def zoh_mechanics(rig: Rig) -> tuple:
 
 
 def nstates_mech(rig: Rig) -> int:
-    """States of the mechanics: (x, v, z) with LuGre, (x, v) otherwise."""
+    """States of the mechanics: (x, v, z) with LuGre, (x, v) otherwise, the order of a tf/ss plant."""
+    if rig.linear is not None:
+        return int(rig.linear.nx)
     return 3 if isinstance(rig.friction, LuGreFriction) else 2
 
 

@@ -78,6 +78,7 @@ def nominal_values(spec: SweepSpec, cfg: RunConfig) -> dict:
         elif p.key == "plant.delay_samples":
             out[p.key] = int(plant.delay_samples)
         elif head == "plant" and name in _ACT:
+            plant.require_rigid_body(f'sweep.params."{p.key}"')
             out[p.key] = float(getattr(plant.actuator, name))
         elif p.key.startswith("plant.friction."):
             out[p.key] = float(getattr(plant.friction, p.key.rsplit(".", 1)[1]))
@@ -129,6 +130,7 @@ def apply_parameters(cfg: RunConfig, spec: SweepSpec, params: dict):
         else:
             ref_kw[name] = float(x)
     if act:
+        plant.require_rigid_body(f"sweep target(s) {sorted('plant.' + k for k in act)}")
         rig_kw["actuator"] = type(plant.actuator)(**{**plant.actuator.__dict__, **act})
     if sen:
         rig_kw["sensor"] = type(plant.sensor)(**{**plant.sensor.__dict__, **sen})
