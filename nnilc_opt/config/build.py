@@ -14,12 +14,13 @@ import numpy as np
 from ..errors import ConfigError, NnilcError
 from ..filters import QFilter
 from ..friction import LuGreFriction, StaticFriction
-from ..plant import Actuator, Rig, Sensor, rig_preset
-from .tables import (ACTUATOR, HALF_SPAN, LAW_TYPES, LAWS, Q_KEYS, Q_TABLES, Q_TYPES, RIG, SENSOR, SERIES,
-                     V_SPAN_MIN)
-from .values import as_float, as_str, describe, rewrap, take
+from ..friction import NoFriction
+from ..plant import Actuator, Controller, LinearPlant, Rig, Sensor, preset_controller, rig_preset
+from .tables import (ACTUATOR, CONTROLLER, CONTROLLER_KEYS, ERROR_UNITS, HALF_SPAN, LAW_TYPES, LAWS, ORDER_MAX,
+                     PLANT_KEYS, PLANT_TABLE, Q_KEYS, Q_TABLES, Q_TYPES, RIG, SENSOR, SERIES, V_SPAN_MIN)
+from .values import as_float, as_floats, as_list, as_str, bad, describe, rewrap, take
 
-__all__ = ["build_q", "build_law", "build_rig"]
+__all__ = ["build_q", "build_law", "build_rig", "build_controller", "build_plant"]
 
 
 def build_q(spec: Any, ts: float, where: str = "law.q") -> QFilter | None:
@@ -121,19 +122,148 @@ def _sub(table, spec: Any, where: str, table_order: bool = False) -> dict:
     return {k: table.parse(k, spec[k], where) for k in order}
 
 
-def build_rig(spec: Any, where: str = "rig") -> Rig:
-    """A rig from ``{preset, friction, architecture, v_min, v_max, name, actuator = {...}, sensor = {...},
-    friction_params = {...}, delay_samples, series = {num, den}}`` (table :data:`~nnilc_opt.config.tables.RIG`).
+def _matrix(v: Any, where: str, n_max: int = ORDER_MAX) -> tuple:
+    """A square matrix of finite numbers (an array of rows), order 1 to ``n_max``."""
+    rows = as_list(v, where, "rows (a square matrix)", 1, n_max)
+    n = len(rows)
+    return tuple(as_floats(row, f"{where}[{i}]", n, n) for i, row in enumerate(rows))
 
-    Raises :class:`~nnilc_opt.errors.ConfigError` when the loop is unstable under feedback alone.
+
+def _typed(table, kinds: dict, spec: Any, where: str, default: str) -> tuple[str, dict]:
+    """``(type, the other keys typed)`` of a table whose keys depend on its ``type`` (``kinds``: type -> keys)."""
+    spec = take(spec, where, table.allowed())
+    kind = table.get(spec, "type", where) if "type" in spec else default
+    allowed = set(kinds[kind]) | {"type"}
+    extra = sorted(set(spec) - allowed)
+    if extra:
+        raise ConfigError(f"{where}: key(s) {extra} do not apply to type {kind!r}; expected some of {sorted(allowed)}")
+    return kind, {k: v for k, v in spec.items() if k != "type"}
+
+
+def _need(vals: dict, keys, where: str, kind: str) -> None:
+    for k in keys:
+        if k not in vals:
+            raise ConfigError(f"{where}.{k}: required for type {kind!r}")
+
+
+def build_controller(spec: Any, preset: str, ts: float, where: str = "rig.controller") -> Controller:
+    """The feedback controller of ``[rig.controller]`` at ``ts`` (table :data:`~nnilc_opt.config.tables.CONTROLLER`).
+
+    ``type = "preset"``: :func:`~nnilc_opt.plant.preset_controller`; ``"pi"``/``"pid"``:
+    :meth:`~nnilc_opt.plant.Controller.pid`; ``"tf"``: :meth:`~nnilc_opt.plant.Controller.from_tf`;
+    ``"ss"``: :meth:`~nnilc_opt.plant.Controller.from_ss` -- all 1-DOF on the error ``e = r - y`` in
+    ``error_unit`` (mm by default).
+    """
+    kind, raw = _typed(CONTROLLER, CONTROLLER_KEYS, spec, where, "preset")
+    vals = {}
+    for k, v in raw.items():
+        vals[k] = _matrix(v, f"{where}.{k}") if k == "A" else CONTROLLER.parse(k, v, where)
+    scale = ERROR_UNITS[vals.get("error_unit", "mm")]
+    aw = vals.get("anti_windup", "conditional") == "conditional"
+    try:
+        if kind == "preset":
+            return preset_controller(preset, ts)
+        if kind in ("pi", "pid"):
+            _need(vals, ("kp",), where, kind)
+            return Controller.pid(vals["kp"], vals.get("ki", 0.0), vals.get("kd", 0.0), vals.get("tf", 0.0), ts,
+                                  anti_windup=aw, error_scale=scale)
+        if kind == "tf":
+            _need(vals, ("num", "den"), where, kind)
+            if len(vals["num"]) > len(vals["den"]):
+                raise ConfigError(f"{where}.num: improper transfer function (len(num) = {len(vals['num'])} > len(den) "
+                                  f"= {len(vals['den'])}); expected len(num) <= len(den): a controller must be proper")
+            return Controller.from_tf(vals["num"], vals["den"], ts, anti_windup=aw, error_scale=scale)
+        _need(vals, ("A", "B", "C"), where, kind)
+        n = len(vals["A"])
+        for k in ("B", "C"):
+            if len(vals[k]) != n:
+                raise ConfigError(f"{where}.{k}: expected {n} numbers (the order of A), got {len(vals[k])}")
+        integ = vals.get("integrator")
+        if integ is not None and integ >= n:
+            raise ConfigError(f"{where}.integrator: expected a state index in [0, {n - 1}], got {integ}")
+        return Controller.from_ss(vals["A"], vals["B"], vals["C"], vals.get("D", 0.0), ts, integ, error_scale=scale)
+    except NnilcError as exc:
+        raise rewrap(exc, where) from None
+
+
+def build_plant(spec: Any, where: str = "rig.plant") -> tuple[str, dict | LinearPlant]:
+    """``[rig.plant]``: ``("rigid-body", {M, C, Ks, gain given})`` or ``("tf" | "ss", LinearPlant)``
+    (table :data:`~nnilc_opt.config.tables.PLANT_TABLE`; a continuous plant is discretized by ZOH at the rig's ts)."""
+    kind, raw = _typed(PLANT_TABLE, PLANT_KEYS, spec, where, "rigid-body")
+    if kind == "rigid-body":
+        return kind, {k: as_float(v, f"{where}.C", lo=0.0, unit="N s/m") if k == "C"
+                      else PLANT_TABLE.parse(k, v, where) for k, v in raw.items()}
+    vals = {}
+    for k, v in raw.items():
+        if k == "A":
+            vals[k] = _matrix(v, f"{where}.A")
+        elif k == "C":
+            vals[k] = as_floats(v, f"{where}.C", 1, ORDER_MAX)
+        else:
+            vals[k] = PLANT_TABLE.parse(k, v, where)
+    domain = vals.get("domain", "s")
+    try:
+        if kind == "tf":
+            _need(vals, ("num", "den"), where, kind)
+            if len(vals["num"]) >= len(vals["den"]):
+                what = "improper (a pole at infinity)" if len(vals["num"]) > len(vals["den"]) else \
+                    "biproper (D != 0: the position would follow the command instantly)"
+                raise ConfigError(f"{where}.num: the transfer function is {what}: len(num) = {len(vals['num'])}, "
+                                  f"len(den) = {len(vals['den'])}; expected len(num) < len(den) (strictly proper)")
+            return kind, LinearPlant.from_tf(vals["num"], vals["den"], domain, None, where)
+        _need(vals, ("A", "B", "C"), where, kind)
+        n = len(vals["A"])
+        for k in ("B", "C"):
+            if len(vals[k]) != n:
+                raise ConfigError(f"{where}.{k}: expected {n} numbers (the order of A), got {len(vals[k])}")
+        return kind, LinearPlant.from_ss(vals["A"], vals["B"], vals["C"], vals.get("D", 0.0), domain, None, where)
+    except NnilcError as exc:
+        raise rewrap(exc, where) from None
+
+
+def build_rig(spec: Any, where: str = "rig") -> Rig:
+    """A rig from ``{preset, ts, controller = {...}, plant = {...}, friction, architecture, v_min, v_max, name,
+    actuator = {...}, sensor = {...}, friction_params = {...}, delay_samples, series = {num, den, domain}}``
+    (table :data:`~nnilc_opt.config.tables.RIG`).
+
+    ``ts`` without ``[rig.controller]`` rebuilds the preset's controller at ``ts``
+    (:func:`~nnilc_opt.plant.preset_controller`). A tf/ss ``[rig.plant]`` takes friction ``"none"``
+    (the default then). Raises :class:`~nnilc_opt.errors.ConfigError` when the loop is unstable under
+    feedback alone (naming ``[rig.controller]`` and the closed-loop poles).
     """
     spec = take({} if spec is None else spec, where, RIG.allowed())
     preset = RIG.get(spec, "preset", where)
-    friction = RIG.get(spec, "friction", where)
     arch = RIG.get(spec, "architecture", where)
+    pkind, pvals = build_plant(spec["plant"], f"{where}.plant") if "plant" in spec else ("rigid-body", {})
+    if "plant" in spec and "actuator" in spec:
+        raise ConfigError(f"{where}.actuator: [{where}.actuator] is an alias of the rigid-body keys of "
+                          f"[{where}.plant]; give one of the two, not both")
+    linear = pkind != "rigid-body"
+    friction = RIG.get(spec, "friction", where)
+    if linear:
+        if friction not in (None, "none"):
+            raise ConfigError(f"{where}.friction: a {pkind} [{where}.plant] takes no friction; expected \"none\", got "
+                              f"{friction!r} (for friction use [{where}.plant] type = \"rigid-body\" with the extra "
+                              f"dynamics in [{where}.series])")
+        if "friction_params" in spec:
+            raise ConfigError(f"{where}.friction_params: a {pkind} [{where}.plant] takes no friction (use type = "
+                              f"\"rigid-body\" with [{where}.series] for friction)")
+        friction = "none"
     try:
         rig = rig_preset(preset, friction, arch)
         kw: dict[str, Any] = {}
+        ts = RIG.parse("ts", spec["ts"], where) if "ts" in spec else rig.ts
+        if "ts" in spec:
+            kw["ts"] = ts
+        if "controller" in spec:
+            kw["controller"] = build_controller(spec["controller"], preset, ts, f"{where}.controller")
+        elif ts != rig.ts:
+            kw["controller"] = preset_controller(preset, ts)
+        if linear:
+            kw["linear"] = pvals
+            kw["friction"] = NoFriction()
+        elif pvals:
+            kw["actuator"] = Actuator(**{**rig.actuator.__dict__, **pvals})
         if "actuator" in spec:
             vals = _sub(ACTUATOR, spec["actuator"], f"{where}.actuator")
             kw["actuator"] = Actuator(**{**rig.actuator.__dict__, **vals})
@@ -158,8 +288,16 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
             w = f"{where}.series"
             ser = take(spec["series"], w, SERIES.allowed())
             if "num" not in ser or "den" not in ser:
-                raise ConfigError(f"{w}: expected {{num = [...], den = [...]}}, a transfer function in z")
-            kw["series"] = (SERIES.parse("num", ser["num"], w), SERIES.parse("den", ser["den"], w))
+                raise ConfigError(f"{w}: expected {{num = [...], den = [...]}}, a transfer function in z (or in s with "
+                                  f"domain = \"s\")")
+            num, den = SERIES.parse("num", ser["num"], w), SERIES.parse("den", ser["den"], w)
+            if len(num) > len(den):
+                raise ConfigError(f"{w}.num: improper transfer function (len(num) = {len(num)} > len(den) = "
+                                  f"{len(den)}: a pole at infinity); expected len(num) <= len(den)")
+            if SERIES.get(ser, "domain", w) == "s":
+                kw["series_continuous"], kw["series"] = (num, den), None
+            else:
+                kw["series"] = (num, den)
         rig = rig.with_(**kw) if kw else rig
     except NnilcError as exc:
         raise rewrap(exc, where) from None
@@ -167,9 +305,10 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
         raise ConfigError(f"{where}.v_max: expected v_max - v_min >= {V_SPAN_MIN:g} V (the command span), got "
                           f"[{rig.v_min:g}, {rig.v_max:g}] V")
     poles = rig.closed_loop().poles()
-    bad = poles[np.abs(poles) >= 1.0]
-    if bad.size:
-        shown = ", ".join(f"{complex(p_).real:.6g}{complex(p_).imag:+.6g}j (|{abs(p_):.6g}|)" for p_ in bad[:6])
+    bad_ = poles[np.abs(poles) >= 1.0]
+    if bad_.size:
+        shown = ", ".join(f"{complex(p_).real:.6g}{complex(p_).imag:+.6g}j (|{abs(p_):.6g}|)" for p_ in bad_[:6])
         raise ConfigError(f"{where}: the loop is unstable under feedback alone: closed-loop pole(s) {shown} "
-                          "outside the unit circle; ILC needs a stable feedback loop")
+                          f"outside the unit circle; ILC needs a stable feedback loop: the controller "
+                          f"([{where}.controller], {rig.controller.name}) does not stabilize the plant")
     return rig

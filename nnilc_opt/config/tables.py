@@ -22,7 +22,8 @@ from .schema import Key, Table
 
 __all__ = ["MEMORY_BUDGET_BYTES", "TRIAL_CHANNELS", "LAWS", "LawEntry", "LAW_TYPES",
            "LAW_WORKSPACE_BYTES_PER_SAMPLE", "N_MAX", "TRIALS_MAX", "FILTER_ORDER_MAX", "SEED_MAX", "VARIANTS_MAX",
-           "TOP", "RIG", "ACTUATOR", "SENSOR", "SERIES", "TASK", "SEGMENT", "FILTER", "Q_TYPES", "Q_TABLES", "Q_KEYS",
+           "TOP", "RIG", "ACTUATOR", "SENSOR", "SERIES", "CONTROLLER", "CONTROLLER_KEYS", "PLANT_TABLE",
+           "PLANT_KEYS", "ERROR_UNITS", "ORDER_MAX", "TASK", "SEGMENT", "FILTER", "Q_TYPES", "Q_TABLES", "Q_KEYS",
            "VARIANT", "SEEDING", "SEEDING_MODES", "STABILITY", "UNCERTAINTY", "GRID_MEMBERS_MAX", "V_LIMIT_MAX",
            "V_SPAN_MIN", "VERIFY_TOL_MAX_V", "HALF_SPAN"]
 
@@ -193,10 +194,87 @@ SENSOR = Table("rig.sensor", (
     Key("bits", "int", 0, 32, default="16", meaning="ADC resolution (0: no quantization)"),
     Key("stroke_mm", "float", 0.0, lo_open=True, note="mm", default="400.0", meaning="measurement range")))
 SERIES = Table("rig.series", (
-    Key("num", "floats", min_len=1, max_len=64), Key("den", "floats", min_len=1, max_len=64)))
+    Key("num", "floats", min_len=1, max_len=64), Key("den", "floats", min_len=1, max_len=64),
+    Key("domain", "str", choices=("z", "s"), value="z",
+        meaning="`\"z\"`: num/den in z at the rig's ts; `\"s\"`: a continuous transfer function (an electrical pole "
+                "`1/(tau s + 1)`, a resonance `wr²/(s² + 2ζ wr s + wr²)`), discretized by zero-order hold at ts "
+                "(recomputed when ts changes); proper and stable, unit DC gain not required")))
+#: Most states of a configured controller or tf/ss plant (and coefficients - 1 of its transfer function).
+ORDER_MAX = 32
+_CTRL_TYPES = ("preset", "pi", "pid", "tf", "ss")
+#: Keys of ``[rig.controller]`` that apply to each controller type (besides ``type``).
+CONTROLLER_KEYS = {"preset": (), "pi": ("kp", "ki", "anti_windup", "error_unit"),
+                   "pid": ("kp", "ki", "kd", "tf", "anti_windup", "error_unit"),
+                   "tf": ("num", "den", "anti_windup", "error_unit"),
+                   "ss": ("A", "B", "C", "D", "integrator", "error_unit")}
+#: Error units per mm of ``error_unit``.
+ERROR_UNITS = {"mm": 1.0, "m": 1e-3, "um": 1e3}
+CONTROLLER = Table("rig.controller", (
+    Key("type", "str", choices=_CTRL_TYPES, value="preset",
+        meaning="the feedback controller, 1-DOF on the error `e = r − y`: the preset's (voice coil: paper Eq. 17 PI "
+                "with ki = 0.5 V/(mm s), i.e. `Ki = ki·ts` per sample, kept at any ts; EMPS: its cascade rebuilt at "
+                "ts), a PI/PID, a discrete transfer function or state space in z at ts; refused with its closed-loop "
+                "poles when it does not stabilize the plant"),
+    Key("kp", "float", 0.0, note="V per error unit", default="required (pi, pid)", meaning="proportional gain"),
+    Key("ki", "float", 0.0, note="V per (error unit · s)", default="0",
+        meaning="integral gain, continuous-time: forward-Euler integrator `I[k+1] = I[k] + ki·ts·e[k]` (paper Eq. 17 "
+                "with `Ki = ki·ts`)"),
+    Key("kd", "float", 0.0, note="V·s per error unit (pid)", default="0", meaning="derivative gain"),
+    Key("tf", "float", 0.0, unit="s", note="(pid)", default="0",
+        meaning="derivative filter time constant, backward Euler `D(z) = kd (z − 1)/((tf + ts) z − tf)`; 0: the "
+                "unfiltered backward difference"),
+    Key("anti_windup", "str", choices=("conditional", "none"), value="conditional",
+        meaning="conditional integration: the integrator state (pi/pid; a tf's pole at z = 1) is held on a sample "
+                "whose request exceeds a limit when its update drives it further out"),
+    Key("error_unit", "str", choices=tuple(ERROR_UNITS), value="mm",
+        meaning="the unit of the error the gains (or the tf/ss input) are per"),
+    Key("num", "floats", min_len=1, max_len=ORDER_MAX + 1, note="(tf)", default="required (tf)",
+        meaning="numerator of C(z), descending powers of z, at ts; `len(num)` ≤ `len(den)` (proper)"),
+    Key("den", "floats", min_len=1, max_len=ORDER_MAX + 1, note="(tf)", default="required (tf)",
+        meaning="denominator of C(z), leading coefficient ≠ 0"),
+    Key("A", "custom", type_text=f"n×n array of numbers, n ≤ {ORDER_MAX} (ss)", default="required (ss)",
+        meaning="discrete state space at ts: `x[k+1] = A x[k] + B e[k]`, `v[k] = C x[k] + D e[k]`"),
+    Key("B", "floats", min_len=1, max_len=ORDER_MAX, note="(ss)", default="required (ss)", meaning="input column"),
+    Key("C", "floats", min_len=1, max_len=ORDER_MAX, note="(ss)", default="required (ss)", meaning="output row"),
+    Key("D", "float", note="V per error unit (ss)", value=0.0, meaning="feedthrough"),
+    Key("integrator", "int", 0, ORDER_MAX - 1, note="(ss)", default="none",
+        meaning="index of the state the conditional anti-windup holds")))
+_PLANT_TYPES = ("rigid-body", "tf", "ss")
+#: Keys of ``[rig.plant]`` that apply to each plant type (besides ``type``).
+PLANT_KEYS = {"rigid-body": ("M", "C", "Ks", "gain"), "tf": ("num", "den", "domain"),
+              "ss": ("A", "B", "C", "D", "domain")}
+PLANT_TABLE = Table("rig.plant", (
+    Key("type", "str", choices=_PLANT_TYPES, value="rigid-body",
+        meaning="the plant from command (V) to position (mm): the rigid body `M x'' + C x' + Ks x = gain·v_eff − "
+                "F_friction` (the keys of `[rig.actuator]`, an alias: give one of the two), or a transfer function "
+                "or state space of any order (no friction: friction must be `\"none\"`; for friction use "
+                "`\"rigid-body\"` with the extra dynamics in `[rig.series]`)"),
+    Key("M", "float", 0.0, lo_open=True, note="kg (rigid-body)", default="preset's", meaning="moving mass"),
+    Key("C", "custom", type_text="number ≥ 0, N·s/m (rigid-body); array of numbers (ss)",
+        default="preset's (rigid-body); required (ss)", meaning="viscous damping (rigid-body); output row, mm (ss)"),
+    Key("Ks", "float", 0.0, note="N/m (rigid-body)", default="preset's", meaning="spring stiffness (0: integrating)"),
+    Key("gain", "float", 0.0, lo_open=True, note="N/V (rigid-body)", default="preset's", meaning="`Kt·Ka`"),
+    Key("num", "floats", min_len=1, max_len=ORDER_MAX, note="(tf)", default="required (tf)",
+        meaning="numerator of G, V → mm, descending powers; strictly proper: `len(num)` < `len(den)` (an improper "
+                "or biproper G is refused)"),
+    Key("den", "floats", min_len=2, max_len=ORDER_MAX + 1, note="(tf)", default="required (tf)",
+        meaning="denominator of G, leading coefficient ≠ 0"),
+    Key("A", "custom", type_text=f"n×n array of numbers, n ≤ {ORDER_MAX} (ss)", default="required (ss)",
+        meaning="`x' = A x + B v` (s) or `x[k+1] = A x[k] + B v[k]` (z), `y_mm = C x`"),
+    Key("B", "floats", min_len=1, max_len=ORDER_MAX, note="(ss)", default="required (ss)", meaning="input column"),
+    Key("D", "float", note="(ss)", value=0.0, meaning="must be 0 (a strictly proper plant)"),
+    Key("domain", "str", choices=("s", "z"), value="s",
+        meaning="`\"s\"`: continuous, discretized by zero-order hold at ts; `\"z\"`: discrete at ts")))
 RIG = Table("rig", (
     Key("preset", "str", choices=tuple(sorted(RIG_PRESETS)), value="voice-coil",
         meaning="the base rig (`docs/rig-model.md`)"),
+    Key("ts", "float", 0.0, 1.0, lo_open=True, unit="s", default="preset's (1e-3)",
+        meaning="sampling time of the loop (the controller, the log, the learned signal). Given without "
+                "`[rig.controller]`, the preset's controller is rebuilt at ts: the voice-coil PI keeps kp = 0.12 V/mm "
+                "and its continuous ki = 0.5 V/(mm s) (`Ki = ki·ts` per sample; paper Eq. 17: 0.5e-3 at 1 ms), the "
+                "EMPS cascade its kp, kv"),
+    Key("controller", "table", sub=CONTROLLER),
+    Key("plant", "table", sub=PLANT_TABLE),
     Key("friction", "str", choices=tuple(sorted(FRICTION_PRESETS)), default="preset's",
         meaning="friction model preset"),
     Key("architecture", "str", choices=("serial", "parallel"), value="serial",
@@ -215,9 +293,12 @@ RIG = Table("rig", (
     Key("delay_samples", "int", 0, 1000, value=0,
         meaning="an unmodelled delay of the command: the actuator receives the applied command of "
                 "`delay_samples` samples before (usually in `[plant]`: the true plant)"),
-    Key("series", "table", sub=SERIES, label="`series`", type_text="`{num = [...], den = [...]}`", default="none",
-        meaning="a discrete transfer function in z (descending powers, at the rig's sampling time) between the "
-                "amplifier and the actuator: a resonance, an all-pass; proper and stable")))
+    Key("series", "table", sub=SERIES, label="`series`", type_text='`{num = [...], den = [...], domain = "z" | "s"}`',
+        default="none",
+        meaning="a transfer function (descending powers) between the amplifier and the actuator: a resonance, an "
+                "electrical pole, an all-pass; proper and stable. `domain = \"z\"` (default): in z at the rig's "
+                "sampling time; `domain = \"s\"`: continuous, discretized by zero-order hold at ts (recomputed when "
+                "ts changes), unit DC gain not required")))
 
 # ----------------------------------------------------------------------------------------------
 # task, filter, seeding, variants
@@ -297,7 +378,13 @@ TOP = Table("", (
 # ----------------------------------------------------------------------------------------------
 _BOUND = dict(lo=0.0, hi=1.0, hi_open=True, value=0.2, meaning="relative bounds of the uncertain actuator parameters")
 UNCERTAINTY = Table("stability.uncertainty", (
-    *(Key(k, "float", **_BOUND) for k in ("M", "C", "Ks", "gain")),
+    *(Key(k, "float", **_BOUND) for k in ("M", "C", "Ks")),
+    Key("gain", "float", **{**_BOUND, "meaning": "relative bound of the plant's gain: the actuator's `Kt·Ka` "
+                            "(rigid-body), the gain of a tf/ss `[rig.plant]`"}),
+    Key("poles", "float", 0.0, 1.0, hi_open=True, value=0.0,
+        meaning="relative change of every pole and zero frequency of a tf/ss plant and of a continuous "
+                "(`domain = \"s\"`) series filter: members `A (1 + d)`, `B (1 + d)` of the continuous model (a "
+                "discrete plant through its continuous equivalent); M, C, Ks apply to a rigid-body plant only"),
     Key("max_delay", "int", 0, 100, value=0, meaning="largest unmodelled delay, samples"),
     Key("delay_location", "str", choices=("output", "input"), value="output", meaning="`docs/stability.md`"),
     Key("method", "str", choices=("grid", "montecarlo"), value="grid"),
