@@ -46,10 +46,15 @@ def _check_text(report) -> str:
         wp = rb.worst_parameters
         lines.append(f"  robust ({rb.n_members} members): {rb.verdict}: {rb.verdict_reason}")
         if wp:
-            lines.append(f"    worst member: M = {wp['M']:.4g} ({wp['dM']:+.0%}), C = {wp['C']:.4g} ({wp['dC']:+.0%}), "
-                         f"Ks = {wp['Ks']:.4g} ({wp['dKs']:+.0%}), gain = {wp['gain']:.4g} ({wp['dgain']:+.0%}), "
-                         f"delay {wp['delay']}: ||T|| = {rb.worst_lifted_norm:.4g}; worst sup|Q(1 - LG)| = "
-                         f"{rb.worst_frequency_sup:.4g} at {rb.worst_frequency_hz:.4g} Hz")
+            # rigid body: M, C, Ks, gain (absolute values); tf/ss plant: gain and poles as factors; + poles of a
+            # continuous series filter
+            factor = "M" not in wp
+            shown = [f"{k} ×{wp[k]:.4g} ({wp['d' + k]:+.0%})" if factor or k == "poles" else
+                     f"{k} = {wp[k]:.4g} ({wp['d' + k]:+.0%})"
+                     for k in ("M", "C", "Ks", "gain", "poles") if k in wp and "d" + k in wp]
+            lines.append(f"    worst member: {', '.join(shown)}, delay {wp['delay']}: ||T|| = "
+                         f"{rb.worst_lifted_norm:.4g}; worst sup|Q(1 - LG)| = {rb.worst_frequency_sup:.4g} at "
+                         f"{rb.worst_frequency_hz:.4g} Hz")
         if rb.unstable_members:
             lines.append(f"    {rb.unstable_members} members have an unstable feedback loop")
         if rb.beta_name:

@@ -55,7 +55,7 @@ def _uncertainty(u: Any, w: str) -> dict:
     method = UNCERTAINTY.get(u, "method", w)
     if method == "grid":
         gp, max_delay = UNCERTAINTY.get(u, "grid_points", w), UNCERTAINTY.get(u, "max_delay", w)
-        axes = sum(1 for k in ("M", "C", "Ks", "gain") if UNCERTAINTY.get(u, k, w) > 0)
+        axes = sum(1 for k in ("M", "C", "Ks", "gain", "poles") if UNCERTAINTY.get(u, k, w) > 0)
         members = gp ** axes * (max_delay + 1)
         if members > GRID_MEMBERS_MAX:
             raise ConfigError(f"{w}.grid_points: the grid has {gp}^{axes} × {max_delay + 1} delays = {members} "

@@ -1,7 +1,7 @@
 r"""Robustness: an uncertainty set of true plants around a rig, its members and the robust verdict.
 
-:class:`UncertaintySet` (relative bounds on the actuator's M, C, Ks, gain and an unmodelled
-delay) gives :class:`UncertainMember` plants; :func:`robust_analysis` evaluates the frequency
+:class:`UncertaintySet` (relative bounds on the actuator's M, C, Ks, gain -- or a tf/ss plant's gain and
+pole/zero frequencies -- and an unmodelled delay) gives :class:`UncertainMember` plants; :func:`robust_analysis` evaluates the frequency
 condition on every member, the lifted conditions on the worst ones, the largest safe learning
 gain and Q cut-off, and returns a :class:`RobustResult` with a verdict from certified
 quantities only (:func:`~nnilc_opt.stability.report.certified_verdict`).
@@ -37,13 +37,23 @@ __all__ = ["UncertaintySet", "UncertainMember", "RobustResult", "robust_analysis
 class UncertaintySet:
     r"""A set of true plants around a rig: relative bounds and an unmodelled delay.
 
-    Members are ``rig.with_(actuator=Actuator(M (1 + δ_M), C (1 + δ_C), Ks (1 + δ_Ks), gain (1 + δ_g)))``
-    with :math:`|δ_x| \le` the bound, plus a delay of ``0..max_delay`` samples.
+    Rigid-body rig: members ``rig.with_(actuator=Actuator(M (1 + δ_M), C (1 + δ_C), Ks (1 + δ_Ks), gain (1 + δ_g)))``
+    with :math:`|δ_x| \le` the bound, plus a delay of ``0..max_delay`` samples. A tf/ss plant
+    (``rig.linear``): ``gain`` scales its gain and ``poles`` its pole and zero frequencies (``M``,
+    ``C``, ``Ks`` do not apply); ``poles`` also scales a continuous series filter
+    (``rig.series_continuous``). Frequency scaling of a continuous model :math:`(A, B, C)`:
+
+    .. math::
+
+        A' = (1 + δ_p) A,\quad B' = (1 + δ_p) B \quad\Rightarrow\quad G'(s) = G\big(s / (1 + δ_p)\big),
+
+    every pole and zero times :math:`1 + δ_p`, the DC gain unchanged (a discrete plant through its
+    continuous equivalent, :meth:`nnilc_opt.plant.LinearPlant.scaled`).
 
     Parameters
     ----------
     M, C, Ks, gain : float
-        Relative bounds in [0, 1) (``gain`` is ``Kt*Ka``).
+        Relative bounds in [0, 1) (``gain`` is ``Kt*Ka``, or a tf/ss plant's gain).
     max_delay : int
         Largest unmodelled delay, samples (>= 0).
     delay_location : {"output", "input"}
@@ -60,6 +70,9 @@ class UncertaintySet:
         Seed of the Monte-Carlo draw (``numpy.random.default_rng(seed)``).
     include_nominal : bool
         Always include the unperturbed plant.
+    poles : float
+        Relative bound in [0, 1) of the pole and zero frequencies of a tf/ss plant and of a
+        continuous series filter (refused > 0 on a rig with neither).
     """
 
     M: float = 0.2
@@ -73,9 +86,10 @@ class UncertaintySet:
     n: int = 64
     seed: int = 0
     include_nominal: bool = True
+    poles: float = 0.0
 
     def __post_init__(self):
-        for f in ("M", "C", "Ks", "gain"):
+        for f in ("M", "C", "Ks", "gain", "poles"):
             as_float(f"uncertainty.{f}", getattr(self, f), lo=0.0, hi=1.0, hi_open=True)
         as_int("uncertainty.max_delay", self.max_delay, 0)
         if self.delay_location not in ("output", "input"):
@@ -101,32 +115,65 @@ class UncertaintySet:
             raise StabilityConfigError(f"{where}: unknown key(s) {sorted(unknown)}; expected some of {sorted(allowed)}")
         return cls(**dict(d))
 
+    def axes(self, rig: Rig) -> tuple[str, ...]:
+        """The uncertain parameters of ``rig``: ``M, C, Ks, gain`` (rigid body) or ``gain`` (tf/ss plant),
+        then ``poles`` where the rig has frequencies to scale and the bound is > 0."""
+        scalable = rig.linear is not None or rig.series_continuous is not None
+        if self.poles > 0 and not scalable:
+            raise StabilityConfigError("uncertainty.poles: the rig has no tf/ss [rig.plant] and no continuous "
+                                       "(domain = \"s\") [rig.series] whose pole and zero frequencies it could scale; "
+                                       f"expected poles = 0, got {self.poles:g}")
+        names = ("M", "C", "Ks", "gain") if rig.linear is None else ("gain",)
+        return names + (("poles",) if self.poles > 0 else ())
+
     def members(self, rig: Rig) -> list["UncertainMember"]:
         """The members around ``rig`` (deterministic: the grid in product order, or the seeded draw)."""
         a = rig.actuator
-        names = ("M", "C", "Ks", "gain")
+        names = self.axes(rig)
+        na = len(names)
         bounds = [getattr(self, k) for k in names]
         delays = list(range(self.max_delay + 1))
         rels: list[tuple] = []
         if self.method == "grid":
             axes = [np.linspace(-b, b, self.grid_points) if b > 0 else np.array([0.0]) for b in bounds]
             for combo in itertools.product(*axes, delays):
-                rels.append(tuple(float(x) for x in combo[:4]) + (int(combo[4]),))
+                rels.append(tuple(float(x) for x in combo[:na]) + (int(combo[na]),))
         else:
             rng = np.random.default_rng(self.seed)
             for _ in range(self.n):
                 dlt = tuple(float(rng.uniform(-b, b)) if b > 0 else 0.0 for b in bounds)
                 rels.append(dlt + (int(rng.integers(0, self.max_delay + 1)),))
-        nominal = (0.0, 0.0, 0.0, 0.0, 0)
+        nominal = (0.0,) * na + (0,)
         if self.include_nominal and nominal not in rels:
             rels.insert(0, nominal)
         out = []
         for r in rels:
-            act = Actuator(M=a.M * (1 + r[0]), C=a.C * (1 + r[1]), Ks=a.Ks * (1 + r[2]), gain=a.gain * (1 + r[3]))
-            params = {"M": act.M, "C": act.C, "Ks": act.Ks, "gain": act.gain, "delay": r[4],
-                      "dM": r[0], "dC": r[1], "dKs": r[2], "dgain": r[3]}
-            out.append(UncertainMember(rig.with_(actuator=act), r[4], self.delay_location, params))
+            d = dict(zip(names, r[:na]))
+            kw: dict = {}
+            if rig.linear is None:
+                act = Actuator(M=a.M * (1 + d["M"]), C=a.C * (1 + d["C"]), Ks=a.Ks * (1 + d["Ks"]),
+                               gain=a.gain * (1 + d["gain"]))
+                kw["actuator"] = act
+                params = {"M": act.M, "C": act.C, "Ks": act.Ks, "gain": act.gain}
+            else:
+                kw["linear"] = rig.linear.scaled(1 + d["gain"], 1 + d.get("poles", 0.0))
+                params = {"gain": 1 + d["gain"]}
+            if "poles" in d:
+                params["poles"] = 1 + d["poles"]
+                if rig.series_continuous is not None and d["poles"] != 0.0:
+                    kw["series_continuous"] = _scaled_tf(rig.series_continuous, 1 + d["poles"])
+            params["delay"] = r[na]
+            params.update({f"d{k}": d[k] for k in names})
+            out.append(UncertainMember(rig.with_(**kw), r[na], self.delay_location, params))
         return out
+
+
+def _scaled_tf(tf: tuple, f: float) -> tuple:
+    r""":math:`H(s / f)` of a continuous ``(num, den)`` (descending powers): the coefficient of :math:`s^k`
+    divided by :math:`f^k`, every pole and zero times ``f``, the DC gain unchanged."""
+    num, den = (np.asarray(x, float) for x in tf)
+    sc = lambda c: tuple(float(x) for x in c / f ** np.arange(c.size - 1, -1, -1))  # noqa: E731
+    return sc(num), sc(den)
 
 
 @dataclass(frozen=True, eq=False)
@@ -445,9 +492,11 @@ def robust_analysis(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: 
     robust_freq = bool(np.all(sups_a < 1.0))
     n_fail = int(np.sum(~(sups_a < 1.0)))
 
+    pkeys = tuple(members[0].params) if members else ()
+
     def _desc(row):
-        return (f"dM {row['dM']:+.0%}, dC {row['dC']:+.0%}, dKs {row['dKs']:+.0%}, dgain {row['dgain']:+.0%}, "
-                f"delay {row['delay']}")
+        rel = [f"{k} {row[k]:+.0%}" for k in pkeys if k.startswith("d") and k != "delay"]
+        return ", ".join(rel + [f"delay {row['delay']}"])
 
     if unstable:
         verdict, why = "divergent", f"{unstable} of {len(members)} members have an unstable feedback loop (pole modulus >= 1)"
@@ -480,9 +529,9 @@ def robust_analysis(model_sys: DiscreteSS, base_rig: Rig, upd: LinearUpdate, N: 
         verdict=verdict, verdict_reason=why, q_cutoff_max_hz=qmax, q_cutoff_family=qfam, q_cutoff_hz=qcfg,
         n_members=len(members), robust_frequency=robust_freq, worst_frequency_sup=float(sups_a[iw]),
         worst_frequency_hz=float(freq_worst.get("worst_frequency_hz", 0.0)),
-        worst_frequency_parameters={k: freq_worst[k] for k in ("M", "C", "Ks", "gain", "delay", "dM", "dC", "dKs", "dgain")},
+        worst_frequency_parameters={k: freq_worst[k] for k in pkeys},
         worst_lifted_norm=float(worst_norm),
-        worst_parameters={k: table[worst_i][k] for k in ("M", "C", "Ks", "gain", "delay", "dM", "dC", "dKs", "dgain")}
+        worst_parameters={k: table[worst_i][k] for k in pkeys}
         if worst_i is not None else {},
         worst_spectral_radius=float(worst_rho), robust_monotonic=bool(worst_norm < 1.0), robust_asymptotic=bool(all_asym),
         margin=float(1.0 - worst_norm), beta_name=upd.gain_name, beta=gain0,
