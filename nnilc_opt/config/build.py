@@ -183,10 +183,10 @@ def build_controller(spec: Any, preset: str, ts: float, where: str = "rig.contro
             raise ConfigError(f"{where}.integrator: expected a state index in [0, {n - 1}], got {integ}")
         return Controller.from_ss(vals["A"], vals["B"], vals["C"], vals.get("D", 0.0), ts, integ, error_scale=scale)
     except NnilcError as exc:
-        raise rewrap(exc, where) from None
+        raise ConfigError(str(rewrap(exc, where))) from None
 
 
-def build_plant(spec: Any, where: str = "rig.plant") -> tuple[str, dict | LinearPlant]:
+def build_plant(spec: Any, where: str = "rig.plant", ts: float = 1e-3) -> tuple[str, dict | LinearPlant]:
     """``[rig.plant]``: ``("rigid-body", {M, C, Ks, gain given})`` or ``("tf" | "ss", LinearPlant)``
     (table :data:`~nnilc_opt.config.tables.PLANT_TABLE`; a continuous plant is discretized by ZOH at the rig's ts)."""
     kind, raw = _typed(PLANT_TABLE, PLANT_KEYS, spec, where, "rigid-body")
@@ -210,15 +210,16 @@ def build_plant(spec: Any, where: str = "rig.plant") -> tuple[str, dict | Linear
                     "biproper (D != 0: the position would follow the command instantly)"
                 raise ConfigError(f"{where}.num: the transfer function is {what}: len(num) = {len(vals['num'])}, "
                                   f"len(den) = {len(vals['den'])}; expected len(num) < len(den) (strictly proper)")
-            return kind, LinearPlant.from_tf(vals["num"], vals["den"], domain, None, where)
+            return kind, LinearPlant.from_tf(vals["num"], vals["den"], domain, ts if domain == "z" else None, where)
         _need(vals, ("A", "B", "C"), where, kind)
         n = len(vals["A"])
         for k in ("B", "C"):
             if len(vals[k]) != n:
                 raise ConfigError(f"{where}.{k}: expected {n} numbers (the order of A), got {len(vals[k])}")
-        return kind, LinearPlant.from_ss(vals["A"], vals["B"], vals["C"], vals.get("D", 0.0), domain, None, where)
+        return kind, LinearPlant.from_ss(vals["A"], vals["B"], vals["C"], vals.get("D", 0.0), domain,
+                                         ts if domain == "z" else None, where)
     except NnilcError as exc:
-        raise rewrap(exc, where) from None
+        raise ConfigError(str(rewrap(exc, where))) from None
 
 
 def build_rig(spec: Any, where: str = "rig") -> Rig:
@@ -234,7 +235,11 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
     spec = take({} if spec is None else spec, where, RIG.allowed())
     preset = RIG.get(spec, "preset", where)
     arch = RIG.get(spec, "architecture", where)
-    pkind, pvals = build_plant(spec["plant"], f"{where}.plant") if "plant" in spec else ("rigid-body", {})
+    try:
+        ts = RIG.parse("ts", spec["ts"], where) if "ts" in spec else rig_preset(preset, None, arch).ts
+    except NnilcError as exc:
+        raise rewrap(exc, where) from None
+    pkind, pvals = build_plant(spec["plant"], f"{where}.plant", ts) if "plant" in spec else ("rigid-body", {})
     if "plant" in spec and "actuator" in spec:
         raise ConfigError(f"{where}.actuator: [{where}.actuator] is an alias of the rigid-body keys of "
                           f"[{where}.plant]; give one of the two, not both")
@@ -252,7 +257,6 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
     try:
         rig = rig_preset(preset, friction, arch)
         kw: dict[str, Any] = {}
-        ts = RIG.parse("ts", spec["ts"], where) if "ts" in spec else rig.ts
         if "ts" in spec:
             kw["ts"] = ts
         if "controller" in spec:
@@ -295,6 +299,12 @@ def build_rig(spec: Any, where: str = "rig") -> Rig:
                 raise ConfigError(f"{w}.num: improper transfer function (len(num) = {len(num)} > len(den) = "
                                   f"{len(den)}: a pole at infinity); expected len(num) <= len(den)")
             if SERIES.get(ser, "domain", w) == "s":
+                if not any(den):
+                    raise ConfigError(f"{w}.den: expected a non-zero polynomial, got {list(den)}")
+                roots = np.roots(den)
+                if roots.size and np.max(roots.real) >= 0.0:
+                    raise ConfigError(f"{w}: expected a stable continuous filter (poles in the left half plane), "
+                                      f"largest real part {np.max(roots.real):.6g} (poles {np.round(roots, 6).tolist()})")
                 kw["series_continuous"], kw["series"] = (num, den), None
             else:
                 kw["series"] = (num, den)

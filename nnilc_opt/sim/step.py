@@ -133,7 +133,8 @@ def step_function(st: Structure) -> ca.Function:
         xc_next[i] = ca.if_else(hold, xc[i], xc_next[i])
     # command path to the actuator: the unmodelled delay z^-d, then the series filter
     v_del = xd[nd - 1] if nd else v_app
-    xd_next = ca.vertcat(v_app, xd[:nd - 1]) if nd else ca.SX(0, 1)
+    # (nd = 1: xd[:0] is 1-by-0 in CasADi, and vertcat would add a structural-zero row)
+    xd_next = ca.vertcat(v_app, xd[:nd - 1]) if nd > 1 else v_app if nd == 1 else ca.SX(0, 1)
     if nsr:
         v_eff = ca.dot(Cs, xs) + Ds * v_del
         xs_next = ca.mtimes(As, xs) + Bs * v_del
