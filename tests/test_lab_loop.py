@@ -460,3 +460,18 @@ def test_errors_are_project_errors():
         Controller.pid(0.1, kd=-1.0)
     with pytest.raises(ParameterError, match="controller: improper"):
         Controller.from_tf([1.0, 0.0, 0.0], [1.0, -1.0], 1e-3)
+
+
+def test_docs_examples_are_the_tested_rigs(lab_configs):
+    """The two examples of docs/rig-model.md, "Your own loop", build the rigs the tests above check."""
+    import re
+    import tomllib
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "rig-model.md").read_text()
+    section = page.split("## Your own loop", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"```toml\n(.*?)```", section, re.S)
+    assert len(blocks) == 2
+    for text, name in zip(blocks, ("dc", "two_mass")):
+        cfg = parse_config({**tomllib.loads(text), "law": dict(LAW)})
+        assert cfg.model == lab_configs[name].model
