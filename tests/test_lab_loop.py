@@ -475,3 +475,12 @@ def test_docs_examples_are_the_tested_rigs(lab_configs):
     for text, name in zip(blocks, ("dc", "two_mass")):
         cfg = parse_config({**tomllib.loads(text), "law": dict(LAW)})
         assert cfg.model == lab_configs[name].model
+
+
+def test_config_refuses_what_a_tf_plant_cannot_do():
+    rig = {"plant": {"type": "tf", "num": [80000.0], "den": [1.0, 60.0, 200.0]}}
+    with pytest.raises(ConfigError, match=r"filter\.model: the Kalman model 'actuator' is built on a rigid-body plant"):
+        _cfg(rig, filter={"mode": "kalman", "model": "actuator"})
+    assert _cfg(rig, filter={"mode": "rts", "model": "kinematic"}).model.linear is not None
+    with pytest.raises(ConfigError, match=r"plant\.ts: expected the rig's ts"):
+        _cfg({}, plant={"ts": 5e-4})

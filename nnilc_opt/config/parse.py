@@ -287,6 +287,9 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
         plant = build_rig({**(raw.get("rig") or {}), **raw["plant"]}, "plant")
     else:
         plant = model
+    if abs(plant.ts - model.ts) > 1e-12 * model.ts:
+        raise ConfigError(f"plant.ts: expected the rig's ts = {model.ts:g} s (the true plant runs the same loop), got "
+                          f"{plant.ts:g} s")
     limits = (max(model.v_min, plant.v_min), min(model.v_max, plant.v_max))
     base_dir = str(Path(path).parent) if path and not path.startswith("<") else None
     schedule = _schedule(raw["task"], model.ts, base_dir=base_dir) if "task" in raw else None
@@ -328,6 +331,14 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
             variants.append(Variant(name, law, filt, seeding, orc))
     else:
         raise ConfigError(f"{path}: missing [law] or [variants.NAME] table")
+    if model.linear is not None:  # the Kalman models built on the rigid body (paper Table 2) need one
+        for v in variants:
+            f = v.filter
+            if f.mode != "none" and f.model != "kinematic":
+                w = "filter" if v.filter is default_filter else f"variants.{v.name}.filter"
+                raise ConfigError(f"{w}.model: the Kalman model {f.model!r} is built on a rigid-body plant (M, C, Ks, "
+                                  f"gain); [rig.plant] is {model.linear.description or 'a tf/ss plant'}: expected model "
+                                  f"= \"kinematic\", or a rigid-body [rig.plant] with [rig.series]")
     stability = _stability(raw["stability"]) if "stability" in raw else StabilitySettings()
     cfg = RunConfig(path, model, plant, schedule, tuple(variants), seed, single, raw, stability)
     nn_bytes = 0
