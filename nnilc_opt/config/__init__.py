@@ -48,7 +48,8 @@ from .tables import (FILTER_ORDER_MAX, LAW_TYPES, LAW_WORKSPACE_BYTES_PER_SAMPLE
 from .values import (as_bool, as_float, as_floats, as_int, as_list, as_str, bad, describe, join, rewrap, take)
 
 __all__ = ["RunConfig", "Variant", "StabilitySettings", "load_config", "parse_config", "build_law", "build_q",
-           "build_rig", "build_controller", "build_plant", "memory_estimate", "MemoryEstimate", "MEMORY_BUDGET_BYTES", "N_MAX", "TRIALS_MAX",
+           "build_rig", "build_controller", "build_plant", "memory_estimate", "MemoryEstimate", "MEMORY_BUDGET_BYTES",
+           "N_MAX", "TRIALS_MAX",
            "FILTER_ORDER_MAX", "SEED_MAX", "TRIAL_CHANNELS", "VARIANTS_MAX", "LAW_TYPES",
            "LAW_WORKSPACE_BYTES_PER_SAMPLE", "LAWS", "LawEntry", "Key", "Table", "register_table", "registered_tables",
            "as_int", "as_float", "as_str", "as_bool", "as_list", "as_floats", "take", "join", "rewrap", "bad",

@@ -1,7 +1,8 @@
 r"""Robustness: an uncertainty set of true plants around a rig, its members and the robust verdict.
 
 :class:`UncertaintySet` (relative bounds on the actuator's M, C, Ks, gain -- or a tf/ss plant's gain and
-pole/zero frequencies -- and an unmodelled delay) gives :class:`UncertainMember` plants; :func:`robust_analysis` evaluates the frequency
+pole/zero frequencies -- and an unmodelled delay)
+gives :class:`UncertainMember` plants; :func:`robust_analysis` evaluates the frequency
 condition on every member, the lifted conditions on the worst ones, the largest safe learning
 gain and Q cut-off, and returns a :class:`RobustResult` with a verdict from certified
 quantities only (:func:`~nnilc_opt.stability.report.certified_verdict`).
