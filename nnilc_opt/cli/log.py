@@ -76,18 +76,115 @@ def _cmd_validate(args) -> int:
     return 0
 
 
+_EMPS_FRICTION = ("symmetric", "asymmetric", "stribeck")
+_LOOP_FRICTION = ("none", "offset", "coulomb", "static", "stribeck")
+
+
 def _cmd_identify(args) -> int:
     from ..errors import ConfigError
-    from ..rig.identify import IdentificationOptions, identify_main
     from ..io.load import requires_map
 
-    for log, flag, given in ((args.log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
-        if log is not None and given is None and requires_map(log):
-            raise ConfigError(f"{log!r} needs a MAP file saying which variables are which channels: give it "
+    if args.config is not None:
+        return _cmd_identify_loop(args)
+    from ..rig.identify import IdentificationOptions, identify_main
+
+    if len(args.log) != 1:
+        raise ConfigError(f"identify: the EMPS path (no --config) takes one LOG, got {len(args.log)}; give "
+                          "--config BASE to identify a loop from several logs")
+    for flag in ("--out", "--plot"):
+        if getattr(args, flag[2:]) is not None:
+            raise ConfigError(f"{flag}: needs --config BASE (the loop identification); the EMPS path prints only")
+    log = args.log[0]
+    friction = args.friction or "symmetric"
+    if friction not in _EMPS_FRICTION:
+        raise ConfigError(f"--friction: {friction!r} is a loop-identification model (with --config); the EMPS path "
+                          f"takes one of {list(_EMPS_FRICTION)}")
+    for lg, flag, given in ((log, "--map", args.map), (args.validate, "--validate-map", args.validate_map)):
+        if lg is not None and given is None and requires_map(lg):
+            raise ConfigError(f"{lg!r} needs a MAP file saying which variables are which channels: give it "
                               f"with {flag} MAP (e.g. examples/emps_map.toml)")
-    opts = IdentificationOptions(friction=args.friction)
-    identify_main(args.log, args.map, json_out=args.json, validate_path=args.validate,
+    opts = IdentificationOptions(friction=friction)
+    identify_main(log, args.map, json_out=args.json, validate_path=args.validate,
                   validate_map=args.validate_map, options=opts)
+    return 0
+
+
+def _base_rig(path: str):
+    """The ``[rig]`` table of the configuration file ``path`` as a Rig (no [law] or [task] needed)."""
+    import tomllib
+
+    from ..config.build import build_rig
+    from ..errors import ConfigError
+    from ..validation import CONFIG_MAX_BYTES, read_text
+
+    text = read_text(Path(path), ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return build_rig(raw.get("rig"), "rig")
+
+
+def _cmd_identify_loop(args) -> int:
+    from ..errors import ConfigError
+    from ..io.load import load_log, requires_map
+    from ..jsonout import dumps
+    from ..outputs import Output, check_outputs
+    from ..rig.identify.loop import identify_loop
+
+    friction = args.friction or "static"
+    if friction not in _LOOP_FRICTION:
+        raise ConfigError(f"--friction: {friction!r} is an EMPS model (without --config); with --config give one "
+                          f"of {list(_LOOP_FRICTION)}")
+    if args.validate is not None:
+        raise ConfigError("--validate: the EMPS path only (without --config)")
+    inputs: dict = {"--config": args.config, "--map": args.map}
+    inputs.update({f"LOG {lg}": lg for lg in args.log})
+    outs = []
+    if args.out is not None:
+        outs.append(Output(Path(args.out), "config", "--out"))
+    if args.plot is not None:
+        outs.append(Output(Path(args.plot) / "identify_frf.png", "figure", "--plot"))
+    check_outputs(outs, inputs)
+    for lg in args.log:
+        if args.map is None and requires_map(lg):
+            raise ConfigError(f"{lg!r} needs a MAP file saying which variables are which channels: give it with "
+                              "--map MAP")
+    rig = _base_rig(args.config)
+    logs = []
+    for lg in args.log:
+        c = load_log(lg, args.map)
+        _warn(c)
+        logs.append(c)
+    res = identify_loop(logs, rig, friction=friction)
+    toml_text = res.rig_toml()
+    written = []
+    if args.out is not None:
+        from ..atomic import atomic_write_text
+
+        atomic_write_text(Path(args.out), toml_text)
+        written.append(str(args.out))
+    if args.plot is not None:
+        if res.frf is None:
+            print("warning: --plot: no periodic trial (e.g. a multisine reference) in the logs: no frequency "
+                  "response to plot", file=sys.stderr)
+        else:
+            from ..rig.identify.frf import plot_frf
+
+            Path(args.plot).mkdir(parents=True, exist_ok=True)
+            written.append(str(plot_frf(res.frf, Path(args.plot) / "identify_frf.png", model=res.rig.plant())))
+    if args.json:
+        doc = res.to_json_dict()
+        doc["logs"] = [str(x) for x in args.log]
+        doc["config"] = str(args.config)
+        doc["written"] = written
+        print(dumps(doc, indent=2, sort_keys=False))
+    else:
+        print(res.summary())
+        print()
+        print(toml_text, end="")
+        for w in written:
+            print(f"wrote {w}")
     return 0
 
 
@@ -109,11 +206,20 @@ def register(sub) -> None:
     v.add_argument("--map", default=None, help="MAP.toml for .mat / foreign CSV logs")
     v.set_defaults(func=_cmd_validate)
 
-    p = sub.add_parser("identify", help="identify a rigid-body + friction model from a campaign log")
-    p.add_argument("log")
+    p = sub.add_parser("identify", help="identify a rigid-body + friction model from campaign logs (the EMPS cascade "
+                                        "with --map, any known controller with --config BASE)")
+    p.add_argument("log", nargs="+", metavar="LOG", help="campaign log(s); several only with --config")
+    p.add_argument("--config", default=None, metavar="BASE",
+                   help="base configuration: its [rig] gives ts, the controller, series dynamics, delay and gain; "
+                        "identifies the loop (docs/identification.md, 'The common lab loop')")
     p.add_argument("--map", default=None, help="MAP.toml for .mat / CSV logs")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--friction", default="symmetric", choices=["symmetric", "asymmetric", "stribeck"])
-    p.add_argument("--validate", default=None, help="second log for cross-validation")
+    p.add_argument("--friction", default=None, choices=sorted(set(_EMPS_FRICTION) | set(_LOOP_FRICTION)),
+                   help="EMPS path: symmetric (default), asymmetric, stribeck; with --config: none, offset, coulomb, "
+                        "static (default), stribeck")
+    p.add_argument("--out", default=None, metavar="FILE.toml", help="with --config: write the identified [rig] table")
+    p.add_argument("--plot", default=None, metavar="DIR",
+                   help="with --config: write DIR/identify_frf.png (measured frequency response, band, model)")
+    p.add_argument("--validate", default=None, help="second log for cross-validation (EMPS path)")
     p.add_argument("--validate-map", default=None)
     p.set_defaults(func=_cmd_identify)

@@ -198,8 +198,12 @@ def loop_frf(trials: Sequence[Any], commands: Sequence[np.ndarray], ts: float, m
                              period_samples=key[0], trials=tuple(it[0] for it in items))
 
 
-def plot_frf(frf: FrequencyResponse, path: str | Path, title: str = "") -> Path:
-    """Magnitude (dB) and phase (deg) of the measured response with its ±2σ band and the model."""
+def plot_frf(frf: FrequencyResponse, path: str | Path, title: str = "", model=None) -> Path:
+    """Magnitude (dB) and phase (deg) of the measured response with ±2σ error bars, and the model.
+
+    ``model`` (a :class:`~nnilc_opt.plant.DiscreteSS`, V -> mm) is drawn on a dense grid; without it
+    ``frf.model_G`` is drawn on the measured lines.
+    """
     from matplotlib.figure import Figure
 
     from nnilc_opt.atomic import save_figure
@@ -208,18 +212,28 @@ def plot_frf(frf: FrequencyResponse, path: str | Path, title: str = "") -> Path:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     f, G, b = frf.freqs_hz, frf.G, frf.band
     mag = np.abs(G)
-    lo = np.maximum(mag - 2 * b, mag * 1e-3)
-    ax1.fill_between(f, 20 * np.log10(lo), 20 * np.log10(mag + 2 * b), color="C0", alpha=0.25, label="measured ±2σ")
-    ax1.semilogx(f, 20 * np.log10(mag), "o", color="C0", ms=4, label="measured (period average)")
-    dph = np.degrees(np.minimum(2 * b / mag, 1.0))
+    db = 20 * np.log10(mag)
+    ddb_hi = 20 * np.log10((mag + 2 * b) / mag)
+    ddb_lo = db - 20 * np.log10(np.maximum(mag - 2 * b, mag * 1e-3))
     ph = np.degrees(np.unwrap(np.angle(G)))
-    ax2.fill_between(f, ph - dph, ph + dph, color="C0", alpha=0.25)
-    ax2.semilogx(f, ph, "o", color="C0", ms=4)
-    if frf.model_G is not None:
-        ax1.semilogx(f, 20 * np.log10(np.abs(frf.model_G)), "-", color="C1", label="identified model")
+    dph = np.degrees(np.arcsin(np.minimum(2 * b / mag, 1.0)))
+    ax1.errorbar(f, db, yerr=[ddb_lo, ddb_hi], fmt="o", color="C0", ms=4, capsize=3,
+                 label="measured (period average, ±2σ)")
+    ax2.errorbar(f, ph, yerr=dph, fmt="o", color="C0", ms=4, capsize=3)
+    if model is not None:
+        fd = np.logspace(np.log10(f.min() / 2), np.log10(min(f.max() * 2, 0.5 / model.dt)), 400)
+        Gd = model.freqresp(fd)
+        mph = np.degrees(np.unwrap(np.angle(Gd)))
+        ref = np.degrees(np.angle(model.freqresp(f[:1])))[0]
+        mph += 360.0 * np.round((ph[0] - ref) / 360.0)
+        ax1.semilogx(fd, 20 * np.log10(np.abs(Gd)), "-", color="C1", label="identified model")
+        ax2.semilogx(fd, mph, "-", color="C1")
+    elif frf.model_G is not None:
         mph = np.degrees(np.unwrap(np.angle(frf.model_G)))
         mph += 360.0 * np.round((ph[0] - mph[0]) / 360.0)
-        ax2.semilogx(f, mph, "-", color="C1")
+        ax1.semilogx(f, 20 * np.log10(np.abs(frf.model_G)), "s-", color="C1", ms=3, label="identified model")
+        ax2.semilogx(f, mph, "s-", color="C1", ms=3)
+    ax1.set_xscale("log")
     ax1.set_ylabel("|G| (dB re 1 mm/V)")
     ax2.set_ylabel("phase (deg)")
     ax2.set_xlabel("frequency (Hz)")

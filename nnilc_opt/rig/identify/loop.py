@@ -89,7 +89,8 @@ from nnilc_opt.errors import ParameterError, SamplingTimeError, SignalError
 from nnilc_opt.friction import NoFriction, StaticFriction
 from nnilc_opt.plant import Actuator, Controller, Rig, Sensor
 
-__all__ = ["LoopTrial", "LoopIdentification", "identify_loop", "FRICTION_KINDS", "default_cutoff_hz",
+__all__ = ["LoopTrial", "LoopIdentification", "identify_loop", "FRICTION_KINDS", "default_cutoff_hz", "trials_to_log",
+           "applied_command", "effective_command", "pid_gains",
            "rig_toml"]
 
 FrictionKind = Literal["none", "offset", "coulomb", "static", "stribeck"]
@@ -766,10 +767,9 @@ def identify_loop(
 # the [rig] table
 # ----------------------------------------------------------------------------------------------
 def _num(x: float) -> str:
-    x = float(x)
-    if x == 0.0:
-        return "0.0"
-    return repr(x) if ("e" in repr(x) or "." in repr(x)) else repr(x) + ".0"
+    """A TOML float with 12 significant digits (the identified values carry far fewer)."""
+    x = float(f"{float(x):.12g}")
+    return repr(x)
 
 
 def _arr(xs) -> str:
@@ -882,3 +882,30 @@ def rig_toml(rig: Rig, identified: LoopIdentification | None = None) -> str:
         num, den = rig.series
         L += ["", "[rig.series]", f"num = {_arr(num)}", f"den = {_arr(den)}", 'domain = "z"']
     return "\n".join(L) + "\n"
+
+
+def trials_to_log(trials: Sequence[Any], rig: Rig, reference_ids: Sequence[str] | None = None,
+                  name: str = "identification") -> Any:
+    """Simulated :class:`~nnilc_opt.signals.Trial` records as a campaign log (positions in mm).
+
+    ``command`` is the applied command, ``requested_command`` the requested one; one trial per
+    record, ``reference_id`` from ``reference_ids`` (default ``"r0"``, ``"r1"``, ...). For tests and
+    examples that go through the log path (``nnilc-opt identify LOG --config BASE``).
+    """
+    from nnilc_opt.io import CampaignLog, TrialLog
+
+    ids = [f"r{i}" for i in range(len(trials))] if reference_ids is None else list(reference_ids)
+    if len(ids) != len(trials):
+        raise SignalError(f"reference_ids: expected {len(trials)} labels, got {len(ids)}")
+    out, t0 = [], 0.0
+    for j, (tr, rid) in enumerate(zip(trials, ids)):
+        out.append(TrialLog(index=j, reference_id=str(rid), t0=t0,
+                            channels={"reference": tr.r, "measured_output": tr.y, "command": tr.v_applied,
+                                      "learned_signal": tr.u, "requested_command": tr.v}))
+        t0 += tr.N * rig.ts
+    c = rig.controller
+    return CampaignLog(ts=rig.ts, units={"time": "s", "reference": "mm", "measured_output": "mm", "command": "V",
+                                         "learned_signal": rig.u_unit, "requested_command": "V"},
+                       command_limits=(float(rig.v_min), float(rig.v_max)),
+                       controller={"type": c.name, "description": c.description, "Dr": c.Dr, "Dy": c.Dy},
+                       architecture=rig.architecture, trials=tuple(out), name=name, source="simulator")
