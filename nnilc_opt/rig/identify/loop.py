@@ -106,8 +106,8 @@ _MIN_ROWS_PER_PARAM = 50
 _LOW_SPEED = 0.02
 #: Samples within this many ``fs / fc`` of a low-speed sample are left out too (the filter's reach).
 _SPREAD_PER_CUTOFF = 2.0
-#: Largest condition number of the column-normalized regressor accepted.
-_COND_MAX = 1e6
+#: Largest condition number of the column-normalized regressor accepted (a well-excited one is below 20).
+_COND_MAX = 1e3
 _VS_BOUNDS = (1e-5, 5e-2)
 _Z95 = 1.959963984540054
 
@@ -676,9 +676,14 @@ def identify_loop(
     cond = check_rank(X)
     theta = solve(X, y, Z)
 
+    # the Stribeck column's coefficient is Fs - Fc: T maps the regression's theta to the parameters
+    T = np.eye(len(names))
+    if friction == "stribeck":
+        T[names.index("Fs"), names.index("Fc")] = 1.0
+
     def as_params(th) -> dict[str, float]:
         p = dict(fixed)
-        p.update({n: float(v) for n, v in zip(names, th)})
+        p.update({n: float(v) for n, v in zip(names, T @ th)})
         if friction == "stribeck":
             p["vs"] = float(vs)
         return p
@@ -730,9 +735,9 @@ def identify_loop(
         k += n
         scores.append(g)
     A_inv = np.linalg.inv(Z.T @ X)
-    cov = A_inv @ _hac(scores, lags) @ A_inv.T
+    cov = T @ A_inv @ _hac(scores, lags) @ A_inv.T @ T.T
     sigma2 = float(resid @ resid) / max(resid.size - len(names), 1)
-    naive = sigma2 * A_inv @ (Z.T @ Z) @ A_inv.T
+    naive = sigma2 * T @ A_inv @ (Z.T @ Z) @ A_inv.T @ T.T
     params = as_params(theta)
     std = {n: float(math.sqrt(max(cov[j, j], 0.0))) for j, n in enumerate(names)}
     nstd = {n: float(math.sqrt(max(naive[j, j], 0.0))) for j, n in enumerate(names)}
@@ -793,6 +798,14 @@ def pid_gains(controller: Controller) -> dict[str, float] | None:
     ts = controller.ts
     n = c.A.shape[0]
     if n not in (1, 2):
+        return None
+    # the integrator must be a state of its own (a parallel PID): the anti-windup holds that state,
+    # so a PI followed by a lead (same transfer function) is not rewritten as a PID
+    units = [i for i in range(n) if c.A[i, i] == 1.0 and not np.any(np.delete(c.A[i], i))
+             and not np.any(np.delete(c.A[:, i], i))]
+    if controller.integrator is not None:
+        units = [i for i in units if i == controller.integrator]
+    if len(units) != 1:
         return None
     num, den = scipy.signal.ss2tf(c.A, c.B[:, :1], c.C, c.D[:, :1])
     num = np.ravel(num)
