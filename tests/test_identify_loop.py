@@ -9,8 +9,9 @@ Two rigs that are not the voice coil, simulated with sensor noise by the kernel:
   friction 2 N, behind a 40 Hz resonance (zeta = 0.05, ZOH of wr^2/(s^2 + 2 zeta wr s + wr^2)), with a
   PI + lead controller.
 
-References: a multisine and smooth sines at two amplitudes. The trials are simulated with 64 sub-steps
-per sample: the static-friction integrator's error at the default 8 sub-steps is a 0.3 % bias in M.
+References: a multisine and smooth sines at two amplitudes. The trials are simulated with sub-steps of
+about 8 us (:func:`_sim_options`): the static-friction integrator's error at the default 8 sub-steps of
+a 2 kHz sample is a 0.2-0.3 % bias in M, larger than the intervals.
 """
 
 from __future__ import annotations
@@ -32,7 +33,12 @@ from nnilc_opt.rig.identify.loop import (LoopTrial, default_cutoff_hz, effective
 from nnilc_opt.signals import Reference
 from nnilc_opt.sim import SimOptions, simulate_trial
 
-SIM = SimOptions(substeps=64)
+
+
+def _sim_options(rig: Rig) -> SimOptions:
+    """About 8 us sub-steps (64 at 2 kHz, 256 at 500 Hz): the static-friction integrator's error is a
+    bias in M of about 0.2 % at 60 us (the default 8 sub-steps at 2 kHz), 0.01 % at 8 us."""
+    return SimOptions(substeps=int(round(rig.ts / 7.8125e-6)))
 
 
 def _pid(kp, ki, kd, tf, ts):
@@ -81,7 +87,8 @@ REFS_B = (Reference(kind="multisine", components=((0.5, 5.0), (1.5, 3.0), (3.5, 
 
 
 def _simulate(rig, refs, seed):
-    return [simulate_trial(rig, r.samples(rig.ts), seed=seed + i, options=SIM) for i, r in enumerate(refs)]
+    return [simulate_trial(rig, r.samples(rig.ts), seed=seed + i, options=_sim_options(rig))
+            for i, r in enumerate(refs)]
 
 
 @pytest.fixture(scope="module")

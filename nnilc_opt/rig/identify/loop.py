@@ -106,6 +106,8 @@ _MIN_ROWS_PER_PARAM = 50
 _LOW_SPEED = 0.02
 #: Samples within this many ``fs / fc`` of a low-speed sample are left out too (the filter's reach).
 _SPREAD_PER_CUTOFF = 2.0
+#: Bartlett window of the autocorrelation-corrected covariance, in units of ``fs / fc``.
+_LAGS_PER_CUTOFF = 20.0
 #: Largest condition number of the column-normalized regressor accepted (a well-excited one is below 20).
 _COND_MAX = 1e3
 _VS_BOUNDS = (1e-5, 5e-2)
@@ -590,7 +592,7 @@ def identify_loop(
     fc = default_cutoff_hz(rig.ts) if cutoff_hz is None else float(cutoff_hz)
     ba = _butter(fc, rig.ts)
     border = int(math.ceil(_BORDER_PER_CUTOFF / (fc * rig.ts)))
-    lags = int(math.ceil(20.0 / (fc * rig.ts)))
+    lags = int(math.ceil(_LAGS_PER_CUTOFF / (fc * rig.ts)))
     spread = int(math.ceil(_SPREAD_PER_CUTOFF / (fc * rig.ts)))
 
     trials = _trials_of(logs, rig)
