@@ -144,6 +144,15 @@ def test_two_mass_pi_lead_500hz(trials_b):
     assert res.cutoff_hz == 25.0
 
 
+def test_iv_removes_the_closed_loop_noise_bias_of_ls():
+    rig = rig_a(noise_mm=0.05)                  # 50 um: the PID feeds the noise into the force
+    res = identify_loop(_simulate(rig, REFS_A, 500), rig, friction="static", frf=False)
+    assert res.ls_params["M"] < 0.9 * 0.05      # LS: the noise in the acceleration column and in the force correlate
+    assert res.method == "IDIM-IV"
+    assert res.params["M"] == pytest.approx(0.05, rel=0.02)
+    assert res.params["Fc"] == pytest.approx(0.2, rel=0.02)
+
+
 def test_intervals_are_corrected_for_autocorrelation(trials_b):
     res = identify_loop(trials_b, rig_b(), friction="static")
     # the filtered closed-loop residual is coloured: the corrected std differs from the textbook one
@@ -341,7 +350,8 @@ def test_cli_identify_config_json_out_plot(tmp_path, capsys):
     refs = (Reference(kind="multisine", components=((1, 10.0), (3, 5.0), (7, 2.0)), duration_s=5),
             Reference(kind="smooth-sine", frequency_hz=1.5, amplitude_mm=15, duration_s=3))
     log = tmp_path / "log.h5"
-    write_campaign(log, trials_to_log(_simulate(rig, refs, 11), rig, [r.label for r in refs]))
+    trials = [simulate_trial(rig, r.samples(rig.ts), seed=11 + i) for i, r in enumerate(refs)]  # 5 % needs no fine steps
+    write_campaign(log, trials_to_log(trials, rig, [r.label for r in refs]))
     base = tmp_path / "base.toml"
     base.write_text('[rig]\npreset = "voice-coil"\nfriction = "none"\n')
     out = tmp_path / "rig.toml"

@@ -8,11 +8,18 @@
   controller on the stick-slip simulator, and its fit to the measurement (:func:`closed_loop_fits`,
   :func:`simulate_campaign`);
 * :mod:`~nnilc_opt.rig.identify.main` — ``nnilc-opt identify`` (:func:`identify_main`) and
-  :func:`emps_rig_parameters`.
+  :func:`emps_rig_parameters`;
+* :mod:`~nnilc_opt.rig.identify.loop` — the common lab loop: any known controller, series dynamics
+  and delay, IDIM-LS + IDIM-IV with confidence intervals (:func:`identify_loop`,
+  :class:`LoopIdentification`, the ``[rig]`` table);
+* :mod:`~nnilc_opt.rig.identify.frf` — the plant's frequency response from a periodic (multisine)
+  trial (:class:`FrequencyResponse`).
 """
 
 from .fit import closed_loop_fits, simulate_campaign
+from .frf import FrequencyResponse
 from .idim import identify
+from .loop import LoopIdentification, LoopTrial, identify_loop
 from .main import emps_rig_parameters, identify_main, load_log
 from .options import EMPS_BANDWIDTH_HZ, IdentificationOptions, IdentificationResult
 
@@ -24,4 +31,8 @@ __all__ = [
     "closed_loop_fits",
     "emps_rig_parameters",
     "identify_main",
+    "identify_loop",
+    "LoopIdentification",
+    "LoopTrial",
+    "FrequencyResponse",
 ]

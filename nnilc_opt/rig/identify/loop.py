@@ -176,8 +176,12 @@ def _signal(x: Any, name: str, n: int | None = None) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # input normalisation
 # ----------------------------------------------------------------------------------------------
-def _trials_of(logs: Any, rig: Rig) -> list[LoopTrial]:
-    """Every accepted form of ``logs`` as :class:`LoopTrial` (mm, V); checks ``ts`` against the rig."""
+def _trials_of(logs: Any, rig: Rig, notes: list[str] | None = None) -> list[LoopTrial]:
+    """Every accepted form of ``logs`` as :class:`LoopTrial` (mm, V); checks ``ts`` against the rig.
+
+    What a campaign log holds that the loop identification does not use (known inputs,
+    disturbances, limits other than the rig's) is appended to ``notes``.
+    """
     from nnilc_opt import io as _io
     from nnilc_opt.io.mapfile import unit_scale
     from nnilc_opt.signals import Trial
@@ -201,6 +205,16 @@ def _trials_of(logs: Any, rig: Rig) -> list[LoopTrial]:
             if item.architecture != rig.architecture:
                 raise SignalError(f"architecture: the log {item.name or f'logs[{i}]'!r} is {item.architecture!r}, "
                                   f"the rig is {rig.architecture!r}")
+            label = item.name or f"logs[{i}]"
+            if notes is not None:
+                for role in ("known_input", "disturbance"):
+                    for c in item.channels_with_role(role):
+                        notes.append(f"{label}: channel {c!r} (role {role!r}) is not used by the loop identification")
+                lo, hi = item.command_limits
+                if (lo, hi) != (rig.v_min, rig.v_max):
+                    notes.append(f"{label}: command_limits [{lo:g}, {hi:g}] V differ from the rig's "
+                                 f"[{rig.v_min:g}, {rig.v_max:g}] V (the rig's are used to reconstruct commands and "
+                                 "in the IV simulation)")
             sc = unit_scale(item.position_unit, "mm")
             usc = sc if item.architecture == "serial" else 1.0
             for tr in item.complete_trials():
@@ -595,7 +609,7 @@ def identify_loop(
     lags = int(math.ceil(_LAGS_PER_CUTOFF / (fc * rig.ts)))
     spread = int(math.ceil(_SPREAD_PER_CUTOFF / (fc * rig.ts)))
 
-    trials = _trials_of(logs, rig)
+    trials = _trials_of(logs, rig, warnings)
     names = list(fit) + ([] if gain_known else ["gain"]) + list(_FRICTION_PARAMS[friction])
     fixed = {"M": rig.actuator.M, "C": rig.actuator.C, "Ks": rig.actuator.Ks, "gain": rig.actuator.gain}
     known = [n for n in ("M", "C", "Ks") if n not in names]
