@@ -870,18 +870,22 @@ def rig_toml(rig: Rig, identified: LoopIdentification | None = None) -> str:
     """
     a = rig.actuator
     fr = rig.friction
-    L = ["# identified by nnilc-opt identify (IDIM-IV); paste into the configuration"]
+    L = ["# the rig of nnilc-opt (issue-28 [rig] keys)"] if identified is None else [
+        f"# identified by nnilc-opt identify ({identified.method}, friction {identified.friction!r}); paste into "
+        "the configuration"]
     if identified is not None:
         ci = ", ".join(f"{k} [{lo:.6g}, {hi:.6g}]" for k, (lo, hi) in identified.ci95.items())
         L.append(f"# 95 % confidence intervals: {ci}")
-    fkind = "none" if isinstance(fr, NoFriction) else "static"
+    from nnilc_opt.friction import LuGreFriction
+
+    fkind = "none" if isinstance(fr, NoFriction) else "static" if isinstance(fr, StaticFriction) else "default"
     L += ["[rig]", f"ts = {_num(rig.ts)}", f'friction = "{fkind}"']
     L += [f"v_min = {_num(rig.v_min)}", f"v_max = {_num(rig.v_max)}", f'architecture = "{rig.architecture}"']
     if rig.delay_samples:
         L.append(f"delay_samples = {int(rig.delay_samples)}")
-    if isinstance(fr, StaticFriction):
-        L.append("friction_params = { " + ", ".join(f"{k} = {_num(getattr(fr, k))}" for k in
-                                                    ("Fc", "Fs", "vs", "Fv", "v_eps", "offset")) + " }")
+    if isinstance(fr, (StaticFriction, LuGreFriction)):   # LuGre: the calibrated preset's model, its parameters
+        keys = [k for k in fr.__dict__ if k != "kind"]
+        L.append("friction_params = { " + ", ".join(f"{k} = {_num(getattr(fr, k))}" for k in keys) + " }")
     L += ["", "[rig.controller]"]
     c = rig.controller
     gains = pid_gains(c)
@@ -904,7 +908,15 @@ def rig_toml(rig: Rig, identified: LoopIdentification | None = None) -> str:
                 L.append(f"integrator = {int(c.integrator)}")
             L.append(f"anti_windup = {aw}")
         else:
+            from nnilc_opt.plant import RIG_PRESETS
+
             L.append('type = "preset"   # a two-degree-of-freedom controller (e.g. the EMPS cascade): the preset\'s')
+            if rig.name in RIG_PRESETS:   # the preset is a key of [rig], before its sub-tables
+                L.insert(L.index("[rig]") + 1, f'preset = "{rig.name}"')
+                if RIG_PRESETS[rig.name]().controller != c:
+                    L.append(f"# NOTE: this controller differs from the {rig.name!r} preset's: {c.description or c.name}")
+            else:
+                L.append("# NOTE: no configuration key describes this two-degree-of-freedom controller")
     L += ["", "[rig.plant]", 'type = "rigid-body"',
           f"M = {_num(a.M)}", f"C = {_num(a.C)}", f"Ks = {_num(a.Ks)}", f"gain = {_num(a.gain)}"]
     if rig.series is not None:
