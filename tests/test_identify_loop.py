@@ -162,6 +162,17 @@ def test_intervals_are_corrected_for_autocorrelation(trials_b):
         assert res.rel_std[n] == pytest.approx(res.std[n] / abs(res.params[n]), rel=1e-12)
 
 
+def test_delay_is_accounted_for():
+    rig = rig_a().with_(delay_samples=2)        # the actuator gets the command of 1 ms before
+    trials = _simulate(rig, REFS_A[:2], 400)
+    res = identify_loop(trials, rig.with_(actuator=Actuator(M=0.1, C=1.0, Ks=0.0, gain=2.0)), friction="static",
+                        iv_iterations=1, frf=False)
+    for n, v in (("M", 0.05), ("C", 5.0), ("Fc", 0.2)):
+        assert res.params[n] == pytest.approx(v, rel=0.05), n
+    blind = identify_loop(trials, rig.with_(delay_samples=0), friction="static", iv_iterations=0, frf=False)
+    assert abs(blind.params["C"] / 5.0 - 1.0) > 3 * abs(res.params["C"] / 5.0 - 1.0)   # ignoring it biases C
+
+
 def test_command_reconstructed_from_r_and_y_agrees(trials_a):
     rig = rig_a()
     full = identify_loop(trials_a, rig, friction="static", iv_iterations=0, frf=False)
