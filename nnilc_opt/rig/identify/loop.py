@@ -720,17 +720,17 @@ def identify_loop(
             if np.max(np.abs(mrig.closed_loop().poles())) >= 1.0:
                 warnings.append("IDIM-IV skipped: the identified model is unstable in closed loop")
                 break
-            inst = []
+            built = []
             for tr, pr in zip(trials, preps):
                 sim = simulate_trial(mrig, tr.r, tr.u, seed=None)
                 if not np.all(np.isfinite(sim.y_true)):
                     raise SignalError("the simulated model diverged")
-                inst.append(_prepare(sim.y_true, effective_command(sim.v_applied, rig), rig.ts, ba, border, coulomb,
+                built.append(_prepare(sim.y_true, effective_command(sim.v_applied, rig), rig.ts, ba, border, coulomb,
                                      mask=pr.mask))
         except (ParameterError, SignalError) as exc:
             warnings.append(f"IDIM-IV stopped after {it} iterations: {exc}")
-            inst = None if it == 0 else inst
             break
+        inst = built
         X, y, Z = regress(preps, vs, inst)
         new = solve(X, y, Z)
         done, method = it + 1, "IDIM-IV"
