@@ -14,7 +14,8 @@ r"""Commissioning a lab's own loop: logs of fixed-controller trials -> a GO conf
 
    with :math:`h_{95}` the half-width of its 95 % interval, :math:`c` = ``ci_factor`` (2: twice the
    interval, since the interval assumes the model structure is right), :math:`\delta_{min}` = 5 %,
-   :math:`\delta_{max}` = 50 %; the gain, which the logs cannot separate from the mass, keeps the base
+   :math:`\delta_{max}` = 50 % (a parameter whose interval contains 0, e.g. the spring of a stage
+   without one, is not significant and not perturbed); the gain, which the logs cannot separate from the mass, keeps the base
    configuration's bound (10 % without one); the unmodelled delay is the base's ``max_delay`` (1 sample
    without one);
 4. **the most aggressive law settings the check certifies** over that set, by law family (plant
@@ -136,8 +137,10 @@ def uncertainty_from_identification(ident, base_unc: dict | None, settings: Comm
     for k in ("M", "C", "Ks"):
         v = ident.params.get(k)
         ci = ident.ci95.get(k)
-        if v is None or ci is None or v == 0.0:
-            out[k] = 0.0  # not identified (e.g. Ks fixed at 0): not perturbed
+        if v is None or ci is None or v == 0.0 or float(ci[0]) <= 0.0 <= float(ci[1]):
+            # not identified, or not significant (its interval contains 0: e.g. no spring): a relative bound
+            # would mean nothing, and the parameter is not perturbed
+            out[k] = 0.0
             continue
         half = 0.5 * (float(ci[1]) - float(ci[0]))
         rel = settings.ci_factor * half / abs(float(v))
@@ -337,9 +340,19 @@ def commission(log_paths, config_path, out_dir, *, map_path=None, settings: Comm
     logs = _load_logs(log_paths, map_path)
     ident = identify_loop(logs, base.model, friction=settings.friction or "static")
     rig_table = tomllib.loads(ident.rig_toml())["rig"]
+    if getattr(ident, "frf", None) is not None:
+        try:
+            from .rig.identify.frf import plot_frf
+
+            plot_frf(ident.frf, out / "identification.png", title="measured frequency response and the identified model",
+                     model=ident.rig.plant())
+        except ImportError:
+            pass
     raw = copy.deepcopy(base.raw)
     raw = _rebase_references(raw, config_path.parent, out)
-    raw["rig"] = rig_table
+    keep = {k: v for k, v in (raw.get("rig") or {}).items()
+            if k not in ("actuator", "plant", "friction", "friction_params", "series", "controller", "ts")}
+    raw["rig"] = {**keep, **rig_table}  # the base's sensor, name, delay and preset stay; the identified model wins
     raw.pop("plant", None)  # the identified model is the plant the check and the emulated trial use
     base_unc = ((base.raw.get("stability") or {}).get("uncertainty") or {})
     unc = uncertainty_from_identification(ident, base_unc, settings)
@@ -416,10 +429,45 @@ def _first_signal(config: Path, out: Path, files: dict) -> dict:
         if p.exists():
             p.unlink()  # the emulated trial of an earlier commission into this folder (checked: ours)
     session_init(str(config), str(sess), str(u0), force=True)
-    emulate_trial(str(sess), str(u0), str(log), config_path=str(config))
+    t0 = emulate_trial(str(sess), str(u0), str(log), config_path=str(config))
     doc = session_next(str(log), str(sess), str(nxt))
     files.update(session=sess, trial0=log, next_signal=nxt)
+    doc = dict(doc, trial0_mse_mm2=t0["mse_mm2"])
+    try:
+        _plot_first_signal(log, nxt, out / "first_signal.png")
+        files["first_signal_figure"] = out / "first_signal.png"
+    except ImportError:  # matplotlib is an optional extra
+        pass
     return doc
+
+
+def _plot_first_signal(log: Path, nxt: Path, path: Path) -> None:
+    """Trial 0's tracking error and the first learned signal, over time."""
+    from matplotlib.figure import Figure
+
+    from .atomic import save_figure
+    from .io import read_campaign
+    from .rig.session_io import read_next_signal
+
+    import numpy as np
+
+    camp = read_campaign(log)
+    tr = camp.trials[-1]
+    u, _, doc = read_next_signal(nxt)
+    fig = Figure(figsize=(7.0, 4.5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    e = np.asarray(tr.channels["reference"]) - np.asarray(tr.channels["measured_output"])
+    t = np.arange(e.size) * camp.ts
+    ax1.plot(t, e, lw=0.8)
+    ax1.set_ylabel("trial 0 error r - y [mm]")
+    ax1.grid(True, alpha=0.3)
+    ax2.plot(t[: u.size], u, lw=0.8, color="C1")
+    unit = "mm" if doc.get("architecture", "serial") == "serial" else "V"
+    ax2.set_ylabel(f"learned signal u1 [{unit}]")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(True, alpha=0.3)
+    fig.suptitle("trial 0 (identified model, feedback only) and the first learned signal")
+    save_figure(fig, path)
 
 
 def _fmt(x) -> str:
@@ -463,9 +511,11 @@ def _report(result: CommissionResult, out: Path, log_paths, config_path: Path, f
         lines += ["", "## 4. First learned signal", "",
                   "`session init` on `commissioned.toml`, trial 0 run on the identified model (`session emulate-trial`: "
                   "the model stands in for the rig), `session next` -> `next.csv` (load it into the rig for trial 1)."]
-        for k in ("mse_mm2", "max_abs_command_V", "predicted_max_abs_command_V", "status"):
-            if k in fs:
-                lines.append(f"- `{k}`: {fs[k]}")
+        lines += [f"- trial 0 MSE (identified model, feedback only): {_fmt(fs.get('trial0_mse_mm2'))} mm²",
+                  f"- largest predicted command of trial 1: {_fmt(fs.get('max_abs_predicted_command_V'))} V within "
+                  f"{fs.get('limits_V')} V; status `{fs.get('status')}`"]
+        if (out / "first_signal.png").exists():
+            lines += ["", "![first learned signal](first_signal.png)"]
     else:
         lines += ["", "**No setting passes.** What fails and what would fix it:", ""]
         lines += [f"- {a}" for a in result.advice]

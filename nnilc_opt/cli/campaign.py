@@ -19,15 +19,15 @@ def _cmd_simulate(args) -> int:
     from ..outputs import Output, check_outputs
 
     if args.config is not None:  # the configuration's true plant ([plant], else [rig]) stands in for a rig
-        from ..config import load_config
+        from ..config.parse import load_rig
 
         if args.preset is not None or args.friction is not None:
             from ..errors import ConfigError
 
             raise ConfigError("--config: the rig is the configuration's; --preset and --friction are not allowed with it")
-        cfg = load_config(args.config)
-        rig = cfg.plant if args.architecture is None else cfg.plant.with_(architecture=args.architecture)
-        name = cfg.raw.get("name") or Path(args.config).stem
+        plant = load_rig(args.config, "plant")
+        rig = plant if args.architecture is None else plant.with_(architecture=args.architecture)
+        name = Path(args.config).stem
     else:
         rig = rig_preset(args.preset or "voice-coil", args.friction, args.architecture or "serial")
         name = args.preset or "voice-coil"

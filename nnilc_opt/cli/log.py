@@ -111,18 +111,9 @@ def _cmd_identify(args) -> int:
 
 def _base_rig(path: str):
     """The ``[rig]`` table of the configuration file ``path`` as a Rig (no [law] or [task] needed)."""
-    import tomllib
+    from ..config.parse import load_rig
 
-    from ..config.build import build_rig
-    from ..errors import ConfigError
-    from ..validation import CONFIG_MAX_BYTES, read_text
-
-    text = read_text(Path(path), ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return build_rig(raw.get("rig"), "rig")
+    return load_rig(path, "rig")
 
 
 def _cmd_identify_loop(args) -> int:

@@ -354,6 +354,31 @@ def parse_config(raw: Any, path: str = "<config>") -> RunConfig:
     return cfg
 
 
+def load_rig(path: str | Path, table: str = "rig") -> Rig:
+    """The rig of a configuration file without its ``[law]`` or ``[task]``: ``table = "rig"`` (the model the
+    laws know) or ``"plant"`` (the true plant: ``[plant]`` over ``[rig]``, or ``[rig]`` without one).
+
+    Used by ``nnilc-opt identify --config`` and ``nnilc-opt simulate --config`` (a rig description alone,
+    e.g. ``examples/lab/dc_motor_rig.toml``); the same validation as :func:`load_config`.
+    """
+    from ..validation import CONFIG_MAX_BYTES, read_text
+
+    if table not in ("rig", "plant"):
+        raise ConfigError(f"table: expected 'rig' or 'plant', got {table!r}")
+    p = Path(path)
+    text = read_text(p, ConfigError, "", "configuration file", max_bytes=CONFIG_MAX_BYTES)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    raw = take(raw, str(p), TOP.allowed())
+    model = build_rig(raw.get("rig"), "rig")
+    if table == "rig" or "plant" not in raw:
+        return model
+    take(raw["plant"], "plant", RIG.allowed())
+    return build_rig({**(raw.get("rig") or {}), **raw["plant"]}, "plant")
+
+
 def load_config(path: str | Path) -> RunConfig:
     """Read and validate a TOML configuration file.
 
