@@ -210,6 +210,8 @@ FAULTS = {
     "wrong-limits": ({}, r"RIG_INFO.v_max: wrong limits/description: the rig reports 2 V, the configuration 1.5 V"),
     "wrong-ts": ({}, r"RIG_INFO.ts: .* 0.002 s, the configuration 0.001 s"),
     "wrong-architecture": ({}, r"RIG_INFO.architecture: .*'parallel', the configuration 'serial'"),
+    "wrong-controller": ({}, r"RIG_INFO.controller.Dr: wrong controller \(relative tolerance 1e-09; .*\): the rig "
+                             r"reports 0.1212, the configuration 0.12; refusing to start"),
     "fault-flag": ({}, r"firmware fault flag set at sample 30"),
     "die-mid-trial": ({}, r"the rig closed the link"),
     "die-mid-upload": ({}, r"the rig closed the link"),
@@ -250,9 +252,12 @@ def test_every_fault_stops_safely(kind, tmp_path):
     else:
         assert rep["armed"] and rep["armed_learned_max_abs"] == 0.0 and "zero learned signal armed" in msg
         assert rep["armed_learned_crc"] == P.table_crc(np.zeros(500))
+    if kind.startswith("wrong-"):  # refused at HELLO: no run was started, nothing in the run folder
+        assert "nothing was written to" in msg and not out.exists()
+        return
     # the log of the completed trials is intact
     stop = json.loads((out / "stop.json").read_text())
-    done = 0 if kind.startswith("wrong-") else 1
+    done = 1
     assert stop["completed_trials"] == done
     if done:
         log = read_campaign(out / f"{cfg.variants[0].name}.h5")
@@ -454,5 +459,11 @@ def test_a_seeded_rig_run_resumes_with_the_network_it_started_with(tmp_path):
     assert doc["mse_mm2"] == whole["mse_mm2"] and doc["trials"] == 4 and doc["seeded"] == whole["seeded"]
     # another network in the folder: the journal's seeder identity no longer matches
     saved.fine_tune([], [], epochs=1).save(swapped / "effort_model.nnilc")
-    with pytest.raises(SessionFileError, match="effort network differs"):
-        run_rig_campaign(cfg, "/nonexistent-port", swapped, settings=st, resume=True)
+    # (the folder is opened once the rig has answered HELLO: a run folder is never touched before)
+    rig = EmulatedRig(cfg, tmp_path)
+    try:
+        with pytest.raises(SessionFileError, match="effort network differs"):
+            run_rig_campaign(cfg, rig.path, swapped, settings=st, resume=True)
+    finally:
+        rig.close()
+    assert rig.report()["learned_max_abs"] == 0.0

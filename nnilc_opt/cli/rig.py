@@ -9,12 +9,17 @@ import sys
 
 def _cmd_run(args) -> int:
     from ..config import load_config
-    from ..rig.serial.runner import LinkSettings, run_rig_campaign
+    from ..errors import ConfigError
+    from ..rig.serial.runner import LinkSettings, port_from_file, run_rig_campaign
 
+    if not (args.port_wait >= 0 and args.port_wait <= 3600):
+        raise ConfigError(f"--port-wait: expected a number of seconds in [0, 3600], got {args.port_wait!r}")
     cfg = load_config(args.config)
     st = LinkSettings(timeout_s=args.timeout, max_lag_s=args.max_lag)
-    doc = run_rig_campaign(cfg, args.port, args.out, trials=args.trials, variant=args.variant, settings=st,
-                           allow_violation=args.allow_violation, quiet=args.quiet, resume=args.resume)
+    port = args.port if args.port is not None else port_from_file(args.port_file, args.port_wait)
+    doc = run_rig_campaign(cfg, port, args.out, trials=args.trials, variant=args.variant, settings=st,
+                           allow_violation=args.allow_violation, quiet=args.quiet, resume=args.resume,
+                           port_wait_s=args.port_wait)
     print(dumps({"final_mse_mm2": doc["mse_mm2"][-1], "trials": doc["trials"], "out": str(args.out)}))
     return 0
 
@@ -50,9 +55,18 @@ def _cmd_emulate(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    # the port file is written atomically once the pty is open (raw): a client that reads it can open the
+    # port at once (what it sends before serve() starts reading waits in the pty); removed again at exit
     atomic_write_text(args.port_file, path + "\n", what="--port-file")
     print(f"[rig emulate] serving protocol v1 on {path} (speed {args.speed:g}, fault {args.fault})", file=sys.stderr)
-    why = emu.serve(master, stop)
+    try:
+        why = emu.serve(master, stop)
+    finally:
+        try:
+            if open(args.port_file, encoding="utf-8").read().strip() == path:
+                os.unlink(args.port_file)
+        except OSError:
+            pass
     for fd in (master, slave):
         try:
             os.close(fd)
@@ -72,7 +86,12 @@ def register(sub) -> None:
 
     r = rs.add_parser("run", help="run a campaign on a serial rig: session, uploads, checks, log trial by trial")
     r.add_argument("config", help="TOML run configuration (`docs/config.md`); the rig must match its [rig] table")
-    r.add_argument("--port", required=True, help="serial port of the rig (e.g. /dev/ttyACM0, or the emulator's pty)")
+    where = r.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", help="serial port of the rig (e.g. /dev/ttyACM0, or the emulator's pty)")
+    where.add_argument("--port-file", metavar="FILE",
+                       help="file naming the port (as `rig emulate --port-file FILE` writes it); waited for")
+    r.add_argument("--port-wait", type=float, default=10.0, metavar="S",
+                   help="longest wait for a --port (or --port-file and the port it names) that does not exist yet (s)")
     r.add_argument("--trials", type=int, default=None, help="number of trials (default: the [task] schedule's)")
     r.add_argument("--out", required=True, type=output_dir,
                    help="run folder: run.json, journal/, the campaign log VARIANT.h5, metrics.json (stop.json on a stop)")

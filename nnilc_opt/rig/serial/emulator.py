@@ -40,12 +40,12 @@ from ...errors import ConfigError
 from ...plant import Rig
 from . import protocol as P
 
-__all__ = ["FAULT_KINDS", "LYING_FAULTS", "FaultPlan", "RigEmulator", "rig_info_for", "open_pty"]
+__all__ = ["FAULT_KINDS", "LYING_FAULTS", "FaultPlan", "RigEmulator", "rig_info_for", "controller_flat", "open_pty"]
 
 #: Fault kinds of :class:`FaultPlan` (``--fault``).
 FAULT_KINDS = ("none", "drop", "corrupt", "truncate", "delay", "duplicate", "garbage", "fault-flag", "die-mid-trial",
                "die-mid-upload", "reorder-acks", "table-crc", "timeout", "slow-link", "wrong-version", "wrong-limits",
-               "wrong-ts", "wrong-architecture", "nan-sample", "position-beyond-stroke", "command-beyond-limits",
+               "wrong-ts", "wrong-architecture", "wrong-controller", "nan-sample", "position-beyond-stroke", "command-beyond-limits",
                "sensor-range")
 #: Faults of a rig that streams a well-formed trial with lying samples (the host's trial check must refuse it).
 LYING_FAULTS = ("nan-sample", "position-beyond-stroke", "command-beyond-limits", "sensor-range")
@@ -94,14 +94,18 @@ class FaultPlan:
                 raise ConfigError(f"fault.{f}: expected a finite number > 0, got {v!r}")
 
 
-def _controller_flat(rig: Rig) -> tuple[int, tuple]:
-    c = rig.controller
+def controller_flat(controller) -> tuple[int, tuple, int]:
+    """A :class:`~nnilc_opt.plant.Controller` as RIG_INFO carries it: ``(n_c, flat matrices, integrator)``
+    (``Ac`` row-major, ``Br``, ``By``, ``Cc``, ``Dr``, ``Dy``; integrator :data:`~.protocol.INTEGRATOR_NONE`
+    when there is none)."""
+    c = controller
     Ac = np.atleast_2d(np.asarray(c.Ac, float))
     n = Ac.shape[0]
     vals = list(Ac.ravel()) + [float(x) for x in np.asarray(c.Br, float).ravel()] \
         + [float(x) for x in np.asarray(c.By, float).ravel()] + [float(x) for x in np.asarray(c.Cc, float).ravel()] \
         + [float(c.Dr), float(c.Dy)]
-    return n, tuple(float(x) for x in vals)
+    integ = P.INTEGRATOR_NONE if c.integrator is None else int(c.integrator)
+    return n, tuple(float(x) for x in vals), integ
 
 
 def u_abs_max_for(rig: Rig) -> float:
@@ -113,10 +117,13 @@ def u_abs_max_for(rig: Rig) -> float:
 
 def rig_info_for(rig: Rig, n_max: int, time_scale: float, name: str = "nnilc-opt emulator") -> P.RigInfo:
     """The RIG_INFO a rig with this description reports."""
-    n_c, ctl = _controller_flat(rig)
+    n_c, ctl, integ = controller_flat(rig.controller)
+    if n_c > P.RigInfo.N_C_MAX:
+        raise ConfigError(f"rig.controller: {n_c} states; RIG_INFO carries at most {P.RigInfo.N_C_MAX}")
     return P.RigInfo(version=P.PROTOCOL_VERSION, architecture=0 if rig.architecture == "serial" else 1, ts=rig.ts,
                      v_min=rig.v_min, v_max=rig.v_max, stroke_mm=rig.sensor.stroke_mm, u_abs_max=u_abs_max_for(rig),
-                     n_max=int(n_max), time_scale=float(time_scale), n_c=n_c, controller=ctl, name=name)
+                     n_max=int(n_max), time_scale=float(time_scale), n_c=n_c, controller=ctl, name=name,
+                     integrator=integ)
 
 
 def open_pty() -> tuple[int, int, str]:
@@ -196,6 +203,10 @@ class RigEmulator:
             info = replace(info, ts=2 * info.ts)
         elif k == "wrong-architecture":
             info = replace(info, architecture=1 - info.architecture)
+        elif k == "wrong-controller":  # Dr 1 % off: a rig whose own controller is not the configuration's
+            ctl = list(info.controller)
+            ctl[-2] *= 1.01
+            info = replace(info, controller=tuple(ctl))
         return info
 
     def report(self) -> dict:

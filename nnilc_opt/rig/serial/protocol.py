@@ -21,7 +21,8 @@ from .framing import (FRAME_OVERHEAD, MAX_ENCODED, MAX_PAYLOAD, BadFrame, Frame,
 
 __all__ = ["PROTOCOL_VERSION", "MAX_PAYLOAD", "MAX_ENCODED", "FRAME_OVERHEAD", "SAMPLES_PER_FRAME", "SAMPLE_DTYPE", "MsgType", "Flag", "Table",
            "ErrorCode", "crc32", "cobs_encode", "cobs_decode", "Frame", "BadFrame", "encode_frame", "decode_frame",
-           "FrameParser", "table_crc", "encode_message", "decode_message", "Hello", "RigInfo", "TableBegin",
+           "FrameParser", "table_crc", "INTEGRATOR_NONE", "INTEGRATOR_UNREPORTED", "CONTROLLER_FIELDS",
+           "controller_matrices", "encode_message", "decode_message", "Hello", "RigInfo", "TableBegin",
            "TableChunk", "TableEnd", "TableCrc", "Arm", "Armed", "Start", "Samples", "TrialEnd", "Abort", "Clear",
            "Ack", "Nak", "Error", "Fault", "stream_bytes_per_second"]
 
@@ -117,6 +118,14 @@ class Hello:
         return cls(*cls._S.unpack(p))
 
 
+#: ``RigInfo.integrator`` of a controller without an integrator state (no anti-windup).
+INTEGRATOR_NONE = 0xFF
+#: ``RigInfo.integrator`` of a RIG_INFO that ends after the name (a firmware before the field): refused.
+INTEGRATOR_UNREPORTED = -1
+#: The controller's matrices in RIG_INFO, in wire order.
+CONTROLLER_FIELDS = ("Ac", "Br", "By", "Cc", "Dr", "Dy")
+
+
 @dataclass(frozen=True)
 class RigInfo:
     """RIG_INFO (rig): what the rig is.
@@ -125,7 +134,9 @@ class RigInfo:
     learned-signal value against (serial: the stroke, mm; parallel: the command span, V);
     ``time_scale`` the rig's clock against real time (1 for hardware, the emulator's ``--speed``;
     0: not paced); ``controller`` the controller's state-space ``(Ac, Br, By, Cc, Dr, Dy)``
-    flattened (``Ac`` row-major, ``n_c`` states).
+    flattened (``Ac`` row-major, ``n_c`` states, 1 <= ``n_c`` <= 8); ``integrator`` the index of the
+    state the anti-windup holds (:data:`INTEGRATOR_NONE`: none), one byte after the name
+    (:data:`INTEGRATOR_UNREPORTED` when a rig's RIG_INFO ends after the name).
     """
 
     version: int
@@ -140,17 +151,23 @@ class RigInfo:
     n_c: int
     controller: tuple
     name: str = ""
+    integrator: int = INTEGRATOR_NONE
     TYPE = MsgType.RIG_INFO
     _S = _s("BBdddddIdB")
+    #: Most controller states a RIG_INFO carries (its payload stays within MAX_PAYLOAD).
+    N_C_MAX = 8
 
     def pack(self) -> bytes:
         nm = self.name.encode("utf-8")[:64]
         k = self.n_c * self.n_c + 3 * self.n_c + 2
+        if not 1 <= self.n_c <= self.N_C_MAX:
+            raise ValueError(f"n_c: expected 1..{self.N_C_MAX} controller states, got {self.n_c}")
         if len(self.controller) != k:
             raise ValueError(f"controller: expected {k} values for n_c = {self.n_c}, got {len(self.controller)}")
+        tail = b"" if self.integrator == INTEGRATOR_UNREPORTED else struct.pack("<B", self.integrator)
         return (self._S.pack(self.version, self.architecture, self.ts, self.v_min, self.v_max, self.stroke_mm,
                              self.u_abs_max, self.n_max, self.time_scale, self.n_c)
-                + struct.pack(f"<{k}d", *self.controller) + struct.pack("<B", len(nm)) + nm)
+                + struct.pack(f"<{k}d", *self.controller) + struct.pack("<B", len(nm)) + nm + tail)
 
     @classmethod
     def unpack(cls, p: bytes):
@@ -162,9 +179,24 @@ class RigInfo:
         off += 8 * k
         (ln,) = struct.unpack_from("<B", p, off)
         name = p[off + 1:off + 1 + ln]
-        if len(name) != ln or off + 1 + ln != len(p):
+        end = off + 1 + ln
+        if len(name) != ln or len(p) not in (end, end + 1):
             raise struct.error("RIG_INFO: name length")
-        return cls(*h, controller=tuple(ctl), name=name.decode("utf-8", "replace"))
+        integ = p[end] if len(p) == end + 1 else INTEGRATOR_UNREPORTED
+        return cls(*h, controller=tuple(ctl), name=name.decode("utf-8", "replace"), integrator=integ)
+
+    def controller_matrices(self) -> dict:
+        """The reported controller as arrays: ``{"Ac": (n_c, n_c), "Br", "By", "Cc": (n_c,), "Dr", "Dy": (1,)}``."""
+        return controller_matrices(self.n_c, self.controller)
+
+
+def controller_matrices(n_c: int, flat) -> dict:
+    """Split a flattened controller (RIG_INFO order ``Ac`` row-major, ``Br``, ``By``, ``Cc``, ``Dr``, ``Dy``)."""
+    a = np.asarray(flat, float)
+    n2 = n_c * n_c
+    return {"Ac": a[:n2].reshape(n_c, n_c), "Br": a[n2:n2 + n_c], "By": a[n2 + n_c:n2 + 2 * n_c],
+            "Cc": a[n2 + 2 * n_c:n2 + 3 * n_c], "Dr": a[n2 + 3 * n_c:n2 + 3 * n_c + 1],
+            "Dy": a[n2 + 3 * n_c + 1:n2 + 3 * n_c + 2]}
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ trials (which stays valid: it is rewritten atomically after each trial).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +39,8 @@ from .errors import (BadFrameError, DroppedFrameError, DuplicateFrameError, Firm
                      PeerGoneError, ProtocolVersionError, RigLinkError, RigMismatchError, RigStoppedError,
                      RigTimeoutError, SlowLinkError, TableEchoError)
 
-__all__ = ["LinkSettings", "HostLink", "check_rig_info", "check_table", "run_rig_campaign", "open_serial"]
+__all__ = ["LinkSettings", "HostLink", "check_rig_info", "check_table", "run_rig_campaign", "open_serial",
+           "port_from_file", "PORT_WAIT_S", "RIG_INFO_RTOL", "CONTROLLER_RTOL"]
 
 
 @dataclass(frozen=True)
@@ -76,14 +78,69 @@ class LinkSettings:
             raise ConfigError(f"link.chunk_samples: expected an integer in [1, {(P.MAX_PAYLOAD - 5) // 8}], got {c!r}")
 
 
-def open_serial(port: str, timeout_s: float):
-    """Open ``port`` at 1,000,000 bit/s 8N1 (pyserial); a pty path works too."""
+#: Default bound of the wait for a port (or a port file) that does not exist yet (s): a USB rig being
+#: enumerated, or an emulator started in the background a moment before (``rig emulate ... &``).
+PORT_WAIT_S = 10.0
+
+
+def _wait_until(cond, wait_s: float, poll_s: float = 0.02):
+    """Poll ``cond()`` until it returns a true value or ``wait_s`` s have passed; return its last value."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        got = cond()
+        if got or time.monotonic() >= deadline:
+            return got
+        time.sleep(min(poll_s, max(deadline - time.monotonic(), 0.0)))
+
+
+def port_from_file(port_file: str | Path, wait_s: float = PORT_WAIT_S) -> str:
+    """The port named in ``port_file`` (the one line ``nnilc-opt rig emulate --port-file`` writes), waiting
+    at most ``wait_s`` s for the file to appear and for the port it names to exist.
+
+    The emulator writes the file atomically, after its pseudo-terminal is open, so a file that exists
+    names a port that serves; the file is read again on every poll (a file left by an earlier emulator
+    names a port that is gone; the new emulator replaces it).
+
+    Raises
+    ------
+    PeerGoneError
+        ``--port-file`` naming the file and what was missing after the wait.
+    """
+    p = Path(port_file)
+
+    def ready():
+        try:
+            text = p.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError):
+            return None
+        return text if text and "\n" not in text and Path(text).exists() else None
+
+    got = _wait_until(ready, wait_s)
+    if got:
+        return got
+    try:
+        text = p.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = (exc.strerror or type(exc).__name__) if isinstance(exc, OSError) else "not UTF-8"
+        raise PeerGoneError(f"--port-file: {str(p)!r} does not exist or is unreadable after waiting {wait_s:g} s "
+                            f"({why}): is the rig emulator running (nnilc-opt rig emulate --port-file ...)?") from None
+    raise PeerGoneError(f"--port-file: {str(p)!r} names {text[:120]!r}, which does not exist after waiting {wait_s:g} s "
+                        "(a file left by an emulator that has stopped?)")
+
+
+def open_serial(port: str, timeout_s: float, wait_s: float = 0.0):
+    """Open ``port`` at 1,000,000 bit/s 8N1 (pyserial); a pty path works too. A port path that does not
+    exist yet is waited for, at most ``wait_s`` s (then :class:`PeerGoneError` naming it)."""
     try:
         import serial
     except ImportError:
         from ...errors import MissingExtraError
 
         raise MissingExtraError("pyserial is not installed: pip install 'nnilc_opt[rig]'") from None
+    local = "://" not in port  # pyserial URLs (socket://, rfc2217://, loop://) are not paths
+    if local and wait_s > 0 and not _wait_until(lambda: os.path.exists(port), wait_s):
+        raise PeerGoneError(f"--port: {port!r} does not exist (waited {wait_s:g} s): a mistyped port, or the rig "
+                            "(or emulator) is not up; nothing was written")
     try:
         return serial.Serial(port, baudrate=1_000_000, bytesize=8, parity="N", stopbits=1, timeout=0.02,
                              write_timeout=timeout_s)
@@ -335,33 +392,73 @@ def _code(c: int) -> str:
 
 
 # --------------------------------------------------------------------------- checks
+#: Relative tolerance of the RIG_INFO comparison of ``ts`` and ``stroke_mm`` (and of the command limits,
+#: absolute in V): the rig reports the configuration's numbers, not rounded ones.
+RIG_INFO_RTOL = 1e-9
+#: Relative tolerance of the RIG_INFO comparison of the controller: every entry of each matrix ``M`` of
+#: ``(Ac, Br, By, Cc, Dr, Dy)`` within ``CONTROLLER_RTOL * max(|M_rig|, |M_cfg|)`` (its largest entry)
+#: ``+ CONTROLLER_RTOL * 1e-3 * max(|entries of both controllers|)``.
+CONTROLLER_RTOL = 1e-9
+
+
+def _fmt_matrix(a) -> str:
+    a = np.asarray(a, float)
+    if a.ndim == 2:
+        return "[" + "; ".join(" ".join(f"{x:.10g}" for x in row) for row in a) + "]"
+    return f"{a[0]:.10g}" if a.size == 1 else "[" + " ".join(f"{x:.10g}" for x in a) + "]"
+
+
 def check_rig_info(info: P.RigInfo, model, N: int) -> None:
     """Refuse a rig whose RIG_INFO differs from the configuration's model (version, architecture,
-    ts, limits, stroke, controller, N max)."""
-    from .emulator import _controller_flat
+    ts, limits, stroke, controller matrices and anti-windup integrator, N max); the message names the
+    field and both values (:class:`RigMismatchError`; :class:`ProtocolVersionError` for the version).
+
+    Tolerances: :data:`RIG_INFO_RTOL` (ts, stroke; the limits within that many volts),
+    :data:`CONTROLLER_RTOL` (the controller, see there); the architecture, the number of controller
+    states and the integrator index are compared exactly.
+    """
+    from .emulator import controller_flat
 
     if info.version != P.PROTOCOL_VERSION:
         raise ProtocolVersionError(f"RIG_INFO: wrong version: the rig speaks protocol v{info.version}, this runner "
                                    f"v{P.PROTOCOL_VERSION}")
     arch = "serial" if info.architecture == 0 else "parallel" if info.architecture == 1 else f"#{info.architecture}"
 
-    def bad(field, rig, cfg, unit=""):
-        raise RigMismatchError(f"RIG_INFO.{field}: wrong limits/description: the rig reports {rig}{unit}, the "
+    def bad(field, rig, cfg, unit="", what="wrong limits/description"):
+        raise RigMismatchError(f"RIG_INFO.{field}: {what}: the rig reports {rig}{unit}, the "
                                f"configuration {cfg}{unit}; refusing to start")
 
     if arch != model.architecture:
         bad("architecture", repr(arch), repr(model.architecture))
-    if not abs(info.ts - model.ts) <= 1e-9 * model.ts:
-        bad("ts", f"{info.ts:g}", f"{model.ts:g}", " s")
+    if not abs(info.ts - model.ts) <= RIG_INFO_RTOL * model.ts:
+        bad("ts", f"{info.ts:g}", f"{model.ts:g}", " s",
+            f"wrong sampling time (relative tolerance {RIG_INFO_RTOL:g})")
     for f in ("v_min", "v_max"):
-        if not abs(getattr(info, f) - getattr(model, f)) <= 1e-9:
+        if not abs(getattr(info, f) - getattr(model, f)) <= RIG_INFO_RTOL:
             bad(f, f"{getattr(info, f):g}", f"{getattr(model, f):g}", " V")
-    if not abs(info.stroke_mm - model.sensor.stroke_mm) <= 1e-9 * model.sensor.stroke_mm:
+    if not abs(info.stroke_mm - model.sensor.stroke_mm) <= RIG_INFO_RTOL * model.sensor.stroke_mm:
         bad("stroke_mm", f"{info.stroke_mm:g}", f"{model.sensor.stroke_mm:g}", " mm")
-    n_c, ctl = _controller_flat(model)
-    if info.n_c != n_c or not np.allclose(info.controller, ctl, rtol=1e-9, atol=1e-12):
-        bad("controller", f"{info.n_c} states {list(np.round(info.controller, 9))}",
-            f"{n_c} states {list(np.round(ctl, 9))}")
+    n_c, ctl, integ = controller_flat(model.controller)
+    if info.n_c != n_c:
+        bad("controller.n_c", f"{info.n_c} state(s)", f"{n_c} state(s)", "",
+            "wrong controller (the rig's own controller is not the configuration's [rig.controller]; the firmware "
+            "must report, and run, the state-space realization the configuration describes)")
+    rig_m, cfg_m = info.controller_matrices(), P.controller_matrices(n_c, ctl)
+    big = max(float(np.max(np.abs(info.controller), initial=0.0)), float(np.max(np.abs(ctl), initial=0.0)))
+    for f in P.CONTROLLER_FIELDS:
+        a, b = rig_m[f], cfg_m[f]
+        scale = max(float(np.max(np.abs(a), initial=0.0)), float(np.max(np.abs(b), initial=0.0)))
+        tol = CONTROLLER_RTOL * scale + CONTROLLER_RTOL * 1e-3 * big
+        if not np.all(np.abs(a - b) <= tol):  # NaN-proof
+            bad(f"controller.{f}", _fmt_matrix(a), _fmt_matrix(b), "",
+                f"wrong controller (relative tolerance {CONTROLLER_RTOL:g}; the rig's own controller is not the "
+                "configuration's [rig.controller])")
+    if info.integrator != integ:
+        def nm(i):
+            return ("not reported (a firmware before RIG_INFO.integrator: update it)" if i == P.INTEGRATOR_UNREPORTED
+                    else "none" if i == P.INTEGRATOR_NONE else f"state {i}")
+        bad("controller.integrator", nm(info.integrator), nm(integ), "",
+            "wrong anti-windup integrator (the state the conditional integration holds)")
     if info.n_max < N:
         bad("n_max", info.n_max, f"a trial of {N} samples")
 
@@ -442,8 +539,13 @@ def _set_aside_stop(out: Path) -> None:
 
 def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str | None = None,
                      settings: LinkSettings = LinkSettings(), allow_violation: bool = False, quiet: bool = True,
-                     resume: bool = False) -> dict:
+                     resume: bool = False, port_wait_s: float = 0.0) -> dict:
     """Run a campaign of ``cfg``'s variant on the rig at ``port`` (a path, or an open pyserial-like port).
+
+    The run folder is not touched (not even created) until the rig has answered HELLO and its
+    RIG_INFO matches the configuration: a mistyped port, a rig that is not up, or a rig of another
+    configuration leaves nothing behind, and the same command can be retried as it is. A port path
+    that does not exist yet is waited for, at most ``port_wait_s`` s.
 
     With ``resume``, continue the stopped or killed run in ``out`` (same configuration, same ``trials``):
     the session is restored from the journal of the last completed trial and the campaign goes on from
@@ -466,14 +568,58 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
         done = folder.finished()
         if done is not None:  # --resume of a finished run: nothing is left to do
             return done
-    folder.lock()  # one writer per run folder
+    _precheck_folder(folder, resume)  # read-only: a folder the run would refuse is refused before the rig is
+    own = isinstance(port, str)
+    port_name = port if own else type(port).__name__
+    ser = open_serial(port, settings.timeout_s, port_wait_s) if own else port
     try:
-        return _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet, resume)
+        link = HostLink(ser, settings)
+        info = _handshake(link, cfg.model, N, folder.out)
+        folder.lock()  # one writer per run folder; from here on the folder holds the run's state
+        try:
+            return _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume)
+        finally:
+            folder.unlock()
     finally:
-        folder.unlock()
+        if own:
+            try:
+                ser.close()
+            except Exception:  # noqa: BLE001
+                pass
 
 
-def _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet, resume) -> dict:
+def _precheck_folder(folder, resume: bool) -> None:
+    """The refusals of :meth:`~nnilc_opt.run.RunFolder.open` that need no write, made before the rig is
+    contacted (``open`` makes them again under the lock)."""
+    prev = folder.previous()
+    folder.check_files(prev)
+    if prev is not None and prev.get("corrupt"):
+        raise ConfigError(f"--out: {folder.manifest} is unreadable; remove the folder or choose another --out")
+    if not resume and prev is not None and not prev.get("complete", False):
+        raise ConfigError(f"--out: {folder.out} holds an incomplete run (killed?); use --resume to continue it, "
+                          "or remove the folder")
+
+
+def _handshake(link: HostLink, model, N: int, out: Path) -> P.RigInfo:
+    """HELLO and the RIG_INFO check, before anything is written: on a failure the rig is stopped safely
+    (a rig that answered but differs gets ABORT and a zero table armed) and nothing is left in ``out``."""
+    import sys
+
+    try:
+        info = link.hello(notice=lambda t: print(f"warning: [rig] {t}", file=sys.stderr))
+        check_rig_info(info, model, N)
+        return info
+    except (NnilcError, KeyboardInterrupt) as exc:
+        why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
+        if isinstance(exc, ProtocolVersionError) or link.info is None:
+            left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
+        else:
+            left = link.safe_stop(N, None)
+        raise RigStoppedError(f"stopped safely at trial 0: {why}; {left}; nothing was written to {out} "
+                              "(no run was started: the same command can be retried)") from None
+
+
+def _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume) -> dict:
     import sys
 
     from ...atomic import atomic_write_text
@@ -483,80 +629,70 @@ def _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet,
     from ..next_trial import campaign_to_log
     from ..trial_check import check_trial
 
-    resuming = folder.open(resume)
-    log_path = folder.out / f"{v.name}.h5"
-    sess = _session(cfg, v, N, folder, resuming)
-    start = 0
-    if resuming:
-        previous = folder.load_journal(v.name)
-        if previous is not None:
-            state, records = previous
-            sess.restore(state, where="journal")
-            sess.records = list(records)
-            start = sess.j
-        _set_aside_stop(folder.out)
-    own = isinstance(port, str)
-    port_name = port if own else type(port).__name__
-    ser = open_serial(port, settings.timeout_s) if own else port
-    link = HostLink(ser, settings)
-    j, r_last, crc_r = start, None, None
+    j, r_last, crc_r = 0, None, None
+    sess = None
     try:
-        try:
-            info = link.hello(notice=lambda t: print(f"warning: [rig] {t}", file=sys.stderr))
-            check_rig_info(info, cfg.model, N)
-            for j in range(start, len(refs)):
-                u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
-                r = sess.r
-                check_table(cfg.model, r, u, sess.v_pred, allow_violation, j, law=v.law,
+        resuming = folder.open(resume)
+        log_path = folder.out / f"{v.name}.h5"
+        sess = _session(cfg, v, N, folder, resuming)
+        start = 0
+        if resuming:
+            previous = folder.load_journal(v.name)
+            if previous is not None:
+                state, records = previous
+                sess.restore(state, where="journal")
+                sess.records = list(records)
+                start = sess.j
+            _set_aside_stop(folder.out)
+        j = start
+    except BaseException:
+        link.safe_stop(N, None)  # the rig answered HELLO: leave it with a zero learned signal armed
+        raise
+    try:
+        for j in range(start, len(refs)):
+            u = sess.begin(refs[j].samples(cfg.model.ts), refs[j].label)
+            r = sess.r
+            check_table(cfg.model, r, u, sess.v_pred, allow_violation, j, law=v.law,
                         status=sess.records[-1].status if sess.records else None)
-                if r_last is None or not np.array_equal(r, r_last):
-                    crc_r = link.upload(P.Table.REFERENCE, r)
-                    r_last = r.copy()
-                crc_u = link.upload(P.Table.LEARNED, u)
-                link.arm(N, crc_u, crc_r)
-                s = link.run_trial(j, N)
-                for nm, issued in (("r", r), ("u", u)):
-                    if not np.array_equal(s[nm], issued):
-                        k = int(np.argmax(s[nm] != issued))
-                        raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
-                                          f"{s[nm][k]!r} vs {issued[k]!r})")
-                # the one trial check of every path (as `session next` on a logged trial), before the
-                # session learns from the trial or it is journaled: a refused trial stops the run here
-                check_trial(cfg.model, r=s["r"], y=s["y"], u=s["u"], v_applied=s["v_applied"], v_requested=s["v"],
-                            flags=s["flags"], source=f"the rig's stream on {port_name!r}", j=j)
-                trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
-                              v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
-                              meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
-                rec = sess.end(trial)
-                # the trial as the log will hold it, validated before the journal entry: a trial the
-                # log format refuses is never journaled (log and journal stay equal)
-                campaign_to_log(Campaign(law=v.name, records=(rec,)), cfg.model, name=v.name)
-                folder.journal(v.name, j, rec, sess)
-                if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
-                    write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
-                                                             cfg.model, name=v.name))
-                if not quiet:
-                    print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
-                          f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
-        except (NnilcError, KeyboardInterrupt) as exc:
-            why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
-            if isinstance(exc, ProtocolVersionError):
-                left = "nothing was sent after HELLO (the rig keeps its boot state: tables zero)"
-            else:
-                left = link.safe_stop(N, r_last)
-            done = len(sess.records)
-            note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
-                    f"no trial completed; {folder.out} holds an incomplete run")
-            atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
-                                                                     "rig_left_with": left, "completed_trials": done,
-                                                                     "log": str(log_path) if done else None}, indent=2))
-            raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
-    finally:
-        if own:
-            try:
-                ser.close()
-            except Exception:  # noqa: BLE001
-                pass
+            if r_last is None or not np.array_equal(r, r_last):
+                crc_r = link.upload(P.Table.REFERENCE, r)
+                r_last = r.copy()
+            crc_u = link.upload(P.Table.LEARNED, u)
+            link.arm(N, crc_u, crc_r)
+            s = link.run_trial(j, N)
+            for nm, issued in (("r", r), ("u", u)):
+                if not np.array_equal(s[nm], issued):
+                    k = int(np.argmax(s[nm] != issued))
+                    raise SafetyError(f"trial {j}: the rig streamed another {nm} than the table armed (sample {k}: "
+                                      f"{s[nm][k]!r} vs {issued[k]!r})")
+            # the one trial check of every path (as `session next` on a logged trial), before the
+            # session learns from the trial or it is journaled: a refused trial stops the run here
+            check_trial(cfg.model, r=s["r"], y=s["y"], u=s["u"], v_applied=s["v_applied"], v_requested=s["v"],
+                        flags=s["flags"], source=f"the rig's stream on {port_name!r}", j=j)
+            trial = Trial(r=s["r"].copy(), y=s["y"].copy(), y_true=s["y"].copy(), u=s["u"].copy(), v=s["v"].copy(),
+                          v_applied=s["v_applied"].copy(), saturated=(s["flags"] & P.Flag.SATURATED) != 0,
+                          meta={"source": "serial rig", "rig": info.name, "flags": int(np.bitwise_or.reduce(s["flags"]))})
+            rec = sess.end(trial)
+            # the trial as the log will hold it, validated before the journal entry: a trial the
+            # log format refuses is never journaled (log and journal stay equal)
+            campaign_to_log(Campaign(law=v.name, records=(rec,)), cfg.model, name=v.name)
+            folder.journal(v.name, j, rec, sess)
+            if (j + 1) * N * 6 * 8 <= LOG_REWRITE_BYTES or (j + 1) & j == 0:
+                write_campaign(log_path, campaign_to_log(Campaign(law=v.name, records=tuple(sess.records)),
+                                                         cfg.model, name=v.name))
+            if not quiet:
+                print(f"[rig] trial {j + 1}/{len(refs)}: MSE {rec.mse_mm2:.4g} mm² (measured), "
+                      f"max|v| {trial.max_abs_command_V:.3f} V, {rec.status}", file=sys.stderr)
+    except (NnilcError, KeyboardInterrupt) as exc:
+        why = "interrupted" if isinstance(exc, KeyboardInterrupt) else " ".join(str(exc).split())
+        left = link.safe_stop(N, r_last)
+        done = len(sess.records)
+        note = (f"the log of the {done} completed trial(s) is intact: {log_path}" if done else
+                f"no trial completed; {folder.out} holds an incomplete run")
+        atomic_write_text(folder.out / "stop.json", dumps({"stopped_at_trial": j, "reason": why,
+                                                           "rig_left_with": left, "completed_trials": done,
+                                                           "log": str(log_path) if done else None}, indent=2))
+        raise RigStoppedError(f"stopped safely at trial {j}: {why}; {left}; {note}") from None
     camp = Campaign(law=v.name, records=tuple(sess.records), meta={"rig": info.name, "port": str(port)})
     write_campaign(log_path, campaign_to_log(camp, cfg.model, name=v.name))
     doc = dict(camp.metrics())
@@ -567,4 +703,3 @@ def _run_locked(cfg, v, refs, N, folder, port, settings, allow_violation, quiet,
     folder.complete(["run.json", "metrics.json", log_path.name]
                     + (["effort_model.nnilc"] if (folder.out / "effort_model.nnilc").exists() else []))
     return doc
-
