@@ -184,11 +184,12 @@ class RunFolder:
                 if d.is_dir() and not d.is_symlink():
                     clean_stale_temps(d)
 
-    def open(self, resume: bool) -> bool:
-        """Prepare the folder; return True when an earlier run is continued."""
+    def open(self, resume: bool, *, write: bool = True) -> bool:
+        """Prepare the folder; return True when an earlier run is continued. With ``write=False``, make
+        every refusal of the folder and change nothing (``rig run`` before the rig has answered HELLO)."""
         prev = self.previous()
         self.check_files(prev)
-        if prev is not None:
+        if prev is not None and write:
             self.clean()
         if prev is not None and prev.get("corrupt"):
             raise ConfigError(f"--out: {self.manifest} is unreadable; remove the folder or choose another --out")
@@ -200,7 +201,8 @@ class RunFolder:
                 if same:  # complete, but its metrics are unreadable: continued from the journal
                     return True
                 if extends and isinstance(n_prev, int) and n > n_prev:
-                    self._write(False, [])  # extended from the journal: incomplete from here on
+                    if write:
+                        self._write(False, [])  # extended from the journal: incomplete from here on
                     return True
                 if extends:
                     raise ConfigError(f"--resume: {self.out} holds a complete run of {n_prev} trial(s) of this "
@@ -216,6 +218,8 @@ class RunFolder:
         if prev is not None and not prev.get("complete", False):
             raise ConfigError(f"--out: {self.out} holds an incomplete run (killed?); use --resume to continue it, "
                               "or remove the folder")
+        if not write:
+            return False
         try:
             self.out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:

@@ -568,36 +568,30 @@ def run_rig_campaign(cfg, port, out, *, trials: int | None = None, variant: str 
         done = folder.finished()
         if done is not None:  # --resume of a finished run: nothing is left to do
             return done
-    _precheck_folder(folder, resume)  # read-only: a folder the run would refuse is refused before the rig is
-    own = isinstance(port, str)
-    port_name = port if own else type(port).__name__
-    ser = open_serial(port, settings.timeout_s, port_wait_s) if own else port
+    # every refusal of the run folder (and of a resumed run's journal) before the rig is contacted, with
+    # nothing written: the folder is written only once the rig has answered HELLO and matches
+    if folder.out.is_dir():
+        folder.lock()  # an existing folder: one writer (the lock file is no run state: it blocks no retry)
     try:
-        link = HostLink(ser, settings)
-        info = _handshake(link, cfg.model, N, folder.out)
-        folder.lock()  # one writer per run folder; from here on the folder holds the run's state
+        resuming = folder.open(resume, write=False)
+        journal = folder.load_journal(v.name) if resuming else None
+        own = isinstance(port, str)
+        port_name = port if own else type(port).__name__
+        ser = open_serial(port, settings.timeout_s, port_wait_s) if own else port
         try:
-            return _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume)
+            link = HostLink(ser, settings)
+            info = _handshake(link, cfg.model, N, folder.out)
+            folder.lock()  # a new folder: created now, with its lock
+            return _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume,
+                               journal)
         finally:
-            folder.unlock()
+            if own:
+                try:
+                    ser.close()
+                except Exception:  # noqa: BLE001
+                    pass
     finally:
-        if own:
-            try:
-                ser.close()
-            except Exception:  # noqa: BLE001
-                pass
-
-
-def _precheck_folder(folder, resume: bool) -> None:
-    """The refusals of :meth:`~nnilc_opt.run.RunFolder.open` that need no write, made before the rig is
-    contacted (``open`` makes them again under the lock)."""
-    prev = folder.previous()
-    folder.check_files(prev)
-    if prev is not None and prev.get("corrupt"):
-        raise ConfigError(f"--out: {folder.manifest} is unreadable; remove the folder or choose another --out")
-    if not resume and prev is not None and not prev.get("complete", False):
-        raise ConfigError(f"--out: {folder.out} holds an incomplete run (killed?); use --resume to continue it, "
-                          "or remove the folder")
+        folder.unlock()
 
 
 def _handshake(link: HostLink, model, N: int, out: Path) -> P.RigInfo:
@@ -619,7 +613,8 @@ def _handshake(link: HostLink, model, N: int, out: Path) -> P.RigInfo:
                               "(no run was started: the same command can be retried)") from None
 
 
-def _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume) -> dict:
+def _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_violation, quiet, resume,
+                journal) -> dict:
     import sys
 
     from ...atomic import atomic_write_text
@@ -637,9 +632,8 @@ def _run_locked(cfg, v, refs, N, folder, link, info, port, port_name, allow_viol
         sess = _session(cfg, v, N, folder, resuming)
         start = 0
         if resuming:
-            previous = folder.load_journal(v.name)
-            if previous is not None:
-                state, records = previous
+            if journal is not None:
+                state, records = journal
                 sess.restore(state, where="journal")
                 sess.records = list(records)
                 start = sess.j
