@@ -263,3 +263,99 @@ nnilc-opt rig run cfg.toml --port-file out/rig.port --trials 2 --out out/runs/em
     assert json.loads(res.stdout.strip().splitlines()[-1])["trials"] == 2
     assert json.loads((tmp_path / "out/runs/emulated/run.json").read_text())["complete"] is True
     assert time.monotonic() - t0 < 600
+
+
+# --------------------------------------------------------------------------- a log rounded by its logger
+def _round_log(src: Path, dst: Path, digits: int, perturb: float = 0.0) -> None:
+    """``src`` with every channel written with ``digits`` significant digits (as a CSV of ``%.{digits}g``
+    would hold it), and ``perturb`` mm added to one reference sample (a table the rig did not run)."""
+    from nnilc_opt.io import read_campaign, write_campaign
+
+    log = read_campaign(src)
+
+    def rnd(x):
+        return np.array([float(f"{v:.{digits}g}") for v in np.asarray(x, float)])
+
+    trials = []
+    for t in log.trials:
+        ch = {k: rnd(v) for k, v in t.channels.items()}
+        ch["reference"][len(ch["reference"]) // 3] += perturb
+        trials.append(dataclasses.replace(t, channels=ch))
+    write_campaign(dst, dataclasses.replace(log, trials=tuple(trials)))
+
+
+@pytest.fixture(scope="module")
+def awaiting(tmp_path_factory):
+    """A session awaiting the log of trial 1 (non-zero learned signal), and that log (float64)."""
+    from nnilc_opt.cli import main
+
+    d = tmp_path_factory.mktemp("rounded")
+    (d / "cfg.toml").write_text(CFG.format(dur=0.5, trials=4))
+    s, log, nxt = d / "s.state", d / "rig.h5", d / "next.csv"
+    assert main(["session", "init", str(d / "cfg.toml"), "--session", str(s), "--out", str(nxt)]) == 0
+    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
+    assert main(["session", "next", str(log), "--session", str(s), "--out", str(nxt)]) == 0
+    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
+    for p in d.glob("*.lock"):
+        p.unlink()
+    return d
+
+
+def _next(d: Path, tmp_path: Path, log: Path):
+    from nnilc_opt.rig.session_io import session_next
+
+    work = tmp_path / "w"
+    import shutil
+
+    shutil.copytree(d, work)
+    return session_next(log, work / "s.state", work / "next2.csv", config_path=work / "cfg.toml")
+
+
+def test_a_log_rounded_to_5_digits_is_accepted_with_a_note_and_learns_like_the_exact_one(awaiting, tmp_path):
+    exact = _next(awaiting, tmp_path / "a", awaiting / "rig.h5")
+    _round_log(awaiting / "rig.h5", tmp_path / "r5.h5", 5)
+    doc = _next(awaiting, tmp_path / "b", tmp_path / "r5.h5")
+    notes = " ".join(doc["notes"])
+    assert "reference: the log is rounded to 5 significant digits" in notes
+    assert "learned_signal: the log is rounded to" in notes and "learns from the issued values" in notes
+    # the session learned from the issued tables: the next signal differs from the exact log's only through
+    # the rounded measured output and command (a few 1e-4 of the learned signal's size)
+    u_a = np.loadtxt(tmp_path / "a" / "w" / "next2.csv", delimiter=",", skiprows=1, usecols=-1, ndmin=1)
+    u_b = np.loadtxt(tmp_path / "b" / "w" / "next2.csv", delimiter=",", skiprows=1, usecols=-1, ndmin=1)
+    assert exact["trial"] == doc["trial"] == 2
+    assert np.max(np.abs(u_a - u_b)) <= 1e-2 * np.max(np.abs(u_a))
+
+
+def test_a_log_rounded_to_4_digits_is_refused_naming_the_rounding_and_the_precision_needed(awaiting, tmp_path):
+    from nnilc_opt.errors import LogFormatError
+
+    _round_log(awaiting / "rig.h5", tmp_path / "r4.h5", 4)
+    with pytest.raises(LogFormatError, match=r"field 'reference': differs from the one this session issued for "
+                                             r"trial 1 by .* mm at sample \d+ \(tolerance 2e-05 mm = 1e-06 x max\(1, "
+                                             r"19.9999 mm, the issued reference's largest magnitude\)\): the log is rounded to 4 significant digits .*the likely "
+                                             r"cause is the logger's number format, not the rig; .*at least 7 "
+                                             r"significant digits"):
+        _next(awaiting, tmp_path, tmp_path / "r4.h5")
+
+
+def test_a_rounded_log_of_another_table_is_refused_as_not_run(awaiting, tmp_path):
+    from nnilc_opt.errors import LogFormatError
+
+    _round_log(awaiting / "rig.h5", tmp_path / "bad.h5", 5, perturb=0.01)  # 0.01 mm: 20 rounding half-steps
+    with pytest.raises(LogFormatError, match=r"field 'reference': differs .* by 0.0099\d* mm .*: the rig did not run "
+                                             r"the issued table$"):
+        _next(awaiting, tmp_path, tmp_path / "bad.h5")
+
+
+def test_the_documented_tolerances_are_the_code_constants():
+    """docs/log-format.md states the issued-table tolerance, the rounding rule and the consistency default
+    in the terms of the constants the check uses."""
+    from nnilc_opt.rig import trial_check as tc
+    from nnilc_opt.rig.serial import runner
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "log-format.md").read_text()
+    assert f"`{tc.SIGNAL_REL_TOL:g} × max(1, max |issued|)`" in text
+    assert f"`{tc.ROUNDING_REL_MAX:g} × max(1, max |issued|)`" in text
+    assert f"{100 * tc.CONSISTENCY_REL_TOL:g} % of the command span" in text
+    proto = (Path(__file__).resolve().parents[1] / "docs" / "rig-protocol.md").read_text()
+    assert f"relative {runner.CONTROLLER_RTOL:g}" in proto and "requested_command" in text

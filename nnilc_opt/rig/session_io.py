@@ -335,16 +335,22 @@ def _session_config(session_path: Path, meta: dict, config_path, notes: list[str
 
 
 def _check_issued(sess, trial, file, check: LogCheck):
-    j = sess.j
-    for name, logged, issued in (("reference", trial.r, sess.r), ("learned_signal", trial.u, sess.u)):
-        if logged.size != issued.size:
-            raise _fail(file, j, name, f"{logged.size} samples, the session issued {issued.size}")
-        dev = np.abs(logged - issued)
-        tol = check.signal_rel_tol * max(1.0, float(np.max(np.abs(issued))))
-        if dev.max() > tol:
-            k = int(np.argmax(dev))
-            raise _fail(file, j, name, f"differs from the one this session issued for trial {j} by {dev[k]:.4g} at "
-                        f"sample {k} (tolerance {tol:.3g}): the rig did not run the issued table")
+    """The logged reference and learned signal are the issued tables
+    (:func:`~nnilc_opt.rig.trial_check.check_issued`); return the trial to learn from (a decimally rounded
+    copy is replaced by the issued values) and the notes."""
+    import dataclasses
+
+    from .trial_check import check_issued
+
+    notes, fields = [], {}
+    for name, attr, logged, issued, unit in (("reference", "r", trial.r, sess.r, "mm"),
+                                            ("learned_signal", "u", trial.u, sess.u, sess.model.u_unit)):
+        vals, more = check_issued(name, logged, issued, unit=unit, source=f"file {str(file)!r}", j=sess.j,
+                                  check=check)
+        notes += more
+        if more:
+            fields[attr] = vals
+    return (dataclasses.replace(trial, **fields) if fields else trial), notes
 
 
 def _finish(sess, cfg, out, session_path, allow_violation, extra: dict) -> dict:
@@ -489,7 +495,8 @@ def _session_next(log_path, session_path, out, *, config_path=None, variant=None
     log = load_any_log(log_path, map_path, include_partial=True)  # a partial trial j is refused by name below
     trial, j, notes = trial_from_log(log, sess.j, cfg.model, log_path, check)
     notes = cfg_notes + notes
-    _check_issued(sess, trial, log_path, check)
+    trial, more = _check_issued(sess, trial, log_path, check)
+    notes = notes + more
     rec = sess.end(trial)
     r, label = _reference(cfg, sess.j, fallback=(trial.r, rec.reference_label))
     if cfg.schedule is not None and sess.j >= cfg.schedule.trials:

@@ -35,11 +35,25 @@ import numpy as np
 
 from ..errors import ConfigError, LogFormatError, SafetyError
 
-__all__ = ["LogCheck", "check_trial", "TrialRefused", "SENSOR_RANGE_FLAG", "FAULT_FLAG"]
+__all__ = ["LogCheck", "check_trial", "check_issued", "decimal_rounding", "TrialRefused", "SENSOR_RANGE_FLAG",
+           "FAULT_FLAG", "SIGNAL_REL_TOL", "ROUNDING_REL_MAX", "CONSISTENCY_REL_TOL"]
 
 #: Bits of the rig protocol's sample flags (``docs/rig-protocol.md``) the check reads.
 FAULT_FLAG = 0x0002
 SENSOR_RANGE_FLAG = 0x0008
+
+#: "The logged reference / learned signal is the issued table": every sample within
+#: ``SIGNAL_REL_TOL * max(1, max |issued|)`` of the issued value (in the channel's unit: mm, or V for a
+#: parallel learned signal). A log of doubles (HDF5, float64 ``.mat``) or of 7 significant digits passes.
+SIGNAL_REL_TOL = 1e-6
+#: The coarsest decimal rounding of a logged reference / learned signal that is accepted (with a note):
+#: a rounding half-step of at most ``ROUNDING_REL_MAX * max(1, max |issued|)``, i.e. 5 significant digits
+#: (``%.5g``) or a fixed-point format as fine at the channel's peak. Accepted only when every logged value
+#: lies on that decimal grid and equals the issued value rounded to it (within the half-step); the session
+#: then learns from the issued table, not the rounded copy.
+ROUNDING_REL_MAX = 5e-5
+#: Default tolerance of the controller-consistency check, relative to the command span (0.2 %).
+CONSISTENCY_REL_TOL = 2e-3
 
 
 @dataclass(frozen=True)
@@ -57,18 +71,20 @@ class LogCheck:
         agrees to ~1e-12 V; a unit error or a corrupted learned-signal channel is off by
         orders of magnitude more.
     signal_rel_tol : float
-        Relative tolerance of "the logged reference/learned signal is the issued one".
+        Relative tolerance of "the logged reference/learned signal is the issued one": every sample
+        within ``signal_rel_tol * max(1, max |issued|)`` (:data:`SIGNAL_REL_TOL`; a decimally rounded
+        log: :func:`check_issued`).
     """
 
     consistency_tol_V: float | None = None
-    signal_rel_tol: float = 1e-6
+    signal_rel_tol: float = SIGNAL_REL_TOL
 
     def tolerance(self, model) -> float:
         """The command tolerance for ``model`` (V): at most 5 % of the command span (a larger one would
         accept a log of another controller or a wrong unit; the real EMPS log needs 0.06 %)."""
         span = model.v_max - model.v_min
         if self.consistency_tol_V is None:
-            return 2e-3 * span
+            return CONSISTENCY_REL_TOL * span
         if self.consistency_tol_V > 0.05 * span:
             raise ConfigError(f"--consistency-tol: expected a tolerance in (0, {0.05 * span:g}] V (5 % of the command "
                               f"span [{model.v_min:g}, {model.v_max:g}] V), got {self.consistency_tol_V:g}")
@@ -182,10 +198,114 @@ def _check_controller(model, r, y, u, v, source, j, check: LogCheck, notes: list
         notes.append(f"the controller's initial state was not zero (fitted {np.round(x0, 6).tolist()})")
     k = int(np.argmax(dev))
     if not dev[k] <= tol:  # NaN-proof: a NaN deviation is refused too
+        coarse = [f"{nm} to {d} significant digits" for nm, x in (("requested_command", v), ("measured_output", y),
+                                                                   ("reference", r), ("learned_signal", u))
+                  if (d := _sig_digits(x)) is not None and d <= 4]
+        hint = (f"; the log is rounded ({', '.join(coarse)}): a likely cause; log every channel with at least "
+                "7 significant digits (float64 is exact)" if coarse else "")
         raise _fail(source, j, "requested_command", f"the logged command differs from the configured controller's "
                     f"command (from the logged reference, learned signal and measured output) by {dev[k]:.4g} V at "
-                    f"sample {k} (tolerance {tol:g} V): wrong unit, corrupted channel or another controller",
+                    f"sample {k} (tolerance {tol:g} V): wrong unit, corrupted channel or another controller{hint}",
                     SafetyError)
+
+
+# --------------------------------------------------------------------------- the issued tables, and rounded logs
+def _round_sig(x: np.ndarray, d: int) -> np.ndarray:
+    """``x`` rounded to ``d`` significant decimal digits (as ``%.{d}g`` writes it)."""
+    return np.array([float(f"{v:.{d - 1}e}") for v in x.tolist()])
+
+
+def _half_step_sig(x: np.ndarray, d: int) -> np.ndarray:
+    """Half the step of the ``d``-significant-digit grid at each value (0 at 0)."""
+    with np.errstate(divide="ignore"):
+        e = np.floor(np.log10(np.abs(x)))
+    return np.where(np.isfinite(e), 0.5 * 10.0 ** (e - d + 1), 0.0)
+
+
+def _sig_digits(x, most: int = 12) -> int | None:
+    """The fewest significant digits ``d <= most`` whose grid holds every value of ``x`` (``None``: none;
+    a channel of fewer than 8 distinct values says nothing)."""
+    x = np.asarray(x, float)
+    if x.size == 0 or not np.all(np.isfinite(x)) or np.unique(x).size < 8:
+        return None
+    for d in range(1, most + 1):
+        if np.all(np.abs(x - _round_sig(x, d)) <= 1e-6 * _half_step_sig(x, d) + 4 * np.finfo(float).eps * np.abs(x)):
+            return d
+    return None
+
+
+def decimal_rounding(logged, issued) -> tuple[str, float] | None:
+    """The finest decimal rounding that explains ``logged`` as a rounded copy of ``issued``: every logged
+    value on that grid and within its half-step of the issued value. ``(description, half-step at the
+    peak)`` — e.g. ``("5 significant digits", 5e-4)`` or ``("3 decimals", 5e-4)`` — or ``None``."""
+    logged, issued = np.asarray(logged, float), np.asarray(issued, float)
+    if logged.shape != issued.shape or not (np.all(np.isfinite(logged)) and np.all(np.isfinite(issued))):
+        return None
+    dev = np.abs(logged - issued)
+    slack = 4 * np.finfo(float).eps * np.maximum(np.abs(issued), np.abs(logged))
+    peak = float(np.max(np.abs(issued), initial=0.0))
+    best = None
+    for d in range(15, 0, -1):  # significant digits, finest first
+        half = _half_step_sig(np.maximum(np.abs(issued), np.abs(logged)), d)
+        on_grid = np.all(np.abs(logged - _round_sig(logged, d)) <= 1e-6 * half + slack)
+        if on_grid and np.all(dev <= half * (1 + 1e-9) + slack):
+            best = (f"{d} significant digits",
+                    float(0.5 * 10.0 ** (np.floor(np.log10(peak)) - d + 1)) if peak > 0 else 0.0)
+            break
+    for p in range(15, -4, -1):  # fixed decimals, finest first
+        half = 0.5 * 10.0 ** (-p)
+        on_grid = np.all(np.abs(logged - np.round(logged, p)) <= 1e-6 * half + slack)
+        if on_grid and np.all(dev <= half * (1 + 1e-9) + slack):
+            if best is None or half < best[1]:
+                best = (f"{p} decimals" if p >= 0 else f"a step of {10.0 ** -p:g}", half)
+            break
+    return best
+
+
+def check_issued(name: str, logged, issued, *, unit: str, source: str, j,
+                 check: LogCheck = LogCheck()) -> tuple[np.ndarray, list[str]]:
+    r"""Check that a logged reference or learned signal is the table the session issued; return
+    ``(values to learn from, notes)``.
+
+    Every sample must be within ``check.signal_rel_tol * max(1, max |issued|)`` of the issued value
+    (:data:`SIGNAL_REL_TOL`). A log written with fewer digits (a CSV of ``%.5g``) is recognised: when
+    every logged value lies on a decimal grid and equals the issued value rounded to it, the table was
+    run and only its copy in the log is coarse. With a half-step of at most :data:`ROUNDING_REL_MAX`
+    times the channel's peak (5 significant digits or finer) the trial is **accepted** with a note and
+    the issued table (exact) is returned for the session to learn from; coarser, it is refused naming
+    the rounding as the likely cause and the precision needed. A difference that no rounding explains
+    is refused: the rig did not run the issued table.
+    """
+    logged, issued = np.asarray(logged, float), np.asarray(issued, float)
+    if logged.size != issued.size:
+        raise _fail(source, j, name, f"{logged.size} samples, the session issued {issued.size}")
+    peak = float(np.max(np.abs(issued), initial=0.0))
+    rel = check.signal_rel_tol
+    tol = rel * max(1.0, peak)
+    dev = np.abs(logged - issued)
+    k = int(np.argmax(dev)) if dev.size else 0
+    if dev.size == 0 or dev[k] <= tol:
+        return logged, []
+    terms = (f"tolerance {tol:.3g} {unit} = {rel:g} x max(1, {peak:.6g} {unit}, the issued {name}'s largest "
+             "magnitude)")
+    head = f"differs from the one this session issued for trial {j} by {dev[k]:.4g} {unit} at sample {k} ({terms})"
+    rounding = decimal_rounding(logged, issued)
+    if rounding is None:
+        raise _fail(source, j, name, f"{head}: the rig did not run the issued table")
+    what, half = rounding
+    coarsest = ROUNDING_REL_MAX * max(1.0, peak)
+    exact = f"log it with at least 7 significant digits (%.7g, or float64: exact) for the {rel:g} check"
+    need = (f"{exact}; 5 significant digits (a half-step <= {ROUNDING_REL_MAX:g} x the peak) are accepted with "
+            "a note")
+    if half > coarsest * (1 + 1e-9):
+        raise _fail(source, j, name, f"{head}: the log is rounded to {what} (every value lies on that grid and "
+                    f"equals the issued one rounded): the likely cause is the logger's number format, not the rig; "
+                    f"that rounding (half-step {half:.3g} {unit}) is coarser than the {coarsest:.3g} {unit} the "
+                    f"check can accept; {need}")
+    note = (f"{name}: the log is rounded to {what} (largest difference {dev[k]:.3g} {unit}, within the rounding's "
+            f"half-step {half:.3g} {unit}, beyond the {terms}); every value is the issued one rounded, so the "
+            f"trial ran the issued table and the session learns from the issued values; {exact}")
+    return issued.copy(), [note]
 
 
 def check_table(model, r, u, v_pred, allow_violation: bool = False, j: int = 0, *, law=None,
