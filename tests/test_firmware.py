@@ -94,7 +94,7 @@ def test_c_encoder_agrees_with_python(build, tmp_path):
 def _host_session(N: int = 25) -> tuple[list, np.ndarray, np.ndarray]:
     r = 10.0 * np.sin(0.1 * np.arange(N))
     u = 0.5 * np.cos(0.2 * np.arange(N))
-    msgs = [P.Hello(1), P.Arm(N, 0, 0)]
+    msgs = [P.Hello(P.PROTOCOL_VERSION), P.Arm(N, 0, 0)]
     for tab, vals in ((P.Table.REFERENCE, r), (P.Table.LEARNED, u)):
         msgs.append(P.TableBegin(tab, N, 8, 4))
         msgs += [P.TableChunk(tab, i, vals[i * 8:(i + 1) * 8]) for i in range(4)]
@@ -119,7 +119,7 @@ def _summary(m):
     """What both implementations must agree on (texts, names, timing and the simulated plant aside)."""
     if isinstance(m, P.RigInfo):
         return ("RIG_INFO", m.version, m.architecture, m.ts, m.v_min, m.v_max, m.stroke_mm, m.u_abs_max, m.n_c,
-                m.controller)
+                m.controller, m.integrator)
     if isinstance(m, (P.Error, P.Fault)):
         return (type(m).__name__, m.code)
     if isinstance(m, P.Samples):
@@ -160,3 +160,45 @@ def test_firmware_and_emulator_answer_a_recorded_session_alike(build, tmp_path):
     # the firmware's own stream: commands within the limits
     s = np.concatenate([m.data for m in fw if isinstance(m, P.Samples)])
     assert np.array_equal(s["r"], r) and np.all(np.abs(s["v_applied"]) <= 1.5)
+
+
+def test_firmware_runs_and_reports_a_2khz_pid_as_the_host_models_it(build, tmp_path):
+    """A two-state PID at 2 kHz in the firmware (fw_config_t from the host's matrices, as firmware/README.md
+    says): its RIG_INFO passes the host's check against the configured rig, and its requested command on
+    every streamed sample is the host controller's (``Controller.requested_command``) on the streamed
+    reference, learned signal and measured position, saturated samples (held integrator) included."""
+    import dataclasses
+
+    from nnilc_opt.plant import rig_preset
+    from nnilc_opt.rig.serial.runner import check_rig_info
+    from tests.test_rig_contract import PID_2KHZ, pid
+
+    out, _ = build
+    ctl = pid(**PID_2KHZ)
+    rig = dataclasses.replace(rig_preset(), controller=ctl, ts=ctl.ts)
+    n = 2
+    flat = [*np.ravel(ctl.Ac), *ctl.Br, *ctl.By, *ctl.Cc, ctl.Dr, ctl.Dy]
+    (tmp_path / "ctl.txt").write_text(f"{ctl.ts!r} {n} {ctl.integrator}\n" + " ".join(repr(float(x)) for x in flat) + "\n")
+    N = 400
+    r = 30.0 * np.sin(2 * np.pi * np.arange(N) / N)  # large enough to saturate the ±1.5 V command
+    u = 0.5 * np.cos(2 * np.pi * 3 * np.arange(N) / N)
+    msgs = [P.Hello(P.PROTOCOL_VERSION)]
+    for tab, vals in ((P.Table.REFERENCE, r), (P.Table.LEARNED, u)):
+        k = -(-N // 64)
+        msgs.append(P.TableBegin(tab, N, 64, k))
+        msgs += [P.TableChunk(tab, i, vals[i * 64:(i + 1) * 64]) for i in range(k)]
+        msgs.append(P.TableEnd(tab))
+    msgs += [P.Arm(N, P.table_crc(u), P.table_crc(r)), P.Start(0)]
+    (tmp_path / "host.bin").write_bytes(b"".join(P.encode_message(m, i) for i, m in enumerate(msgs)))
+    subprocess.run([str(out / "codec_tool"), "session", str(tmp_path / "host.bin"), str(tmp_path / "fw.bin"),
+                    str(tmp_path / "ctl.txt")], check=True, timeout=60)
+    fw = [P.decode_message(f) for f in P.FrameParser().feed((tmp_path / "fw.bin").read_bytes())]
+    info = fw[0]
+    assert isinstance(info, P.RigInfo) and info.n_c == 2 and info.integrator == 0 and info.ts == 5e-4
+    check_rig_info(info, rig, N)
+    s = np.concatenate([m.data for m in fw if isinstance(m, P.Samples)])
+    assert s.size == N and isinstance(fw[-1], P.TrialEnd)
+    want = ctl.requested_command(s["r"] + s["u"], s["y"], rig.v_min, rig.v_max)
+    assert np.any(np.abs(want) > rig.v_max)  # the anti-windup was exercised
+    np.testing.assert_allclose(s["v"], want, rtol=0, atol=1e-12)
+    assert np.all(s["v_applied"] == np.clip(s["v"], rig.v_min, rig.v_max))

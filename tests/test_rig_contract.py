@@ -354,8 +354,8 @@ def test_the_documented_tolerances_are_the_code_constants():
     from nnilc_opt.rig.serial import runner
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "log-format.md").read_text()
-    assert f"`{tc.SIGNAL_REL_TOL:g} × max(1, max |issued|)`" in text
-    assert f"`{tc.ROUNDING_REL_MAX:g} × max(1, max |issued|)`" in text
+    assert f"`{tc.SIGNAL_REL_TOL:g} x max(1, max |issued|)`" in text  # the message's own terms
+    assert f"`{tc.ROUNDING_REL_MAX:g} x max(1, max |issued|)`" in text
     assert f"{100 * tc.CONSISTENCY_REL_TOL:g} % of the command span" in text
     proto = (Path(__file__).resolve().parents[1] / "docs" / "rig-protocol.md").read_text()
     assert f"relative {runner.CONTROLLER_RTOL:g}" in proto and "requested_command" in text

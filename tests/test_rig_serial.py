@@ -206,7 +206,7 @@ FAULTS = {
     "drop": ({}, r"dropped frame\(s\): sequence number \d+, expected \d+"),
     "duplicate": ({}, r"duplicated frame \(sequence number \d+ twice\)"),
     "reorder-acks": ({}, r"out-of-order chunk acknowledgement: chunk 3 sent, the rig acknowledged chunk 4"),
-    "wrong-version": ({}, r"wrong version: the rig speaks protocol v2, this runner v1"),
+    "wrong-version": ({}, r"wrong version: the rig speaks protocol v3, this runner v2"),
     "wrong-limits": ({}, r"RIG_INFO.v_max: wrong limits/description: the rig reports 2 V, the configuration 1.5 V"),
     "wrong-ts": ({}, r"RIG_INFO.ts: .* 0.002 s, the configuration 0.001 s"),
     "wrong-architecture": ({}, r"RIG_INFO.architecture: .*'parallel', the configuration 'serial'"),

@@ -51,12 +51,47 @@ static void zero_learned(fw_t *fw)
     fw->armed = 0;
 }
 
-void fw_init(fw_t *fw, const fw_config_t *cfg)
+void fw_set_pi(fw_config_t *cfg, double kp, double ki)
+{
+    memset(cfg->Ac, 0, sizeof cfg->Ac);
+    memset(cfg->Br, 0, sizeof cfg->Br);
+    memset(cfg->By, 0, sizeof cfg->By);
+    memset(cfg->Cc, 0, sizeof cfg->Cc);
+    cfg->n_c = 1;
+    cfg->Ac[0][0] = 1.0;
+    cfg->Br[0] = ki;
+    cfg->By[0] = -ki;
+    cfg->Cc[0] = 1.0;
+    cfg->Dr = kp;
+    cfg->Dy = -kp;
+    cfg->integrator = 0;
+}
+
+static int controller_valid(const fw_config_t *c)
+{
+    if (c->n_c < 1 || c->n_c > FW_NC_MAX) return 0;
+    if (c->integrator != FW_NO_INTEGRATOR && c->integrator >= c->n_c) return 0;
+    if (!isfinite(c->Dr) || !isfinite(c->Dy) || !(c->ts > 0.0)) return 0;
+    for (unsigned i = 0; i < c->n_c; ++i) {
+        if (!isfinite(c->Br[i]) || !isfinite(c->By[i]) || !isfinite(c->Cc[i])) return 0;
+        for (unsigned j = 0; j < c->n_c; ++j)
+            if (!isfinite(c->Ac[i][j])) return 0;
+    }
+    return 1;
+}
+
+int fw_init(fw_t *fw, const fw_config_t *cfg)
 {
     memset(fw, 0, sizeof *fw); /* boot: every table zero */
     fw->cfg = *cfg;
     fw->state = ST_IDLE;
     frame_parser_init(&fw->parser);
+    if (!controller_valid(cfg)) { /* never run a trial with a controller that is not described */
+        fw->state = ST_FAULT;
+        fw->bad_config = 1;
+        return -1;
+    }
+    return 0;
 }
 
 uint32_t fw_table_crc(const fw_t *fw, int t)
@@ -91,8 +126,9 @@ void fw_fault(fw_t *fw, uint16_t code, const char *text)
 static void rig_info(fw_t *fw)
 {
     const fw_config_t *c = &fw->cfg;
-    uint8_t p[128];
+    uint8_t p[FRAME_MAX_PAYLOAD];
     size_t o = 0, nl = c->name ? strlen(c->name) : 0;
+    const unsigned n = c->n_c <= FW_NC_MAX ? c->n_c : FW_NC_MAX;
     if (nl > 64) nl = 64;
     p[o++] = PROTOCOL_VERSION;
     p[o++] = c->architecture;
@@ -103,14 +139,18 @@ static void rig_info(fw_t *fw)
     put_f64(p + o, c->u_abs_max); o += 8;
     put_u32(p + o, FW_N_MAX); o += 4;
     put_f64(p + o, 1.0); o += 8; /* time scale: real time */
-    p[o++] = 1;                  /* n_c: one state (the integrator) */
-    {
-        const double ss[6] = {1.0, c->ki, -c->ki, 1.0, c->kp, -c->kp}; /* Ac, Br, By, Cc, Dr, Dy */
-        for (int i = 0; i < 6; ++i) { put_f64(p + o, ss[i]); o += 8; }
-    }
+    p[o++] = (uint8_t)n;         /* n_c, then Ac (row-major), Br, By, Cc, Dr, Dy */
+    for (unsigned i = 0; i < n; ++i)
+        for (unsigned j = 0; j < n; ++j) { put_f64(p + o, c->Ac[i][j]); o += 8; }
+    for (unsigned i = 0; i < n; ++i) { put_f64(p + o, c->Br[i]); o += 8; }
+    for (unsigned i = 0; i < n; ++i) { put_f64(p + o, c->By[i]); o += 8; }
+    for (unsigned i = 0; i < n; ++i) { put_f64(p + o, c->Cc[i]); o += 8; }
+    put_f64(p + o, c->Dr); o += 8;
+    put_f64(p + o, c->Dy); o += 8;
     p[o++] = (uint8_t)nl;
     memcpy(p + o, c->name, nl);
     o += nl;
+    p[o++] = c->integrator; /* v2: the state the anti-windup holds (0xFF none) */
     send(fw, MSG_RIG_INFO, p, (uint16_t)o);
 }
 
@@ -215,7 +255,7 @@ static void on_start(fw_t *fw, const frame_t *f)
         return;
     }
     fw->trial = get_u32(f->payload);
-    fw->k = 0; fw->xc = 0.0; fw->flags_or = 0; fw->stream_crc = 0; fw->in_frame = 0;
+    fw->k = 0; memset(fw->xc, 0, sizeof fw->xc); fw->flags_or = 0; fw->stream_crc = 0; fw->in_frame = 0;
     fw->state = ST_RUNNING;
     hal_control_tick_enable(1);
 }
@@ -224,6 +264,13 @@ void fw_on_frame(fw_t *fw, const frame_t *f)
 {
     switch (f->type) {
     case MSG_HELLO: rig_info(fw); return;
+    default: break;
+    }
+    if (fw->bad_config) { /* fw_init refused the controller: nothing but HELLO is answered, no trial runs */
+        error_msg(fw, MSG_ERROR, ERR_BAD_STATE, "invalid controller in fw_config_t (fw_init): no trial runs");
+        return;
+    }
+    switch (f->type) {
     case MSG_ABORT:
         zero_learned(fw);
         fw->state = ST_IDLE;
@@ -279,12 +326,24 @@ void fw_tick(fw_t *fw)
     const uint32_t k = fw->k;
     double r = fw->table[TABLE_REFERENCE][k], u = fw->table[TABLE_LEARNED][k];
     double y = hal_read_position_mm();
-    double e = (c->architecture == 0) ? (r + u) - y : r - y;
-    double v = fw->xc + c->kp * e + (c->architecture == 1 ? u : 0.0);
+    const unsigned n = c->n_c;
+    const double rc = (c->architecture == 0) ? r + u : r; /* the controller's reference */
+    double v = 0.0, xn[FW_NC_MAX];
+    for (unsigned i = 0; i < n; ++i) v += c->Cc[i] * fw->xc[i];        /* v = Cc x + Dr r_c + Dy y (+ u) */
+    v = v + c->Dr * rc + c->Dy * y + (c->architecture == 1 ? u : 0.0);
+    for (unsigned i = 0; i < n; ++i) {                                  /* x' = Ac x + Br r_c + By y */
+        double acc = 0.0;
+        for (unsigned j = 0; j < n; ++j) acc += c->Ac[i][j] * fw->xc[j];
+        xn[i] = acc + c->Br[i] * rc + c->By[i] * y;
+    }
+    /* conditional integration (anti-windup): no integrator update driving a saturated request further out */
+    if (c->integrator != FW_NO_INTEGRATOR) {
+        const unsigned i = c->integrator;
+        const double inc = xn[i] - fw->xc[i];
+        if ((v > c->v_max && inc > 0) || (v < c->v_min && inc < 0)) xn[i] = fw->xc[i];
+    }
+    for (unsigned i = 0; i < n; ++i) fw->xc[i] = xn[i];
     double va = v > c->v_max ? c->v_max : (v < c->v_min ? c->v_min : v);
-    /* conditional integration (anti-windup): no update driving a saturated request further out */
-    if (!((v > c->v_max && e > 0) || (v < c->v_min && e < 0)))
-        fw->xc += c->ki * e;
     hal_write_command_V(va); /* never outside [v_min, v_max] */
     uint16_t flags = (uint16_t)((v != va ? FLAG_SATURATED : 0) | (fabs(y) >= c->stroke_mm / 2.0 ? FLAG_SENSOR_RANGE : 0));
     uint8_t *s = fw->frame_buf + 5 + fw->in_frame * FW_SAMPLE_BYTES;

@@ -1,4 +1,4 @@
-/* The trial state machine of the rig firmware (protocol v1, docs/rig-protocol.md section 4):
+/* The trial state machine of the rig firmware (protocol v2, docs/rig-protocol.md section 4):
  *
  *     IDLE --TABLE_BEGIN--> TABLE --TABLE_END--> IDLE (table stored, TABLE_CRC echoed)
  *     IDLE --ARM(crc)--> ARMED    only if both tables are stored, their CRC-32 equal the ARM's and every
@@ -26,18 +26,38 @@ enum {
     ERR_CRC_MISMATCH = 6, ERR_OUT_OF_LIMITS = 7, ERR_VERSION = 8, ERR_OVERRUN = 9, ERR_SENSOR = 10, ERR_WATCHDOG = 11
 };
 
-/* What the rig is (reported in RIG_INFO). The controller is the PI of paper Eq. 17 in state space:
- * xc[k+1] = xc[k] + ki e[k], v[k] = xc[k] + kp e[k], e = (r + u) - y (serial) or r - y with v += u (parallel). */
+#define FW_NC_MAX 8u          /* most controller states (RIG_INFO carries up to 8) */
+#define FW_NO_INTEGRATOR 0xFFu /* fw_config_t.integrator of a controller without an integrator state */
+
+/* What the rig is (reported in RIG_INFO at HELLO; the host refuses a rig whose fields differ from its
+ * configuration, firmware/README.md). The controller is a discrete state space at ts, in mm and V:
+ *
+ *     v[k]    = Cc x[k] + Dr r_c[k] + Dy y[k]   (+ u[k] in the parallel architecture)
+ *     x[k+1]  = Ac x[k] + Br r_c[k] + By y[k],  r_c = r + u (serial) or r (parallel)
+ *
+ * with conditional integration as anti-windup: state `integrator` keeps its value on a sample whose request
+ * v is beyond a limit when its update would drive v further out (FW_NO_INTEGRATOR: no state is held).
+ * fw_set_pi() fills it with the PI of paper Eq. 17; any other controller: copy the matrices the host's
+ * configuration describes (`nnilc-opt rig info CONFIG --c` prints them as a C initializer). */
 typedef struct {
     double ts, v_min, v_max, stroke_mm, u_abs_max;
     uint8_t architecture; /* 0 serial, 1 parallel */
-    double kp, ki;
+    uint8_t n_c;          /* 1..FW_NC_MAX */
+    double Ac[FW_NC_MAX][FW_NC_MAX];
+    double Br[FW_NC_MAX], By[FW_NC_MAX], Cc[FW_NC_MAX];
+    double Dr, Dy;
+    uint8_t integrator;   /* 0..n_c-1, or FW_NO_INTEGRATOR */
     const char *name;
 } fw_config_t;
+
+/* The PI of paper Eq. 17 on the error in mm: x[k+1] = x[k] + ki e[k], v[k] = x[k] + kp e[k]
+ * (n_c = 1, Ac = 1, Br = ki, By = -ki, Cc = 1, Dr = kp, Dy = -kp, integrator 0; ki per sample). */
+void fw_set_pi(fw_config_t *cfg, double kp, double ki);
 
 typedef struct {
     fw_config_t cfg;
     fw_state_t state;
+    uint8_t bad_config; /* fw_init refused the controller description */
     double table[2][FW_N_MAX];
     uint32_t n[2];
     uint8_t stored[2];
@@ -48,7 +68,7 @@ typedef struct {
     /* armed and running trial */
     uint8_t armed;
     uint32_t armed_n, trial, k;
-    double xc;
+    double xc[FW_NC_MAX];
     uint16_t flags_or;
     uint32_t stream_crc;
     uint8_t frame_buf[5 + FW_SAMPLES_PER_FRAME * FW_SAMPLE_BYTES];
@@ -57,12 +77,14 @@ typedef struct {
     frame_parser_t parser;
 } fw_t;
 
-void fw_init(fw_t *fw, const fw_config_t *cfg);
+/* Boot: every table zero. Returns 0, or -1 for an invalid controller description (n_c outside 1..FW_NC_MAX,
+ * an integrator index >= n_c, a non-finite entry): the firmware then stays in FAULT and never runs a trial. */
+int fw_init(fw_t *fw, const fw_config_t *cfg);
 /* Bytes from the UART (main loop, not the ISR). */
 void fw_rx_bytes(fw_t *fw, const uint8_t *data, size_t n);
 /* One decoded frame from the host. */
 void fw_on_frame(fw_t *fw, const frame_t *f);
-/* The 1 kHz control interrupt. */
+/* The control interrupt, every ts seconds. */
 void fw_tick(fw_t *fw);
 /* Enter FAULT: learned table zeroed, disarmed, 0 V, FAULT frame sent. */
 void fw_fault(fw_t *fw, uint16_t code, const char *text);

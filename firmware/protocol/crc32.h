@@ -1,5 +1,5 @@
 /* CRC-32 (zlib / IEEE 802.3: reflected polynomial 0xEDB88320, init and final XOR 0xFFFFFFFF).
- * Protocol v1, docs/rig-protocol.md section 2. Check value: crc32("123456789") = 0xCBF43926. */
+ * Protocol v2, docs/rig-protocol.md section 2. Check value: crc32("123456789") = 0xCBF43926. */
 #ifndef NNILC_CRC32_H
 #define NNILC_CRC32_H
 #include <stddef.h>

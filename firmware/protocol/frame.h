@@ -1,4 +1,4 @@
-/* Frames of the rig protocol v1 (docs/rig-protocol.md section 2):
+/* Frames of the rig protocol v2 (docs/rig-protocol.md section 2):
  *
  *     COBS( type:u8 | seq:u16 | len:u16 | payload[len] | crc32:u32 ) | 0x00      (little-endian)
  *
@@ -10,7 +10,7 @@
 #include <stdint.h>
 #include "cobs.h"
 
-#define PROTOCOL_VERSION 1u
+#define PROTOCOL_VERSION 2u /* v2: RIG_INFO ends with the controller's integrator index */
 #define FRAME_MAX_PAYLOAD 1024u
 #define FRAME_OVERHEAD 9u
 #define FRAME_MAX_RAW (FRAME_MAX_PAYLOAD + FRAME_OVERHEAD)

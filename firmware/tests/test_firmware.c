@@ -12,7 +12,9 @@ static int failures = 0, checks = 0;
 #define CHECK(c) do { ++checks; if (!(c)) { ++failures; printf("FAIL %s:%d: %s\n", __FILE__, __LINE__, #c); } } while (0)
 
 static fw_t fw;
-static const fw_config_t CFG = {1e-3, -1.5, 1.5, 400.0, 400.0, 0, 0.12, 0.5e-3, "host test rig"};
+static const fw_config_t CFG = {.ts = 1e-3, .v_min = -1.5, .v_max = 1.5, .stroke_mm = 400.0, .u_abs_max = 400.0,
+                                .architecture = 0, .n_c = 1, .Ac = {{1.0}}, .Br = {0.5e-3}, .By = {-0.5e-3},
+                                .Cc = {1.0}, .Dr = 0.12, .Dy = -0.12, .integrator = 0, .name = "host test rig"};
 static uint16_t host_seq;
 
 static void host_send(uint8_t type, const uint8_t *p, uint16_t len)
@@ -113,10 +115,12 @@ static void test_state_machine(void)
     static double r[N], u[N], z[N];
     for (int i = 0; i < N; ++i) { r[i] = 10.0 * sin(0.1 * i); u[i] = 0.5 * cos(0.2 * i); z[i] = 0.0; }
     host_reset();
-    fw_init(&fw, &CFG);
-    uint8_t v = 1;
+    CHECK(fw_init(&fw, &CFG) == 0);
+    uint8_t v = PROTOCOL_VERSION;
     host_send(MSG_HELLO, &v, 1);
-    CHECK(replies(rep, 64) == 1 && rep[0].type == MSG_RIG_INFO && rep[0].payload[0] == 1);
+    CHECK(replies(rep, 64) == 1 && rep[0].type == MSG_RIG_INFO && rep[0].payload[0] == PROTOCOL_VERSION);
+    /* the PI of paper Eq. 17: n_c = 1, six doubles, the name, then the integrator index 0 */
+    CHECK(rep[0].payload[54] == 1 && rep[0].len == 55 + 6 * 8 + 1 + 13 + 1 && rep[0].payload[rep[0].len - 1] == 0);
     /* ARM before any table: refused */
     CHECK(arm(N, 0, 0) == ERR_BAD_LENGTH && fw.state == ST_IDLE);
     uint32_t cr = upload(TABLE_REFERENCE, r, N, 8), cu = upload(TABLE_LEARNED, u, N, 8);
@@ -206,10 +210,54 @@ static void test_state_machine(void)
     (void)z;
 }
 
+/* A two-state PID (integrator and filtered derivative) at 2 kHz: RIG_INFO carries its matrices and
+ * integrator; the control law is the state space, with the integrator held while the request is saturated. */
+static void test_state_space_controller(void)
+{
+    fw_config_t c = CFG;
+    const double ts = 5e-4, kp = 0.12, ki = 0.5, kd = 2e-4, tf = 2e-3, a = tf / (tf + ts), b = kd / (tf + ts);
+    c.ts = ts;
+    c.n_c = 2;
+    c.Ac[0][0] = 1.0; c.Ac[0][1] = 0.0; c.Ac[1][0] = 0.0; c.Ac[1][1] = a;
+    c.Br[0] = ki * ts; c.Br[1] = 1.0; c.By[0] = -ki * ts; c.By[1] = -1.0;
+    c.Cc[0] = 1.0; c.Cc[1] = b * (a - 1.0);
+    c.Dr = kp + b; c.Dy = -(kp + b);
+    c.integrator = 0;
+    host_reset();
+    CHECK(fw_init(&fw, &c) == 0);
+    uint8_t v = PROTOCOL_VERSION;
+    host_send(MSG_HELLO, &v, 1);
+    CHECK(replies(rep, 64) == 1 && rep[0].type == MSG_RIG_INFO);
+    CHECK(rep[0].payload[54] == 2 && rep[0].len == 55 + 12 * 8 + 1 + 13 + 1 && rep[0].payload[rep[0].len - 1] == 0);
+    CHECK(get_f64(rep[0].payload + 55 + 3 * 8) == a && get_f64(rep[0].payload + 55 + 10 * 8) == kp + b);
+    /* a saturating trial: a 50 mm step against y = 0 requests 6 V and more; the integrator is held */
+    static double r[N], z[N];
+    for (int i = 0; i < N; ++i) { r[i] = 50.0; z[i] = 0.0; }
+    uint32_t cr = upload(TABLE_REFERENCE, r, N, 8), cu = upload(TABLE_LEARNED, z, N, 8);
+    CHECK(arm(N, cu, cr) == 0);
+    uint8_t p[4];
+    put_u32(p, 1);
+    host_send(MSG_START, p, 4);
+    host_position_mm = 0.0;
+    for (int k = 0; k < N; ++k) {
+        fw_tick(&fw);
+        CHECK(host_last_command_V <= 1.5 && host_last_command_V >= -1.5);
+    }
+    CHECK(fw.state == ST_DONE && fw.xc[0] == 0.0 && fw.xc[1] != 0.0); /* held integrator, running derivative */
+    /* an invalid description (integrator index beyond n_c): FAULT for good, nothing but HELLO answered */
+    c.integrator = 2;
+    host_reset();
+    CHECK(fw_init(&fw, &c) == -1 && fw.state == ST_FAULT);
+    host_send(MSG_CLEAR, NULL, 0);
+    CHECK(replies(rep, 64) == 1 && rep[0].type == MSG_ERROR && fw.state == ST_FAULT);
+    CHECK(arm(N, cu, cr) == ERR_BAD_STATE && !fw.armed);
+}
+
 int main(void)
 {
     test_crc_cobs_frame();
     test_state_machine();
+    test_state_space_controller();
     printf("%d checks, %d failures\n", checks, failures);
     return failures != 0;
 }

@@ -2,7 +2,11 @@
  *
  *   codec_tool decode WIRE.bin OUT.txt   one line per delimited piece: "OK type seq payload_hex" or "BAD reason"
  *   codec_tool encode SPEC.txt OUT.bin   lines "type seq payload_hex" -> wire bytes (COBS frames)
- *   codec_tool session IN.bin OUT.bin    feed host bytes to the firmware (host HAL), write what it answers */
+ *   codec_tool session IN.bin OUT.bin [CTL.txt]
+ *                                        feed host bytes to the firmware (host HAL), write what it answers; the
+ *                                        position follows 2 sin(0.07 k) mm during a trial; CTL.txt (optional):
+ *                                        "ts n_c integrator" then Ac (row-major), Br, By, Cc, Dr, Dy */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -69,15 +73,36 @@ static int encode(const char *in, const char *out)
 }
 
 static fw_t fw;
-static int session(const char *in, const char *out)
+static int session(const char *in, const char *out, const char *ctl)
 {
-    static const fw_config_t cfg = {1e-3, -1.5, 1.5, 400.0, 400.0, 0, 0.12, 0.5e-3, "reference firmware (host)"};
+    fw_config_t cfg = {.ts = 1e-3, .v_min = -1.5, .v_max = 1.5, .stroke_mm = 400.0, .u_abs_max = 400.0,
+                       .architecture = 0, .name = "reference firmware (host)"};
+    fw_set_pi(&cfg, 0.12, 0.5e-3);
+    if (ctl) {
+        FILE *c = fopen(ctl, "r");
+        unsigned n, integ;
+        int ok = c && fscanf(c, "%lf %u %u", &cfg.ts, &n, &integ) == 3 && n >= 1 && n <= FW_NC_MAX;
+        if (ok) {
+            cfg.n_c = (uint8_t)n;
+            cfg.integrator = (uint8_t)integ;
+            for (unsigned i = 0; ok && i < n * n; ++i) ok = fscanf(c, "%lf", &cfg.Ac[i / n][i % n]) == 1;
+            for (unsigned i = 0; ok && i < n; ++i) ok = fscanf(c, "%lf", &cfg.Br[i]) == 1;
+            for (unsigned i = 0; ok && i < n; ++i) ok = fscanf(c, "%lf", &cfg.By[i]) == 1;
+            for (unsigned i = 0; ok && i < n; ++i) ok = fscanf(c, "%lf", &cfg.Cc[i]) == 1;
+            ok = ok && fscanf(c, "%lf %lf", &cfg.Dr, &cfg.Dy) == 2;
+        }
+        if (c) fclose(c);
+        if (!ok) { fprintf(stderr, "%s: bad controller file\n", ctl); return 2; }
+    }
     size_t n;
     unsigned char *b = slurp(in, &n);
     host_reset();
-    fw_init(&fw, &cfg);
+    if (fw_init(&fw, &cfg) != 0) { fprintf(stderr, "fw_init refused the controller\n"); return 2; }
     fw_rx_bytes(&fw, b, n);
-    while (fw.state == ST_RUNNING) fw_tick(&fw);
+    for (unsigned k = 0; fw.state == ST_RUNNING; ++k) {
+        host_position_mm = 2.0 * sin(0.07 * k);
+        fw_tick(&fw);
+    }
     FILE *o = fopen(out, "wb");
     fwrite(host_tx, 1, host_tx_n, o);
     fclose(o);
@@ -89,7 +114,8 @@ int main(int argc, char **argv)
 {
     if (argc == 4 && strcmp(argv[1], "decode") == 0) return decode(argv[2], argv[3]);
     if (argc == 4 && strcmp(argv[1], "encode") == 0) return encode(argv[2], argv[3]);
-    if (argc == 4 && strcmp(argv[1], "session") == 0) return session(argv[2], argv[3]);
-    fprintf(stderr, "usage: codec_tool decode|encode|session IN OUT\n");
+    if ((argc == 4 || argc == 5) && strcmp(argv[1], "session") == 0)
+        return session(argv[2], argv[3], argc == 5 ? argv[4] : NULL);
+    fprintf(stderr, "usage: codec_tool decode|encode IN OUT | session IN OUT [CTL]\n");
     return 2;
 }

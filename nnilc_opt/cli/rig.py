@@ -33,6 +33,7 @@ def _cmd_emulate(args) -> int:
     from ..errors import ConfigError
     from ..plant import rig_preset
     from ..rig.serial.emulator import FaultPlan, RigEmulator, open_pty
+    from ..rig.serial.protocol import PROTOCOL_VERSION
 
     if args.config is not None:
         from ..config import load_config
@@ -58,7 +59,7 @@ def _cmd_emulate(args) -> int:
     # the port file is written atomically once the pty is open (raw): a client that reads it can open the
     # port at once (what it sends before serve() starts reading waits in the pty); removed again at exit
     atomic_write_text(args.port_file, path + "\n", what="--port-file")
-    print(f"[rig emulate] serving protocol v1 on {path} (speed {args.speed:g}, fault {args.fault})", file=sys.stderr)
+    print(f"[rig emulate] serving protocol v{PROTOCOL_VERSION} on {path} (speed {args.speed:g}, fault {args.fault})", file=sys.stderr)
     try:
         why = emu.serve(master, stop)
     finally:

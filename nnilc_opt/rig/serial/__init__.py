@@ -1,4 +1,4 @@
-"""The serial rig: the binary protocol of ``docs/rig-protocol.md`` (v1), an emulator of a rig that
+"""The serial rig: the binary protocol of ``docs/rig-protocol.md`` (v2), an emulator of a rig that
 speaks it, and the campaign runner that drives a rig through it.
 
 * :mod:`nnilc_opt.rig.serial.framing` — COBS framing, CRC-32 and a frame parser that survives

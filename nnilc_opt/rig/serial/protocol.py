@@ -1,4 +1,4 @@
-r"""The rig protocol v1 (``docs/rig-protocol.md``): the message structs on top of the framing of
+r"""The rig protocol v2 (``docs/rig-protocol.md``): the message structs on top of the framing of
 :mod:`nnilc_opt.rig.serial.framing` (COBS, CRC-32, :class:`FrameParser`, re-exported here).
 
 Every message is a frame ``type | seq | len | payload | crc32``; this module holds the message types,
@@ -26,7 +26,8 @@ __all__ = ["PROTOCOL_VERSION", "MAX_PAYLOAD", "MAX_ENCODED", "FRAME_OVERHEAD", "
            "TableChunk", "TableEnd", "TableCrc", "Arm", "Armed", "Start", "Samples", "TrialEnd", "Abort", "Clear",
            "Ack", "Nak", "Error", "Fault", "stream_bytes_per_second"]
 
-PROTOCOL_VERSION = 1
+#: v2 (issue 28): RIG_INFO ends with the controller's anti-windup integrator index (one byte).
+PROTOCOL_VERSION = 2
 #: Samples per SAMPLES frame (10 ms of the 1 kHz stream).
 SAMPLES_PER_FRAME = 10
 #: One streamed sample: reference (mm), measured position (mm), requested and applied command (V),
