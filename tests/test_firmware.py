@@ -202,3 +202,49 @@ def test_firmware_runs_and_reports_a_2khz_pid_as_the_host_models_it(build, tmp_p
     assert np.any(np.abs(want) > rig.v_max)  # the anti-windup was exercised
     np.testing.assert_allclose(s["v"], want, rtol=0, atol=1e-12)
     assert np.all(s["v_applied"] == np.clip(s["v"], rig.v_min, rig.v_max))
+
+
+def test_rig_info_c_initializer_builds_a_firmware_the_host_accepts(build, tmp_path):
+    """``nnilc-opt rig info CONFIG --c`` (:func:`nnilc_opt.cli.rig.fw_config_c`) is the firmware's
+    configuration: compiled with the firmware, its RIG_INFO passes the host's check bit for bit (a PID at
+    2 kHz, and a controller without an integrator)."""
+    import dataclasses
+
+    from nnilc_opt.cli.rig import fw_config_c
+    from nnilc_opt.plant import Controller, rig_preset
+    from nnilc_opt.rig.serial.runner import check_rig_info
+    from tests.test_rig_contract import PID_2KHZ, pid
+
+    main_c = r'''
+#include <stdio.h>
+#include "app/trial.h"
+#include "hal/host.h"
+%s
+static fw_t fw;
+int main(int argc, char **argv)
+{
+    uint8_t v = PROTOCOL_VERSION, wire[FRAME_MAX_WIRE];
+    size_t n;
+    FILE *o;
+    if (argc != 2 || fw_init(&fw, &RIG) != 0) return 3;
+    n = frame_build(MSG_HELLO, 0, &v, 1, wire, sizeof wire);
+    fw_rx_bytes(&fw, wire, n);
+    o = fopen(argv[1], "wb");
+    fwrite(host_tx, 1, host_tx_n, o);
+    fclose(o);
+    return 0;
+}
+'''
+    srcs = [str(FW / s) for s in ("protocol/crc32.c", "protocol/cobs.c", "protocol/frame.c", "app/trial.c",
+                                  "hal/host.c")]
+    for k, ctl in enumerate([pid(**PID_2KHZ), Controller.emps(ts=2e-3)]):
+        rig = dataclasses.replace(rig_preset(), controller=ctl, ts=ctl.ts)
+        (tmp_path / f"rig{k}.c").write_text(main_c % fw_config_c(rig, name="lab rig"))
+        exe = tmp_path / f"rig{k}"
+        res = subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{FW}", "-o", str(exe),
+                              str(tmp_path / f"rig{k}.c"), *srcs, "-lm"], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        subprocess.run([str(exe), str(tmp_path / f"info{k}.bin")], check=True, timeout=60)
+        (info,) = [P.decode_message(f) for f in P.FrameParser().feed((tmp_path / f"info{k}.bin").read_bytes())]
+        assert info.name == "lab rig" and info.ts == ctl.ts
+        check_rig_info(info, rig, 1000)

@@ -77,12 +77,61 @@ def _cmd_emulate(args) -> int:
     return 3 if why.startswith("died") else 0
 
 
+def fw_config_c(rig, name: str = "my rig") -> str:
+    """The firmware's ``fw_config_t`` (``firmware/app/trial.h``) for ``rig``, as a C99 initializer: what
+    its RIG_INFO must report for ``nnilc-opt rig run`` to accept it (doubles printed exactly, ``%.17g``)."""
+    from ..rig.serial.emulator import controller_flat, u_abs_max_for
+    from ..rig.serial.protocol import INTEGRATOR_NONE, controller_matrices
+
+    n, flat, integ = controller_flat(rig.controller)
+    m = controller_matrices(n, flat)
+
+    def f(x):
+        return repr(float(x))
+
+    def vec(a):
+        return "{" + ", ".join(f(x) for x in a) + "}"
+
+    ac = "{" + ", ".join(vec(row) for row in m["Ac"]) + "}"
+    integ_c = "FW_NO_INTEGRATOR" if integ == INTEGRATOR_NONE else str(integ)
+    return (f"/* {rig.controller.name}: {rig.controller.description or 'the configuration controller'} */\n"
+            f"static const fw_config_t RIG = {{\n"
+            f"    .ts = {f(rig.ts)}, .v_min = {f(rig.v_min)}, .v_max = {f(rig.v_max)},\n"
+            f"    .stroke_mm = {f(rig.sensor.stroke_mm)}, .u_abs_max = {f(u_abs_max_for(rig))},\n"
+            f"    .architecture = {0 if rig.architecture == 'serial' else 1}, /* {rig.architecture} */\n"
+            f"    .n_c = {n}, .Ac = {ac},\n"
+            f"    .Br = {vec(m['Br'])}, .By = {vec(m['By'])}, .Cc = {vec(m['Cc'])},\n"
+            f"    .Dr = {f(m['Dr'][0])}, .Dy = {f(m['Dy'][0])}, .integrator = {integ_c},\n"
+            f"    .name = {dumps(name)},\n"
+            f"}};\n")
+
+
+def _cmd_info(args) -> int:
+    from ..config import load_config
+    from ..rig.serial.emulator import rig_info_for
+
+    cfg = load_config(args.config)
+    if args.c:
+        sys.stdout.write(fw_config_c(cfg.model))
+        return 0
+    info = rig_info_for(cfg.model, cfg.N, 1.0, name="")
+    m = info.controller_matrices()
+    doc = {"version": info.version, "architecture": cfg.model.architecture, "ts": info.ts, "v_min": info.v_min,
+           "v_max": info.v_max, "stroke_mm": info.stroke_mm, "u_abs_max": info.u_abs_max, "n_max_at_least": cfg.N,
+           "n_c": info.n_c,
+           "controller": {k: (float(v[0]) if k in ("Dr", "Dy") else v.tolist()) for k, v in m.items()},
+           "integrator": None if info.integrator == 0xFF else info.integrator}
+    print(dumps(doc, indent=2))
+    return 0
+
+
 def register(sub) -> None:
     """Add ``rig run`` and ``rig emulate`` to the ``nnilc-opt`` parser."""
     from .types import output_dir, seed
     from ..rig.serial.emulator import FAULT_KINDS
 
-    p = sub.add_parser("rig", help="drive a rig over the serial protocol (run), or emulate one on a pty (emulate)")
+    p = sub.add_parser("rig", help="drive a rig over the serial protocol (run), emulate one on a pty (emulate), "
+                                   "or print what a rig must report (info)")
     rs = p.add_subparsers(dest="rig_cmd", required=True)
 
     r = rs.add_parser("run", help="run a campaign on a serial rig: session, uploads, checks, log trial by trial")
@@ -107,6 +156,12 @@ def register(sub) -> None:
     r.add_argument("--resume", action="store_true",
                    help="continue the stopped or killed run in --out from its last completed trial")
     r.set_defaults(func=_cmd_run)
+
+    i = rs.add_parser("info", help="print the RIG_INFO a rig must report for this configuration (JSON, or --c)")
+    i.add_argument("config", help="TOML run configuration")
+    i.add_argument("--c", action="store_true",
+                   help="print the firmware's fw_config_t (firmware/app/trial.h) as a C initializer instead")
+    i.set_defaults(func=_cmd_info)
 
     e = rs.add_parser("emulate", help="serve the rig protocol on a pseudo-terminal, running the nonlinear simulator")
     e.add_argument("--port-file", required=True, help="file the pty's path is written to once the rig is ready")
