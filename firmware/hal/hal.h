@@ -14,7 +14,7 @@ int hal_uart_write(const uint8_t *data, size_t n);
 double hal_read_position_mm(void);
 /* Apply the command, V: the caller guarantees v_min <= v <= v_max; the HAL clamps again (defence in depth). */
 void hal_write_command_V(double v);
-/* Enable or disable the 1 kHz control interrupt. */
+/* Enable or disable the control interrupt, every fw_config_t.ts seconds (1 kHz at ts = 1e-3). */
 void hal_control_tick_enable(int on);
 /* Hardware fault status (amplifier over-current, sensor lost): 0 when healthy. */
 uint16_t hal_fault_status(void);

@@ -46,5 +46,5 @@ WEAK void hal_control_tick_enable(int on)
 
 WEAK uint16_t hal_fault_status(void) { return 0; /* amplifier fault pin, sensor watchdog */ }
 
-/* TIM6 update interrupt, 1 kHz */
+/* TIM6 update interrupt, at 1/ts (1 kHz for ts = 1e-3; set the timer from fw_config_t.ts) */
 void TIM6_DAC_IRQHandler(void) { fw_tick(&g_fw); }
