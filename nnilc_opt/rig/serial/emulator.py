@@ -188,6 +188,16 @@ class RigEmulator:
         self._fired = False
         self.keep_tables = bool(keep_tables)
         self.armed_history: list[tuple[np.ndarray, np.ndarray]] = []
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Build (or load) the compiled simulator of this rig now, not at the first START: a rig whose
+        kernel is not cached yet (another controller order, another ts) would otherwise go silent for the
+        compilation during trial 0, longer than the host's ``--timeout`` on a busy machine. Run before the
+        port exists (``rig emulate`` writes its port file after this)."""
+        from ...loop import SimulatedPlant
+
+        SimulatedPlant(self.rig).run(np.zeros(2), np.zeros(2), 0)
 
     # ---------------------------------------------------------------- description
     def _info(self) -> P.RigInfo:
