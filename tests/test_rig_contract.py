@@ -359,3 +359,23 @@ def test_the_documented_tolerances_are_the_code_constants():
     assert f"{100 * tc.CONSISTENCY_REL_TOL:g} % of the command span" in text
     proto = (Path(__file__).resolve().parents[1] / "docs" / "rig-protocol.md").read_text()
     assert f"relative {runner.CONTROLLER_RTOL:g}" in proto and "requested_command" in text
+
+
+def test_a_logged_flags_channel_is_checked_like_the_stream(awaiting, tmp_path):
+    """A log that carries the rig protocol's sample flags as an extra channel (docs/log-format.md) gets the
+    stream's check: SENSOR_RANGE on a sample refuses the trial; a non-integer flag is refused by name."""
+    from nnilc_opt.errors import LogFormatError
+    from nnilc_opt.io import read_campaign, write_campaign
+
+    log = read_campaign(awaiting / "rig.h5")
+    for name, value, pattern in (("range.h5", 8.0, r"field 'flags': SENSOR_RANGE on 1 sample\(s\) \(first 40\)"),
+                                 ("float.h5", 0.5, r"field 'flags': 0.5 at sample 40 \(expected the rig protocol's")):
+        trials = []
+        for t in log.trials:
+            fl = np.zeros(t.channels["reference"].size)
+            fl[40] = value
+            trials.append(dataclasses.replace(t, channels={**t.channels, "flags": fl}))
+        units = {**log.units, "flags": "1"}
+        write_campaign(tmp_path / name, dataclasses.replace(log, trials=tuple(trials), units=units))
+        with pytest.raises(LogFormatError, match=pattern):
+            _next(awaiting, tmp_path / name.split(".")[0], tmp_path / name)

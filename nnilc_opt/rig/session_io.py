@@ -123,8 +123,16 @@ def trial_from_log(log, index: int | None, model, file, check: LogCheck = LogChe
         u = np.zeros(N)
         notes.append("the log has no learned_signal channel: taken as zero")
     v_req = np.asarray(ch["requested_command"], float) if "requested_command" in ch else None
-    v, more = check_trial(model, r=r, y=y, u=u, v_applied=v_app, v_requested=v_req, source=f"file {str(file)!r}",
-                          j=j, check=check)
+    flags = None
+    if "flags" in ch:  # the rig protocol's sample flags, logged as an extra channel (docs/log-format.md)
+        fl = np.asarray(ch["flags"], float)
+        bad = np.flatnonzero(~((fl >= 0) & (fl <= 0xFFFF) & (fl == np.round(fl))))
+        if bad.size:
+            raise _fail(file, j, "flags", f"{float(fl[bad[0]])!r} at sample {int(bad[0])} (expected the rig protocol's "
+                        "16-bit sample flags: integers in [0, 65535])")
+        flags = fl.astype(np.int64)
+    v, more = check_trial(model, r=r, y=y, u=u, v_applied=v_app, v_requested=v_req, flags=flags,
+                          source=f"file {str(file)!r}", j=j, check=check)
     notes += more
     lo, hi = model.v_min, model.v_max
     trial = Trial(r=r, y=y, y_true=y, u=u, v=v, v_applied=v_app, saturated=(v > hi) | (v < lo),
