@@ -73,6 +73,17 @@ def _cfg(tmp_path, controller=None, ts=None, dur=0.3, trials=3, name="cfg.toml")
     return cfg.with_(plant=plant, model=model)
 
 
+def pi_lead(kp, ki, zc, pc, ts):
+    r"""A PI in series with a lead filter of unit DC gain, two states: the integrator
+    :math:`x_1' = x_1 + k_i t_s e` (state 0) and the lead's :math:`x_2' = p_c x_2 + p`, on the PI's output
+    :math:`p = x_1 + k_p e`: :math:`L(z) = g (z - z_c)/(z - p_c) = g + g (p_c - z_c)/(z - p_c)`,
+    :math:`g = (1 - p_c)/(1 - z_c)`."""
+    g = (1 - pc) / (1 - zc)
+    B = (ki * ts, kp)
+    return Controller(((1.0, 0.0), (1.0, pc)), B, tuple(-x for x in B), (g, g * (pc - zc)), g * kp, -g * kp, ts,
+                      integrator=0, name="pi-lead")
+
+
 PID_2KHZ = dict(kp=0.12, ki=0.5, kd=2e-4, tf=2e-3, ts=5e-4)
 
 
@@ -81,6 +92,7 @@ PID_2KHZ = dict(kp=0.12, ki=0.5, kd=2e-4, tf=2e-3, ts=5e-4)
     Controller.pi(0.12, 0.5e-3, 1e-3),
     pid(**PID_2KHZ),
     pid(0.2, 1.0, 1e-4, 0.0, 2e-3),  # unfiltered derivative (tf = 0)
+    pi_lead(0.12, 0.5, 0.9, 0.7, 2e-3),
     Controller.emps(),  # two states, no integrator
 ])
 def test_rig_info_round_trips_any_controller(ctl):
@@ -139,15 +151,17 @@ def test_a_rig_with_another_controller_is_refused_naming_the_field(field, change
 
 
 # --------------------------------------------------------------------------- a 2 kHz PID rig through rig run
-def test_a_2khz_pid_rig_runs_through_rig_run_and_equals_the_in_process_campaign(tmp_path):
+@pytest.mark.parametrize("ctl, N", [(pid(**PID_2KHZ), 600), (pi_lead(0.12, 0.5, 0.9, 0.7, 2e-3), 150)],
+                         ids=["pid-2kHz", "pi-lead-500Hz"])
+def test_a_rig_with_its_own_controller_runs_through_rig_run_and_equals_the_in_process_campaign(ctl, N, tmp_path):
     from nnilc_opt.loop import SimulatedPlant, run_campaign
     from nnilc_opt.rig.serial.runner import run_rig_campaign
 
-    cfg = _cfg(tmp_path, pid(**PID_2KHZ), 5e-4, dur=0.3, trials=4)
-    assert cfg.N == 600 and cfg.model.ts == 5e-4
+    cfg = _cfg(tmp_path, ctl, ctl.ts, dur=0.3, trials=4)
+    assert cfg.N == N and cfg.model.ts == ctl.ts
     rig = EmulatedRig(cfg, tmp_path)
     try:
-        assert rig.emu.info.ts == 5e-4 and rig.emu.info.n_c == 2 and rig.emu.info.integrator == 0
+        assert rig.emu.info.ts == ctl.ts and rig.emu.info.n_c == 2 and rig.emu.info.integrator == 0
         doc = run_rig_campaign(cfg, rig.path, tmp_path / "out")
     finally:
         rig.close()
@@ -157,7 +171,7 @@ def test_a_2khz_pid_rig_runs_through_rig_run_and_equals_the_in_process_campaign(
     assert doc["mse_mm2"] == [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in camp.records]
     assert doc["mse_mm2"][-1] < doc["mse_mm2"][0]
     for u, _ in rig.emu.armed_history:
-        assert u.size == 600
+        assert u.size == N
     assert rig.report()["learned_max_abs"] == 0.0  # every table ran once
 
 
