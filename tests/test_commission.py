@@ -82,16 +82,22 @@ def test_identified_parameters_within_5_percent(commissioned):
     assert ci[0] <= 0.0 <= ci[1]
 
 
-def test_twenty_trials_on_the_true_plant_converge_monotonically(commissioned):
-    """The GO configuration runs on the true plant (its ``[plant]`` table: the stand-in's values): the MSE falls
-    on every trial until it is within 3x the noise floor the check predicts for the measured error."""
-    name, tmp, _ = commissioned
+def _with_true_plant(name: str, tmp: Path) -> Path:
+    """The GO configuration with a ``[plant]`` table: the stand-in rig's true values."""
     truth = tomllib.loads((EX / RIGS[name][1]).read_text())["rig"]
     cfg = tmp / "true.toml"
     shutil.copyfile(tmp / "c" / "commissioned.toml", cfg)
     plant = {k: truth[k] for k in ("friction", "plant", "friction_params", "series")}
     with open(cfg, "a", encoding="utf-8") as fh:
         fh.write("\n" + "\n".join(_toml_table("plant", plant)) + "\n")
+    return cfg
+
+
+def test_twenty_trials_on_the_true_plant_converge_monotonically(commissioned):
+    """The GO configuration runs on the true plant (its ``[plant]`` table: the stand-in's values): the MSE falls
+    on every trial until it is within 3x the noise floor the check predicts for the measured error."""
+    name, tmp, _ = commissioned
+    cfg = _with_true_plant(name, tmp)
     out = tmp / "run"
     assert main(["run", str(cfg), "--out", str(out), "--quiet"]) == 0
     mse = json.loads((out / "metrics.json").read_text())["mse_mm2"]
@@ -109,6 +115,35 @@ def test_twenty_trials_on_the_true_plant_converge_monotonically(commissioned):
         if mse[j] > 3 * floor:
             assert mse[j + 1] < mse[j], (j, mse[j], mse[j + 1], floor)
     assert mse[-1] < 3 * floor and mse[-1] < 1e-3 * mse[0], (mse[-1], floor, mse[0])
+
+
+def test_go_configuration_runs_through_rig_emulate_and_rig_run(commissioned):
+    """``rig emulate`` plays the true rig (the stand-in's plant, reporting its own PID / PI + lead and ts in
+    RIG_INFO); ``rig run`` on the commissioned configuration compares them with its [rig.controller] and runs."""
+    import os
+    import subprocess
+    import sys
+
+    name, tmp, _ = commissioned
+    true_cfg = _with_true_plant(name, tmp)
+    exe = Path(sys.executable).parent / "nnilc-opt"
+    if not exe.exists():
+        pytest.skip("the nnilc-opt entry point is not installed beside this interpreter")
+    work = tmp / "serial"
+    (work / "out").mkdir(parents=True)
+    script = f"""set -e
+nnilc-opt rig emulate --port-file out/rig.port --config {true_cfg} --speed 0 &
+EMU=$!
+trap 'kill $EMU 2>/dev/null || true' EXIT
+nnilc-opt rig run {tmp / "c" / "commissioned.toml"} --port-file out/rig.port --trials 3 --out out/runs/lab --quiet
+"""
+    env = dict(os.environ, PATH=f"{exe.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    res = subprocess.run(["bash", "-c", script], cwd=work, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    run = json.loads((work / "out/runs/lab/run.json").read_text())
+    assert run["complete"] is True
+    m = json.loads((work / "out/runs/lab/metrics.json").read_text())
+    assert m["mse_mm2"][-1] < m["mse_mm2"][0]
 
 
 def test_commission_no_go_exits_3_and_says_why(tmp_path):
