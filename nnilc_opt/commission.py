@@ -158,7 +158,7 @@ def uncertainty_from_identification(ident, base_unc: dict | None, settings: Comm
 # the law search
 # ----------------------------------------------------------------------------------------------
 def _check(raw: dict, path: str):
-    from .cli.check import check_config
+    from .stability.checker import check_config
     from .config import parse_config
 
     cfg = parse_config(copy.deepcopy(raw), path)

@@ -36,3 +36,27 @@ class EmulatedRig:
 
     def report(self):
         return json.loads(self.state.read_text())
+
+
+def campaign_config(name: str, seed: int) -> str:
+    """The constrained-NOILC campaign the serial tests run, as TOML with ``{dur}`` and ``{trials}`` left to fill."""
+    return f"""name = "{name}"
+seed = {seed}
+
+[rig]
+preset = "voice-coil"
+friction = "default"
+architecture = "serial"
+
+[task]
+reference = "smooth-sine:0.5:20"
+duration_s = {{dur}}
+trials = {{trials}}
+
+[law]
+type = "constrained-noilc"
+we = 1.0
+wdu = 1e-4
+wu = 0.0
+margin_factor = 1.5
+"""

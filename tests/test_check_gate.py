@@ -83,3 +83,39 @@ def test_constrained_law_is_judged_by_its_own_guarantee(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert not doc["constrained"]["ok"]
     assert any(r.startswith("constrained: not guaranteed") for r in doc["go_reasons"])
+
+
+NMP = '''[rig]
+ts = 1e-3
+v_min = -5.0
+v_max = 5.0
+friction = "none"
+[rig.controller]
+type = "pid"
+kp = 0.05
+ki = 0.2
+kd = 0.002
+tf = 0.002
+[rig.plant]
+type = "tf"
+num = [-0.01, 1.0]
+den = [0.001, 0.05, 1.0, 0.0]
+domain = "s"
+[task]
+reference = "smooth-sine:1:5"
+duration_s = 2.0
+[law]
+type = "plant-inversion"
+beta = 0.5
+'''
+
+
+def test_plant_inversion_of_a_non_minimum_phase_plant_is_no_go_and_says_why(tmp_path, capsys):
+    """A tf plant with a right-half-plane zero (s = +100): plant inversion's stable inverse is not monotonic on the
+    trial (the check says NO-GO, exit 3) and the hint names the non-minimum-phase zero and the alternatives."""
+    cfg = tmp_path / "nmp.toml"
+    cfg.write_text(NMP)
+    assert main(["check", str(cfg), "--no-robust"]) == EXIT_NO_GO
+    out = capsys.readouterr().out
+    assert "hint: the loop from u to y has 1 non-minimum-phase zero(s)" in out and 'law.type = "noilc"' in out
+    assert "does not settle" in out  # no converged numbers printed for a loop that does not converge

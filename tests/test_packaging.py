@@ -80,10 +80,11 @@ def test_wheel_installs_only_the_nnilc_opt_package(dist):
     # the studies as nnilc_opt.studies, the example configurations as package data
     for f in (ROOT / "studies").glob("*.py"):
         assert f"nnilc_opt/studies/{f.name}" in names, f.name
-    tomls = sorted((ROOT / "examples").glob("*.toml"))
+    tomls = sorted((ROOT / "examples").rglob("*.toml"))
     assert tomls
     for f in tomls:
-        assert f"nnilc_opt/examples/{f.name}" in names, f.name
+        rel = f.relative_to(ROOT / "examples").as_posix()
+        assert f"nnilc_opt/examples/{rel}" in names, rel
     assert not any(n.startswith(("studies/", "examples/", "tests/")) for n in names)
 
 

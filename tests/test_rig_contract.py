@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.rigemu import EmulatedRig
+from tests.rigemu import EmulatedRig, campaign_config
 
 pytest.importorskip("serial")
 
@@ -25,26 +25,7 @@ from nnilc_opt.plant import Controller  # noqa: E402
 from nnilc_opt.rig.serial import protocol as P  # noqa: E402
 from nnilc_opt.rig.serial.errors import PeerGoneError, RigMismatchError, RigStoppedError  # noqa: E402
 
-CFG = """name = "rig-contract-test"
-seed = 5
-
-[rig]
-preset = "voice-coil"
-friction = "default"
-architecture = "serial"
-
-[task]
-reference = "smooth-sine:0.5:20"
-duration_s = {dur}
-trials = {trials}
-
-[law]
-type = "constrained-noilc"
-we = 1.0
-wdu = 1e-4
-wu = 0.0
-margin_factor = 1.5
-"""
+CFG = campaign_config("rig-contract-test", 5)
 
 
 def pid(kp, ki, kd, tf, ts):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..jsonout import dumps
+from ..stability.checker import check_config  # noqa: F401  (re-exported: nnilc_opt.cli.check.check_config)
 
 #: Exit status of ``check`` (and ``commission``) when every condition holds.
 EXIT_GO = 0
@@ -10,34 +11,6 @@ EXIT_GO = 0
 EXIT_BAD_INPUT = 2
 #: Exit status when the check runs and a condition fails (NO-GO).
 EXIT_NO_GO = 3
-
-
-def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
-    """The stability check of one variant of a run configuration (``[stability]`` table optional).
-
-    ``cfg.stability`` (the ``[stability]`` table, typed and validated by :mod:`nnilc_opt.config`) gives
-    the uncertainty set (see ``docs/stability.md``) and ``N``; ``N`` defaults to the task's trial
-    length (6000 when the config has no task).
-    """
-    from ..errors import ConfigError
-    from ..stability import UncertaintySet, check
-
-    v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
-    if v is None:
-        raise ConfigError(f"--variant: {variant!r} is not in the configuration ({[x.name for x in cfg.variants]})")
-    st = cfg.stability
-    if N is None:
-        N = st.N if st.N is not None else cfg.N if cfg.schedule is not None else 6000
-    unc = UncertaintySet.from_mapping(st.uncertainty) if robust else None
-    f_ref = 0.5
-    r = None
-    if cfg.schedule is not None:
-        ref0 = cfg.schedule.segments[0][0]
-        f_ref = float(getattr(ref0, "frequency_hz", 0.5))
-        r = ref0.samples(cfg.model.ts)
-        if r.size != N:
-            r = None  # --N differs from the task's trial length: the noise analysis runs without the reference
-    return check(cfg.model, v.law, N, uncertainty=unc, plant=cfg.plant, reference_hz=f_ref, reference=r)
 
 
 def _check_text(report) -> str:
@@ -79,7 +52,10 @@ def _check_text(report) -> str:
                      f"{'in the loop' if nz.in_loop else 'measurement only'}): {nz.verdict}: converged error floor "
                      f"{nz.error_floor_mse_mm2:.3g} mm² (feedback alone {nz.feedback_floor_mse_mm2:.3g}), command noise "
                      f"std {nz.command_std_V:.3g} V, 99.9th percentile |v| {nz.command_p999_V:.3g} V in [{lo:g}, {hi:g}] V")
-        if nz.reference_given:
+        if nz.reference_given and not nz.fixed_point_converged and not report.go:
+            lines.append(f"    with the task's reference: the noise-free iteration does not settle in "
+                         f"{nz.fixed_point_iterations} trials (the loop is not convergent): no converged error or command")
+        elif nz.reference_given:
             lines.append(f"    with the task's reference: MSE {nz.mse_e0_mm2:.3g} mm² (feedback) -> "
                          f"{nz.mse_total_mm2:.3g} mm² converged ({nz.mse_converged_mm2:.3g} noise-free + floor); "
                          f"largest noise-free |v| {nz.v_det_max_V:.3g} V")
@@ -88,6 +64,8 @@ def _check_text(report) -> str:
         lines.append(f"  constrained: {'ok' if cg.ok else 'NO-GO'}: {cg.verdict}")
     for r in report.go_reasons:
         lines.append(f"  no-go: {r}")
+    for h in report.hints:
+        lines.append(f"  hint: {h}")
     return "\n".join(lines)
 
 

@@ -34,7 +34,9 @@ def register(sub) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG", help="logs of fixed-controller trials (u = 0)")
     p.add_argument("--config", required=True, metavar="BASE",
                    help="the base configuration: [rig] (ts, controller, series dynamics, gain), [task], [law]")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder written: commissioned.toml, identified.toml, next.csv (+ sidecar), session/, trial0.h5, "
+                        "report.md, commission.json and figures")
     p.add_argument("--map", default=None, help="MAP.toml for .mat or CSV logs")
     p.add_argument("--friction", default=None, choices=("none", "coulomb", "static", "stribeck", "offset"),
                    help="friction model identified (default static: Coulomb + offset)")
@@ -44,5 +46,5 @@ def register(sub) -> None:
     p.add_argument("--max-delay", type=int, default=None, help="unmodelled delay, samples (default: BASE's or 1)")
     p.add_argument("--grid-points", type=int, default=3, help="grid points per uncertain parameter (2-11)")
     p.add_argument("--force", action="store_true", help="replace the session state of an earlier commission in DIR")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (commission.json's content)")
     p.set_defaults(func=_cmd_commission)

@@ -26,7 +26,7 @@ from .operators import as_qfilter, law_q, law_update, linear_workspace
 from .report import ConstrainedGuarantee, StabilityReport
 from .robust import UncertaintySet, butterworth_family, robust_analysis
 
-__all__ = ["check", "check_operators", "source_rig"]
+__all__ = ["check", "check_config", "check_operators", "source_rig"]
 
 
 def _assemble(*, name, N, ts, arch, upd, model_sys, G_true, G_freq, base_rig, uncertainty, reference_hz, n_freq,
@@ -320,10 +320,33 @@ def check(model: "Rig | ILCProblem", law, N: int, *, uncertainty: UncertaintySet
                      lifted_top_k=lifted_top_k, beta_search=beta_search, seed=seed, lanczos_m=lanczos_m,
                      make_update=make, harte_inverse=upd.inverse_based, noilc_nominal=noilc_nominal,
                      constrained=upd.constrained, extra_notes=extra, q_family=q_family, noise=noise, reference=reference)
+    hints = _nmp_hints(law, model_sys, report)
+    if hints:
+        report = dataclasses.replace(report, hints=hints)
     if upd.constrained and hasattr(law, "prior_margin"):
         report = dataclasses.replace(report, constrained=constrained_guarantee(law, model, true_rig, plant_rig,
                                                                                reference, report.noise))
     return report
+
+
+def _nmp_hints(law, model_sys: DiscreteSS, report) -> tuple:
+    """Why plant inversion of a non-minimum-phase loop may fail the lifted test though the frequency test holds."""
+    if not hasattr(law, "inversion") or report.nominal_verdict == "monotonic" or not model_sys.nx:
+        return ()
+    from scipy.signal import ss2tf
+
+    num, _ = ss2tf(model_sys.A, model_sys.B, model_sys.C, model_sys.D)
+    num = np.trim_zeros(np.real_if_close(np.asarray(num).reshape(-1)), "f")
+    if num.size < 2:
+        return ()
+    z = np.roots(num)
+    out = z[np.abs(z) > 1.0 + 1e-9]
+    if not out.size:
+        return ()
+    return (f"the loop from u to y has {out.size} non-minimum-phase zero(s) (largest |z| = {np.max(np.abs(out)):.4g}): "
+            f"plant inversion ({law.inversion!r}) inverts that part anticausally and truncates it at the trial's ends, "
+            "so the lifted norm can exceed the frequency condition; norm-optimal ILC (law.type = \"noilc\") needs no "
+            "inverse, or use inversion = \"zpetc\" with a longer trial",)
 
 
 def constrained_guarantee(law, model, true_rig, plant_rig, reference, noise) -> ConstrainedGuarantee:
@@ -343,3 +366,30 @@ def constrained_guarantee(law, model, true_rig, plant_rig, reference, noise) -> 
     peak = None if noise is None or noise.v_det_max_V is None else float(noise.v_det_max_V)
     return ConstrainedGuarantee(band=(lo + m, hi - m), limits=(lo, hi), margin_V=m, v0_range_V=rng,
                                 unconstrained_peak_V=peak)
+
+
+def check_config(cfg, variant: str | None = None, N: int | None = None, robust: bool = True):
+    """The stability check of one variant of a run configuration (``[stability]`` table optional).
+
+    ``cfg.stability`` (the ``[stability]`` table, typed and validated by :mod:`nnilc_opt.config`) gives
+    the uncertainty set (see ``docs/stability.md``) and ``N``; ``N`` defaults to the task's trial
+    length (6000 when the config has no task).
+    """
+    from ..errors import ConfigError
+
+    v = cfg.variants[0] if variant is None else next((x for x in cfg.variants if x.name == variant), None)
+    if v is None:
+        raise ConfigError(f"--variant: {variant!r} is not in the configuration ({[x.name for x in cfg.variants]})")
+    st = cfg.stability
+    if N is None:
+        N = st.N if st.N is not None else cfg.N if cfg.schedule is not None else 6000
+    unc = UncertaintySet.from_mapping(st.uncertainty) if robust else None
+    f_ref = 0.5
+    r = None
+    if cfg.schedule is not None:
+        ref0 = cfg.schedule.segments[0][0]
+        f_ref = float(getattr(ref0, "frequency_hz", 0.5))
+        r = ref0.samples(cfg.model.ts)
+        if r.size != N:
+            r = None  # --N differs from the task's trial length: the noise analysis runs without the reference
+    return check(cfg.model, v.law, N, uncertainty=unc, plant=cfg.plant, reference_hz=f_ref, reference=r)

@@ -173,6 +173,7 @@ class StabilityReport:
     notes: tuple
     noise: "NoiseResult | None" = None
     constrained: "ConstrainedGuarantee | None" = None
+    hints: tuple = ()
 
     # --- the headline numbers -------------------------------------------------
     @property
@@ -288,6 +289,7 @@ class StabilityReport:
             "robust": self.robust.to_json_dict(include_members) if self.robust is not None else None,
             "noise": self.noise.to_json_dict() if self.noise is not None else None,
             "constrained": self.constrained.to_json_dict() if self.constrained is not None else None,
+            "hints": list(self.hints),
             "timings": self.timings,
             "notes": list(self.notes),
         }
