@@ -34,8 +34,6 @@ __all__ = ["EXTRA_HELP", "RECORDS", "cli_reference", "record", "record_value", "
 #: Descriptions of the arguments whose parser has no ``help=`` text, keyed by
 #: ``(command path, flag or positional name)``.
 EXTRA_HELP: dict[tuple[str, str], str] = {
-    ("simulate", "--preset"): "rig preset: `voice-coil` (the paper's rig) or `emps` (the EMPS benchmark rig)",
-    ("simulate", "--architecture"): "where the learned signal enters (no learning runs here: it fixes the preset's loop)",
     ("simulate", "--duration"): "trial length in s (at most the configuration's limit of samples at 1 kHz)",
     ("simulate", "--seed"): "seed of the sensor noise, an integer in [0, 2**32)",
     ("simulate", "--out"): "output folder: `metrics.json` and `trial.png`",
@@ -43,9 +41,7 @@ EXTRA_HELP: dict[tuple[str, str], str] = {
     ("run", "--out"): "output folder: `metrics.json`, `run.json`, the campaign log and figures",
     ("run", "--quiet"): "do not print one line per trial",
     ("bench", "--json"): "print the cases as JSON instead of one line each",
-    ("identify", "log"): "campaign log: HDF5, or `.mat` / CSV with `--map`",
     ("identify", "--json"): "print the full result as JSON instead of a summary",
-    ("identify", "--friction"): "friction model of the IDIM (`docs/identification.md`)",
     ("identify", "--validate-map"): "MAP.toml for the `--validate` log",
     ("check", "config"): "TOML run configuration; its `[stability]` table sets the uncertainty set and N",
     ("check", "--json"): "print the report as JSON (`docs/stability.md`, section 10) instead of the go/no-go text",

@@ -112,7 +112,7 @@ def register(sub) -> None:
 
     s = sub.add_parser("simulate", help="one feedback-only trial (u = 0) of a rig preset or of a configuration's "
                                         "plant on the nonlinear simulator")
-    s.add_argument("--preset", default=None, help="a rig preset (default voice-coil); not with --config")
+    s.add_argument("--preset", default=None, help="rig preset: `voice-coil` (the paper's rig, the default) or `emps` (the EMPS benchmark rig); not with --config")
     s.add_argument("--config", default=None,
                    help="simulate this configuration's true plant ([plant], else [rig]: its controller, ts, limits)")
     s.add_argument("--log", default=None, metavar="LOG.h5",
@@ -123,7 +123,8 @@ def register(sub) -> None:
                         "(default: the preset's own: `default`, the calibrated LuGre, on voice-coil; the identified "
                         "static friction on emps)")
     s.add_argument("--architecture", default=None, choices=["serial", "parallel"],
-                   help="default: serial, or the configuration's")
+                   help="where the learned signal enters (no learning runs here: it fixes the loop); default: serial, or the "
+                        "configuration's")
     forms = [f for f in REFERENCE_FORMS if not f.startswith("csv:")]  # Reference.parse: no sampled references
     s.add_argument("--reference", default="sine:0.5:20",
                    help=f"reference (mm, Hz, s), one of {', '.join(f'`{f}`' for f in forms)} (`docs/config.md`; a `csv:` reference "
