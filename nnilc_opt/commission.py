@@ -22,7 +22,9 @@ r"""Commissioning a lab's own loop: logs of fixed-controller trials -> a GO conf
    inversion: the largest learning gain :math:`\beta \le 1` below 90 % of the check's largest safe
    :math:`\beta`, the Q cut-off lowered to 80 % of the safe one where no :math:`\beta` passes; NOILC and
    constrained NOILC: the smallest ``wdu`` of a ladder, with ``wu = 0`` and then ``wu = wdu/100``, that is
-   GO; PD-type and gradient: the largest of 1, 1/2, 1/4, 1/10 times the base gains);
+   GO (the constrained law's limits, margin and slew are the base's: they are facts of the hardware, and the
+   check judges the law by its own guarantee within them); PD-type and gradient: the largest of 1, 1/2,
+   1/4, 1/10 times the base gains);
 5. the **GO configuration** ``DIR/commissioned.toml`` (checked again after it is written);
 6. the **first learned signal**, written and checked as ``session`` writes it: ``session init`` on the
    GO configuration, trial 0 run on the identified model by ``session emulate-trial`` (no rig in the
