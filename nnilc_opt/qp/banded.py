@@ -25,13 +25,15 @@ from .certificate import kkt_residuals, make_result
 from .osqp import OSQPSolver
 from .problem import QPData, QPResult, QPStructure, check_compatible, constraint_values, simulate_states
 
-__all__ = ["BandedPDASSolver", "pdas_update", "exact_line_search", "active_set_from_primal_dual", "fixed_rows"]
+__all__ = ["BandedPDASSolver", "BUDGET_NOTE", "pdas_update", "exact_line_search", "active_set_from_primal_dual", "fixed_rows"]
 
 #: PDAS gives up after this many iterations without reducing its number of active-set
 #: changes below the best so far (it cycles on chains of coupled rows, e.g. slew limits)
 _PDAS_STALL = 3
 _CROSSOVER_LABEL = "crossover (augmented-Lagrangian active set) from casadi-piqp"
-_SKIP_NOTE = "warm PDAS failed on the warm start's own solve: crossover directly"
+_SKIP_NOTE = "warm PDAS failed on the warm start's own solve: cold PDAS, then the crossover"
+#: The message of a solve that spent its work budget (``max_factorizations``) without an answer
+BUDGET_NOTE = "no answer within the work budget"
 
 
 def pdas_update(S: np.ndarray, mu: np.ndarray, g: np.ndarray, data: QPData, eq: np.ndarray,
@@ -224,9 +226,20 @@ class BandedPDASSolver:
         S[self._fixed] = 0
         return S
 
-    def solve(self, data: QPData, warm_start: QPResult | None = None) -> QPResult:
-        """Solve one QP; see the class docstring."""
+    def solve(self, data: QPData, warm_start: QPResult | None = None, *,
+              max_factorizations: int | None = None) -> QPResult:
+        """Solve one QP; see the class docstring.
+
+        ``max_factorizations`` bounds the work of this solve (band LU factorizations, PDAS
+        iterations and crossover factorizations alike; deterministic, unlike a wall-time limit):
+        within it only the PDAS attempts run (warm, then cold), the interior-point crossover
+        (unbounded: 0.2-1.7 s at N = 6000) never does, and a solve that needs more returns status
+        ``"max_iter"`` with :data:`BUDGET_NOTE` in its message.  ``None`` (default): no bound.
+        """
         check_compatible(self.structure, data)
+        if max_factorizations is not None and (isinstance(max_factorizations, bool) or not isinstance(
+                max_factorizations, (int, np.integer)) or max_factorizations < 1):
+            raise ConfigError(f"max_factorizations must be a positive integer or None, got {max_factorizations!r}")
         t0 = time.perf_counter()
         st = self.structure
         if np.any(self._fixed):
@@ -244,6 +257,8 @@ class BandedPDASSolver:
         prep = self.kkt.prepare(data)
         S0 = self.initial_active_set(data, warm_start)
         cap = self.max_iter
+        # a cold PDAS after a failed warm one is a different attempt only from a non-empty warm set
+        retry_cold = S0 is not None and bool(np.any(S0 != 0))
         if S0 is None:
             S0 = self._admissible(np.zeros((st.N, st.c), dtype=np.int8), data)
             cap = self.cold_iter
@@ -280,20 +295,36 @@ class BandedPDASSolver:
 
         # a warm start whose own warm PDAS failed (PDAS wanders on that problem family, e.g.
         # slew-limited commands, where consecutive trials' active sets differ in ~500 of 1000
-        # rows) goes to the crossover directly: another warm attempt would likely fail again
-        # after 4-9 iterations. Only for one solve: from a crossover answer, warm PDAS is tried
+        # rows) goes to a cold PDAS, then the crossover: another warm attempt would likely fail
+        # again after 4-9 iterations. Only for one solve: from a crossover answer, warm PDAS is tried
         # again (a skip that carried on forever made every later solve pay the piqp crossover,
         # 0.13 s against 0.02-0.04 s for a warm PDAS of 1-3 iterations: constrained NOILC on the
-        # Fig. 10 task, N = 6000, 8.4 s -> 3.9 s per 30-trial campaign, the same answers)
+        # Fig. 10 task, N = 6000, 8.4 s -> 3.9 s per 30-trial campaign, the same answers). Not
+        # when the cold PDAS rescued the failed warm one: the warm start is then a PDAS answer
         skip = (self.fallback and warm_start is not None and warm_start.backend == self.backend
-                and "warm PDAS: " in warm_start.message)
+                and "warm PDAS: " in warm_start.message and _CROSSOVER_LABEL in warm_start.message)
+        budget = math.inf if max_factorizations is None else int(max_factorizations)
         if skip:
             notes.append(_SKIP_NOTE)
             out = None
         else:
-            out = attempt(S0, cap, "warm PDAS" if cap == self.max_iter else "cold PDAS")
+            out = attempt(S0, int(min(cap, budget)), "warm PDAS" if cap == self.max_iter else "cold PDAS")
         if out is not None:
             return out
+        if (retry_cold or skip) and budget - total >= 1:
+            # a failed (or skipped) warm start: PDAS from the empty set before the crossover. Measured on
+            # the shipped constrained campaign (N = 6000, wdu = 1e-4): the warm PDAS of its last update
+            # stalled after 4 iterations and the crossover's piqp ran to max_iter (1.6-4.3 s), where the
+            # cold PDAS solves the same QP in 1 iteration; a skipped warm start cost a 0.26 s crossover
+            # that the cold PDAS does in 1
+            out = attempt(self._admissible(np.zeros((st.N, st.c), dtype=np.int8), data),
+                          int(min(self.cold_iter, budget - total)), "cold PDAS")
+            if out is not None:
+                return out
+        if max_factorizations is not None:
+            notes.append(f"{BUDGET_NOTE} of {max_factorizations} factorizations (no crossover)")
+            return make_result(st, data, None, "max_iter", iterations=total, setup_time_s=self.setup_time_s,
+                               solve_time_s=time.perf_counter() - t0, backend=self.backend, message="; ".join(notes))
         if not self.fallback:
             return make_result(st, data, None, "max_iter" if "max_iter" in notes[-1] else "failed",
                                iterations=total, setup_time_s=self.setup_time_s,
