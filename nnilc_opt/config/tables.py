@@ -162,7 +162,10 @@ LAWS: dict[str, LawEntry] = {
         Key("backend", "str", choices=("default", *BACKENDS), default='`"default"` (banded)',
             meaning="QP solver (`docs/problem.md`)"),
         Key("verify_tol_V", "float", 0.0, VERIFY_TOL_MAX_V, unit=_V, default="1e-6",
-            meaning="tolerance of the independent check of the solution"))), 4096),
+            meaning="tolerance of the independent check of the solution"),
+        Key("qp_max_factorizations", "int", 1, 10000, default="8",
+            meaning="work budget of one update on the banded backend (band LU factorizations); past it, "
+                    "a bounded fallback (`budget-scaled-step`, `fallback-budget`)"))), 4096),
     "pd-type": LawEntry(PDTypeILC, Table("law.pd-type", (
         Key("kp", "float", 0.0, note="`kp + kd > 0` (kp in mm/mm serial, V/mm parallel)",
             default="0.5 serial, required parallel", meaning="proportional gain"),

@@ -143,8 +143,12 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
     or of the slew, exceeded the margin reserved for it); ``"holding"`` (after
     ``max_marked_trials`` marked trials in a row: the last safe learned signal is kept
     until the next reference change); ``"fallback-<qp status>"``, ``"fallback-unverified"``,
-    ``"fallback-infeasible"`` (the base signal is kept). The first trial is never marked
-    (flags only).
+    ``"fallback-infeasible"`` (the base signal is kept); the bounded fallbacks of an update
+    whose QPs spent the work budget ``qp_max_factorizations``: ``"budget-scaled-step"`` (the
+    pass-1 step scaled by the largest :math:`t \in (0, 1]` that meets every row of the step's
+    QP, verified like any answer; ``info["budget_step_scale"]``) and ``"fallback-budget"`` (no
+    such scale, or pass 1 itself spent the budget: the base signal is kept). The first trial is
+    never marked (flags only).
 
     Guarantee. The first trial is feedback alone (or the signal a reference starts from)
     and is not constrained by the law. From the first update on, the requested command of
@@ -203,6 +207,11 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
         QP backend (see :mod:`nnilc_opt.qp`); ``"default"`` is the measured fastest exact one.
     verify_tol_V : float
         Tolerance of the independent limit check.
+    qp_max_factorizations : int or None
+        Work budget of one update on the banded backend: band LU factorizations over all its
+        QP solves (default 8; deterministic, unlike a time limit). Within it only the PDAS
+        attempts run, never the interior-point crossover; past it the bounded fallbacks above.
+        ``None``: no bound (the crossover may run, 0.2-4 s at N = 6000).
     """
 
     we: float = 1.0
@@ -223,6 +232,7 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
     max_marked_trials: int = 3
     backend: str = "default"
     verify_tol_V: float = 1e-6
+    qp_max_factorizations: int | None = 8
     name: str = "constrained-noilc"
 
     def __post_init__(self):
@@ -238,6 +248,10 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
             if getattr(self, f) is not None:
                 check_weight(own, f, getattr(self, f))
         check_weight(own, "margin_factor", self.margin_factor, positive=True)
+        if self.qp_max_factorizations is not None:
+            x = self.qp_max_factorizations
+            if not isinstance(x, (int, np.integer)) or isinstance(x, bool) or x < 1:
+                raise ParameterError(f"{own}.qp_max_factorizations: expected an integer >= 1 or None, got {x!r}")
         for f in ("margin_memory", "max_marked_trials"):
             x = getattr(self, f)
             if not isinstance(x, (int, np.integer)) or isinstance(x, bool) or x < 1:
@@ -395,7 +409,8 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
                      "predicted_max_abs_command_V": float(np.max(np.abs(v_pred)))})
         if self.slew_V_per_sample is not None:
             info["slew_margin_V"] = m_s
-        return Update(u_b + w, status=mark or "optimal", info=info)
+        return Update(u_b + w, status=mark or ("budget-scaled-step" if "budget_step_scale" in info else "optimal"),
+                      info=info)
 
     def _hold(self, ws: Workspace, u: np.ndarray, v: np.ndarray, info: dict) -> Update:
         """Stop learning: keep the last learned signal whose trial stayed within the limits."""

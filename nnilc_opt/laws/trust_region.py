@@ -142,13 +142,61 @@ class TrustRegionSteps:
 
         return float(solve(self._max_margin(ws))), float(solve(room))
 
-    def _solve(self, ws, u_b, e_b, v_b, m, radius, m_s, warm):
-        """One QP; ``None`` when a row's box is empty (no step of this radius can meet it)."""
+    def _solve(self, ws, u_b, e_b, v_b, m, radius, m_s, warm, budget: float = np.inf):
+        """One QP; ``None`` when a row's box is empty (no step of this radius can meet it).
+
+        ``budget``: the band factorizations this solve may spend (the banded backend only; the
+        other backends have no deterministic work bound and ignore it)."""
         try:
             data = self.qp_data(ws, u_b, e_b, v_b, margin=m, radius=radius, slew_margin=m_s)
         except SignalError:
             return None
+        if np.isfinite(budget) and getattr(ws.solver, "backend", None) == "banded":
+            return ws.solver.solve(data, warm_start=warm, max_factorizations=max(int(budget), 1))
         return ws.solver.solve(data, warm_start=warm)
+
+    @staticmethod
+    def _budget_spent(res) -> bool:
+        from ..qp.banded import BUDGET_NOTE
+
+        return res is not None and res.status == "max_iter" and BUDGET_NOTE in res.message
+
+    def _scaled_step(self, ws, u_b, v_b, w1, m, d, m_s):
+        r"""The bounded fallback of a step whose QP spent the work budget: the pass-1 answer scaled,
+        :math:`t^\star w_1`, with :math:`t^\star \in [0, 1]` the largest scale for which every row of the
+        step's QP holds (a ratio test: the rows are linear in ``w`` and ``w = 0`` meets them when the base
+        trial leaves room for the margin). ``None`` when :math:`t^\star = 0` or the base trial is outside.
+
+        Returns ``(w, v_pred, t)``; the step is verified independently like any QP answer.
+        """
+        d1 = float(np.max(np.abs(ws.loop.G @ w1)))
+        if not d1 > 0:
+            return None
+        lo, hi = self._bounds(ws, v_b, u_b, m, d, m_s)
+        # the rows as affine functions of t: g(t) = g0 + t dg (g0 = rows at w = 0)
+        dv = ws.loop.T_vu @ w1
+        g0 = [np.zeros(ws.N)]
+        dg = [dv]
+        if self.slew_V_per_sample is not None:
+            g0.append(np.zeros(ws.N))
+            dg.append(np.diff(dv, prepend=0.0))
+        g0.append(np.zeros(ws.N))
+        dg.append(ws.loop.G @ w1)
+        if self.u_min is not None or self.u_max is not None:
+            g0.append(np.zeros(ws.N))
+            dg.append(w1)
+        g0, dg = np.column_stack(g0), np.column_stack(dg)
+        if np.any(g0 < lo) or np.any(g0 > hi):
+            return None  # w = 0 is not feasible: no scale of the step is
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_hi = np.where(dg > 0, (hi - g0) / dg, np.inf)
+            t_lo = np.where(dg < 0, (lo - g0) / dg, np.inf)
+        t = float(min(1.0, np.min(t_hi), np.min(t_lo))) * (1.0 - 1e-9)
+        if not t > 0:
+            return None
+        w = t * w1
+        ok, v_pred, _ = self.verify(ws, v_b, w, m, d)
+        return (w, v_pred, t) if ok else None
 
     def _pass1_solves(self, ws, u_b, e_b, v_b, res1, pass1, pass2) -> bool:
         r"""Whether pass 1's minimizer is also the minimizer of the pass-2 QP ``(m, d, m_s)``, so that
@@ -183,14 +231,23 @@ class TrustRegionSteps:
         # pass 1: the step the law wants if the prediction were exact (floor margins, no radius)
         m1 = min(self.margin_for(ws, 0.0), self._max_margin(ws))
         ms1 = eps0 if self.slew_V_per_sample is not None else 0.0
-        res1 = self._solve(ws, u_b, e_b, v_b, m1, np.inf, ms1, ws.last_result)
+        # the work budget of this update (band factorizations over all its QP solves)
+        left = np.inf if self.qp_max_factorizations is None else float(self.qp_max_factorizations)
+        info["qp_budget"] = self.qp_max_factorizations
+        res1 = self._solve(ws, u_b, e_b, v_b, m1, np.inf, ms1, ws.last_result, left)
         if res1 is None:
             info["_fallback"] = "fallback-infeasible"
             info["reason"] = "a constraint row has an empty box"
             return None
+        left -= res1.iterations
         info.update({"qp_status": res1.status, "qp_iterations": res1.iterations, "qp_solve_time_s": res1.solve_time_s,
-                     "qp_backend": res1.backend, "qp_max_violation": res1.max_violation})
+                     "qp_backend": res1.backend, "qp_max_violation": res1.max_violation,
+                     "qp_paths": [res1.message]})
         if res1.status != "optimal" or not np.all(np.isfinite(res1.w)):
+            if self._budget_spent(res1):
+                info["_fallback"] = "fallback-budget"
+                info["reason"] = "the step QP spent the work budget (qp_max_factorizations): the base signal is kept"
+                return None
             info["_fallback"] = f"fallback-{res1.status}"
             return None
         d1 = float(np.max(np.abs(ws.loop.G @ res1.w)))
@@ -212,13 +269,31 @@ class TrustRegionSteps:
                 res = res1
                 info["pass1_reused"] = True
             else:
-                res = self._solve(ws, u_b, e_b, v_b, m, d, m_s, res1)
-                if res is None:
-                    tried.append((d, "infeasible", None))
-                    continue
-                solves += 1
-                info["qp_solve_time_s"] += res.solve_time_s
-                info["qp_iterations"] += res.iterations
+                res = None
+                if left >= 1:
+                    res = self._solve(ws, u_b, e_b, v_b, m, d, m_s, res1, left)
+                    if res is None:
+                        tried.append((d, "infeasible", None))
+                        continue
+                    solves += 1
+                    left -= res.iterations
+                    info["qp_solve_time_s"] += res.solve_time_s
+                    info["qp_iterations"] += res.iterations
+                    info["qp_paths"].append(res.message)
+                if res is None or self._budget_spent(res):
+                    # bounded fallback: the pass-1 step scaled into this QP's rows, else the base signal
+                    tried.append((d, "budget", None))
+                    sc = self._scaled_step(ws, u_b, v_b, res1.w, m, d, m_s)
+                    if sc is None:
+                        info["_fallback"] = "fallback-budget"
+                        info["reason"] = ("the step QP spent the work budget (qp_max_factorizations) and no scale of "
+                                          "the unconstrained-radius step meets its rows: the base signal is kept")
+                        info["qp_solves"], info["radii_tried"] = solves, tried
+                        info["qp_status"] = "max_iter"
+                        return None
+                    info["budget_step_scale"] = sc[2]
+                    best = (sc[0], sc[1], m, m_s, res1, d)
+                    break
             tried.append((d, res.status, float(res.objective) if np.isfinite(res.objective) else None))
             if res.status != "optimal" or not np.all(np.isfinite(res.w)):
                 continue
@@ -237,6 +312,6 @@ class TrustRegionSteps:
             info["qp_status"] = st[0] if st else res1.status
             return None
         info["trust_radius_mm"] = best[5]
-        info["qp_status"] = "optimal"
+        info["qp_status"] = "optimal" if "budget_step_scale" not in info else "max_iter"
         info["verified_violation_V"] = 0.0
         return best[:5]
