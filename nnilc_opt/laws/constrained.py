@@ -303,6 +303,13 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
         backend = qp.DEFAULT_BACKEND if self.backend == "default" else self.backend
         t0 = time.perf_counter()
         solver = qp.make_solver(structure, backend)
+        if getattr(solver, "backend", None) == "banded":
+            # one throw-away solve (no active rows): the band matrix of these weights, which the solver
+            # caches, and the first touch of its work arrays are paid here, not by the first update
+            # (without it the shipped campaign's first update took 2.7-5.6x its median one)
+            free = np.full((N, structure.c), np.inf)
+            solver.solve(qp.QPData(zref=np.zeros(N), Wz=2.0 * self.we, Ww=2.0 * (self.wdu + self.wu),
+                                   cw=np.zeros(N), lo=-free, hi=free))
         vmin, vmax = self.limits(model)
         prior = self.prior_margin(model, vmin, vmax)
         return ConstrainedWorkspace(self, model, loop, structure=structure, solver=solver,
