@@ -161,42 +161,75 @@ class TrustRegionSteps:
 
         return res is not None and res.status == "max_iter" and BUDGET_NOTE in res.message
 
-    def _scaled_step(self, ws, u_b, v_b, w1, m, d, m_s):
-        r"""The bounded fallback of a step whose QP spent the work budget: the pass-1 answer scaled,
-        :math:`t^\star w_1`, with :math:`t^\star \in [0, 1]` the largest scale for which every row of the
-        step's QP holds (a ratio test: the rows are linear in ``w`` and ``w = 0`` meets them when the base
-        trial leaves room for the margin). ``None`` when :math:`t^\star = 0` or the base trial is outside.
+    def _scaled_step(self, ws, u_b, v_b, w_dir):
+        r"""The bounded fallback of an update whose QPs spent the work budget: a direction scaled into the rows.
 
-        Returns ``(w, v_pred, t)``; the step is verified independently like any QP answer.
+        ``w_dir`` is the pass-1 answer, or, when pass 1 itself spent the budget, the last PDAS iterate
+        (the minimizer on its active set). The step :math:`w = t\, w_{dir}` has the output change
+        :math:`\|G w\|_\infty = t\, d` (:math:`d = \|G w_{dir}\|_\infty`), so its own margin is
+        :math:`m(t d) = \kappa\hat\rho\, t d + \varepsilon_0`, and every command row
+        :math:`v_{\min} + m(t d) \le v_b + t\, T_{vu} w_{dir} \le v_{\max} - m(t d)` is linear in
+        :math:`t`; :math:`t^\star \in [0, 1]` is the largest scale meeting them, ``margin_max_V``, the
+        slew rows at the slew margin of :math:`t^\star d` and the bounds on ``u`` (a ratio test). The step is
+        then verified independently like any QP answer.
+
+        Returns ``(w, v_pred, m, m_s, radius, t)``, or ``None`` when :math:`t^\star = 0` (the base command
+        has no room for the margin in the step's direction) or the check fails.
         """
-        d1 = float(np.max(np.abs(ws.loop.G @ w1)))
-        if not d1 > 0:
+        if w_dir is None or not np.all(np.isfinite(w_dir)):
             return None
-        lo, hi = self._bounds(ws, v_b, u_b, m, d, m_s)
-        # the rows as affine functions of t: g(t) = g0 + t dg (g0 = rows at w = 0)
-        dv = ws.loop.T_vu @ w1
-        g0 = [np.zeros(ws.N)]
-        dg = [dv]
-        if self.slew_V_per_sample is not None:
-            g0.append(np.zeros(ws.N))
-            dg.append(np.diff(dv, prepend=0.0))
-        g0.append(np.zeros(ws.N))
-        dg.append(ws.loop.G @ w1)
-        if self.u_min is not None or self.u_max is not None:
-            g0.append(np.zeros(ws.N))
-            dg.append(w1)
-        g0, dg = np.column_stack(g0), np.column_stack(dg)
-        if np.any(g0 < lo) or np.any(g0 > hi):
-            return None  # w = 0 is not feasible: no scale of the step is
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_hi = np.where(dg > 0, (hi - g0) / dg, np.inf)
-            t_lo = np.where(dg < 0, (lo - g0) / dg, np.inf)
-        t = float(min(1.0, np.min(t_hi), np.min(t_lo))) * (1.0 - 1e-9)
+        d = float(np.max(np.abs(ws.loop.G @ w_dir)))
+        if not d > 0:
+            return None
+        eps0, a = self.margin_min_V, self.margin_factor * self.ratio(ws)
+        dv = ws.loop.T_vu @ w_dir
+
+        def largest(rhs, slope):
+            # the largest t in [0, 1] with t * slope <= rhs on every row (rhs >= 0 needed at t = 0)
+            if np.any(rhs < 0):
+                return 0.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lim = np.where(slope > 0, rhs / slope, np.inf)
+            return float(min(1.0, np.min(lim)))
+
+        t = min(largest(ws.vmax - eps0 - v_b, dv + a * d), largest(v_b - ws.vmin - eps0, -dv + a * d),
+                largest(np.array([self._max_margin(ws) - eps0]), np.array([a * d])))
+        if self.u_min is not None:
+            t = min(t, largest(u_b - self.u_min, -w_dir))
+        if self.u_max is not None:
+            t = min(t, largest(self.u_max - u_b, w_dir))
+        m_s = 0.0
+        if self.slew_V_per_sample is not None and t > 0:
+            m_s = self.margin_for(ws, t * d, slew=True)
+            sb = self._slew_bound(m_s)  # looser for any smaller t: meeting it at the new t is enough
+            dvb, ddv = np.diff(v_b, prepend=0.0), np.diff(dv, prepend=0.0)
+            t = min(t, largest(sb - dvb, ddv), largest(sb + dvb, -ddv))
+        t *= 1.0 - 1e-9
         if not t > 0:
             return None
-        w = t * w1
-        ok, v_pred, _ = self.verify(ws, v_b, w, m, d)
-        return (w, v_pred, t) if ok else None
+        w = t * w_dir
+        m = self.margin_for(ws, t * d)
+        ok, v_pred, _ = self.verify(ws, v_b, w, m, t * d * (1.0 + 1e-12))
+        if self.slew_V_per_sample is not None:
+            ok &= bool(np.max(np.abs(np.diff(v_pred, prepend=0.0))) <= self._slew_bound(m_s) + self.verify_tol_V)
+        return (w, v_pred, m, m_s, t * d, t) if ok else None
+
+    def _budget_fallback(self, ws, u_b, v_b, w_dir, warm, info, tried):
+        """The update's QPs spent the work budget: :meth:`_scaled_step` of ``w_dir``
+        (status ``budget-scaled-step``), else the base signal (status ``fallback-budget``)."""
+        info["radii_tried"] = tried
+        info["qp_status"] = "max_iter"
+        sc = self._scaled_step(ws, u_b, v_b, w_dir)
+        if sc is None:
+            info["_fallback"] = "fallback-budget"
+            info["reason"] = ("the QPs spent the work budget (qp_max_factorizations) and no scale of the best step "
+                              "found leaves room for its margin: the base signal is kept")
+            return None
+        w, v_pred, m, m_s, radius, t = sc
+        info["budget_step_scale"] = t
+        info["trust_radius_mm"] = radius
+        info["verified_violation_V"] = 0.0
+        return w, v_pred, m, m_s, warm
 
     def _pass1_solves(self, ws, u_b, e_b, v_b, res1, pass1, pass2) -> bool:
         r"""Whether pass 1's minimizer is also the minimizer of the pass-2 QP ``(m, d, m_s)``, so that
@@ -245,9 +278,7 @@ class TrustRegionSteps:
                      "qp_paths": [res1.message]})
         if res1.status != "optimal" or not np.all(np.isfinite(res1.w)):
             if self._budget_spent(res1):
-                info["_fallback"] = "fallback-budget"
-                info["reason"] = "the step QP spent the work budget (qp_max_factorizations): the base signal is kept"
-                return None
+                return self._budget_fallback(ws, u_b, v_b, res1.w, ws.last_result, info, [])
             info["_fallback"] = f"fallback-{res1.status}"
             return None
         d1 = float(np.max(np.abs(ws.loop.G @ res1.w)))
@@ -281,19 +312,9 @@ class TrustRegionSteps:
                     info["qp_iterations"] += res.iterations
                     info["qp_paths"].append(res.message)
                 if res is None or self._budget_spent(res):
-                    # bounded fallback: the pass-1 step scaled into this QP's rows, else the base signal
                     tried.append((d, "budget", None))
-                    sc = self._scaled_step(ws, u_b, v_b, res1.w, m, d, m_s)
-                    if sc is None:
-                        info["_fallback"] = "fallback-budget"
-                        info["reason"] = ("the step QP spent the work budget (qp_max_factorizations) and no scale of "
-                                          "the unconstrained-radius step meets its rows: the base signal is kept")
-                        info["qp_solves"], info["radii_tried"] = solves, tried
-                        info["qp_status"] = "max_iter"
-                        return None
-                    info["budget_step_scale"] = sc[2]
-                    best = (sc[0], sc[1], m, m_s, res1, d)
-                    break
+                    info["qp_solves"] = solves
+                    return self._budget_fallback(ws, u_b, v_b, res1.w, res1, info, tried)
             tried.append((d, res.status, float(res.objective) if np.isfinite(res.objective) else None))
             if res.status != "optimal" or not np.all(np.isfinite(res.w)):
                 continue
@@ -312,6 +333,6 @@ class TrustRegionSteps:
             info["qp_status"] = st[0] if st else res1.status
             return None
         info["trust_radius_mm"] = best[5]
-        info["qp_status"] = "optimal" if "budget_step_scale" not in info else "max_iter"
+        info["qp_status"] = "optimal"
         info["verified_violation_V"] = 0.0
         return best[:5]

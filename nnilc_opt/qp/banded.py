@@ -32,6 +32,9 @@ __all__ = ["BandedPDASSolver", "BUDGET_NOTE", "pdas_update", "exact_line_search"
 _PDAS_STALL = 3
 _CROSSOVER_LABEL = "crossover (augmented-Lagrangian active set) from casadi-piqp"
 _SKIP_NOTE = "warm PDAS failed on the warm start's own solve: cold PDAS, then the crossover"
+#: Iterations of the cold PDAS tried after a failed warm one (both measured rescues took 1; on the
+#: slew-limited QPs, where it fails, more would only add work before the crossover)
+_COLD_RETRY = 2
 #: The message of a solve that spent its work budget (``max_factorizations``) without an answer
 BUDGET_NOTE = "no answer within the work budget"
 
@@ -191,6 +194,7 @@ class BandedPDASSolver:
         self.kkt = BandedKKT(structure)
         self._fixed = fixed_rows(structure)
         _ = structure.scan_forward, structure.scan_adjoint
+        self._iterate: np.ndarray | None = None  # the last PDAS iterate of the current solve
         self._piqp: CasadiSolver | None = None
         self._osqp: OSQPSolver | None = None
         self.setup_time_s = time.perf_counter() - t0
@@ -255,6 +259,7 @@ class BandedPDASSolver:
                                    message=f"row {i} at sample {k} is fixed by x0 at {g_fixed[k, i]:.6g}, "
                                            f"outside [{data.lo[k, i]:.6g}, {data.hi[k, i]:.6g}]")
         prep = self.kkt.prepare(data)
+        self._iterate = None
         S0 = self.initial_active_set(data, warm_start)
         cap = self.max_iter
         # a cold PDAS after a failed warm one is a different attempt only from a non-empty warm set
@@ -318,12 +323,15 @@ class BandedPDASSolver:
             # cold PDAS solves the same QP in 1 iteration; a skipped warm start cost a 0.26 s crossover
             # that the cold PDAS does in 1
             out = attempt(self._admissible(np.zeros((st.N, st.c), dtype=np.int8), data),
-                          int(min(self.cold_iter, budget - total)), "cold PDAS")
+                          int(min(self.cold_iter, _COLD_RETRY, budget - total)), "cold PDAS")
             if out is not None:
                 return out
         if max_factorizations is not None:
+            # w: the last PDAS iterate (the minimizer on its active set, not feasible in general), a
+            # direction for a caller's bounded fallback; status "max_iter" says it is no answer
             notes.append(f"{BUDGET_NOTE} of {max_factorizations} factorizations (no crossover)")
-            return make_result(st, data, None, "max_iter", iterations=total, setup_time_s=self.setup_time_s,
+            it_w = self._iterate if self._iterate is not None and np.all(np.isfinite(self._iterate)) else None
+            return make_result(st, data, it_w, "max_iter", iterations=total, setup_time_s=self.setup_time_s,
                                solve_time_s=time.perf_counter() - t0, backend=self.backend, message="; ".join(notes))
         if not self.fallback:
             return make_result(st, data, None, "max_iter" if "max_iter" in notes[-1] else "failed",
@@ -387,6 +395,7 @@ class BandedPDASSolver:
                 return None, None, it, f"band LU singular (LAPACK info {sol.info}) at iteration {it}"
             w, x, mu = sol.w, sol.x, sol.mu
             self._solves += sol.solves
+            self._iterate = w
             if st.c == 0:
                 return w, mu, it, ""
             g = x @ st.Cc.T + w[:, None] * st.Dc[None, :]
