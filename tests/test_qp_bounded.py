@@ -93,7 +93,7 @@ def test_bounded_campaign_is_deterministic(rig, tight):
 
 def test_first_trial_unchanged_by_the_budget(rig, tight):
     sched = _sched(rig)
-    for budget in (None, 8):
+    for budget in (None, 8, 1):
         c = run_campaign(ConstrainedNormOptimalILC(v_min=-0.8, v_max=0.8, qp_max_factorizations=budget), rig,
                          SimulatedPlant(rig), Schedule.single(sched.segments[0][0], 2), seed=0)
         for name in ("u", "y", "v", "e"):
@@ -120,7 +120,7 @@ def test_budget_setting_from_the_config():
     raw = {"rig": {"preset": "voice-coil"}, "task": {"reference": "sine:0.5:1", "trials": 2},
            "law": {"type": "constrained-noilc", "qp_max_factorizations": 3}}
     assert parse_config(raw).variants[0].law.qp_max_factorizations == 3
-    assert ConstrainedNormOptimalILC().qp_max_factorizations == 8
+    assert ConstrainedNormOptimalILC().qp_max_factorizations is None  # exact by default
 
 
 def test_banded_budget_stops_before_the_crossover():

@@ -6,9 +6,11 @@ against the *median update of the same campaign* (``ratio = median / slowest``, 
 trial it happened at, the QP path it took and the load average while it ran; the 100 ms reads as
 ``slowest = median / ratio`` with an idle machine's median (20-30 ms).
 
-Two campaigns: the shipped example as it is, and the same task with the example's former weights
-(``reference = "sine:0.5:20"``, ``wdu = 1e-4``, ``wu = 0``), where the 4.3 s and 1.0 s updates of the
-issue were measured (the PDAS of their QPs cycles or stalls on the trust-region rows).
+Three campaigns: the shipped example as it is (its work budget ``qp_max_factorizations = 8``), the
+same with the example's former task and weights (``reference = "sine:0.5:20"``, ``wdu = 1e-4``,
+``wu = 0``), where the 4.3 s and 1.0 s updates of the issue were measured (the PDAS of their QPs
+cycles or stalls on the trust-region rows), and that form without the budget (``-exact``: the law's
+default, the piqp crossover allowed).
 """
 
 from __future__ import annotations
@@ -34,7 +36,11 @@ def _config(trials: int, override: dict[str, dict] | None = None):
     raw = tomllib.loads(path.read_text())
     raw["task"]["trials"] = int(trials)
     for table, values in (override or {}).items():
-        raw[table].update(values)
+        for key, value in values.items():
+            if value is None:
+                raw[table].pop(key, None)  # the law's default
+            else:
+                raw[table][key] = value
     return parse_config(raw, str(path))
 
 
@@ -45,7 +51,8 @@ def campaign_update_cases(trials: int = 20) -> list[dict[str, Any]]:
     from ..run import run_variant
 
     out = []
-    for suffix, override in (("", None), ("-sharp-weights", SHARP_WEIGHTS)):
+    exact = {"task": SHARP_WEIGHTS["task"], "law": {**SHARP_WEIGHTS["law"], "qp_max_factorizations": None}}
+    for suffix, override in (("", None), ("-sharp-weights", SHARP_WEIGHTS), ("-sharp-weights-exact", exact)):
         cfg = _config(trials, override)
         load0 = os.getloadavg()[0]
         c = run_variant(cfg, cfg.variants[0])

@@ -163,7 +163,7 @@ LAWS: dict[str, LawEntry] = {
             meaning="QP solver (`docs/problem.md`)"),
         Key("verify_tol_V", "float", 0.0, VERIFY_TOL_MAX_V, unit=_V, default="1e-6",
             meaning="tolerance of the independent check of the solution"),
-        Key("qp_max_factorizations", "int", 1, 10000, default="8",
+        Key("qp_max_factorizations", "int", 1, 10000, default="none (exact answers, no bound)",
             meaning="work budget of one update on the banded backend (band LU factorizations); past it, "
                     "a bounded fallback (`budget-scaled-step`, `fallback-budget`)"))), 4096),
     "pd-type": LawEntry(PDTypeILC, Table("law.pd-type", (

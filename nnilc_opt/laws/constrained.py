@@ -209,9 +209,12 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
         Tolerance of the independent limit check.
     qp_max_factorizations : int or None
         Work budget of one update on the banded backend: band LU factorizations over all its
-        QP solves (default 8; deterministic, unlike a time limit). Within it only the PDAS
-        attempts run, never the interior-point crossover; past it the bounded fallbacks above.
-        ``None``: no bound (the crossover may run, 0.2-4 s at N = 6000).
+        QP solves (deterministic, unlike a time limit; about 5-8 ms each at N = 6000 on an idle
+        machine, so 8 bounds an update near 70 ms). Within it only the PDAS attempts run, never
+        the interior-point crossover; past it the bounded fallbacks above. ``None`` (default):
+        no bound, the exact answers (the crossover may run: 0.2-4 s at N = 6000; on binding
+        tasks a budget of 8 makes most updates ``budget-scaled-step`` and learns more slowly,
+        e.g. +-0.8 V, 20 mm at 0.5 Hz, N = 1500: 0.12 mm² after 16 trials against 0.004 exact).
     """
 
     we: float = 1.0
@@ -232,7 +235,7 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
     max_marked_trials: int = 3
     backend: str = "default"
     verify_tol_V: float = 1e-6
-    qp_max_factorizations: int | None = 8
+    qp_max_factorizations: int | None = None
     name: str = "constrained-noilc"
 
     def __post_init__(self):
@@ -303,13 +306,14 @@ class ConstrainedNormOptimalILC(TrustRegionSteps):
         backend = qp.DEFAULT_BACKEND if self.backend == "default" else self.backend
         t0 = time.perf_counter()
         solver = qp.make_solver(structure, backend)
-        if getattr(solver, "backend", None) == "banded":
+        if isinstance(solver, qp.BandedPDASSolver):
             # one throw-away solve (no active rows): the band matrix of these weights, which the solver
             # caches, and the first touch of its work arrays are paid here, not by the first update
             # (without it the shipped campaign's first update took 2.7-5.6x its median one)
             free = np.full((N, structure.c), np.inf)
-            solver.solve(qp.QPData(zref=np.zeros(N), Wz=2.0 * self.we, Ww=2.0 * (self.wdu + self.wu),
-                                   cw=np.zeros(N), lo=-free, hi=free))
+            solver.solve_active_set(qp.QPData(zref=np.zeros(N), Wz=2.0 * self.we, Ww=2.0 * (self.wdu + self.wu),
+                                              cw=np.zeros(N), lo=-free, hi=free),
+                                    np.zeros((N, structure.c), dtype=np.int8))
         vmin, vmax = self.limits(model)
         prior = self.prior_margin(model, vmin, vmax)
         return ConstrainedWorkspace(self, model, loop, structure=structure, solver=solver,

@@ -151,7 +151,9 @@ class TrustRegionSteps:
             data = self.qp_data(ws, u_b, e_b, v_b, margin=m, radius=radius, slew_margin=m_s)
         except SignalError:
             return None
-        if np.isfinite(budget) and getattr(ws.solver, "backend", None) == "banded":
+        from ..qp.banded import BandedPDASSolver
+
+        if np.isfinite(budget) and isinstance(ws.solver, BandedPDASSolver):
             return ws.solver.solve(data, warm_start=warm, max_factorizations=max(int(budget), 1))
         return ws.solver.solve(data, warm_start=warm)
 
