@@ -375,7 +375,7 @@ def commission(log_paths, config_path, out_dir, *, map_path=None, settings: Comm
         rep = _check(tomllib.loads(target.read_text(encoding="utf-8")), str(target))
         if not rep.go:  # the written file must be what was checked
             raise ConfigError(f"{target}: the written configuration is not GO ({list(rep.go_reasons)}); a bug")
-        first = _first_signal(target, out, files)
+        first = _first_signal(target, out, files, force)
     else:
         advice = tuple(_advice(tried, unc))
     result = CommissionResult(go=best is not None, law=best, uncertainty=unc, identification=ident,
@@ -397,7 +397,8 @@ def _check_outputs(out: Path, config_path: Path, log_paths, map_path, force: boo
     outs = [Output(out / "commissioned.toml", "config", "--out"), Output(out / "identified.toml", "config", "--out"),
             Output(out / "next.csv", "next-signal", "--out"), Output(out / "next.csv.json", "next-signal-sidecar", "--out"),
             Output(out / "trial0.h5", "campaign-log", "--out"), Output(out / "commission.json", "json", "--out"), Output(out / "identification.png", "figure", "--out"),
-            Output(out / "first_signal.png", "figure", "--out")]
+            Output(out / "first_signal.png", "figure", "--out"),
+            Output(out / "session" / "rig.state", "state", "--out", force_needed=True)]
     ins = {"--config": config_path, **{f"LOG {i + 1}": p for i, p in enumerate(log_paths)}, "--map": map_path}
     check_outputs(outs, ins, force=force)
     rp = out / "report.md"
@@ -419,7 +420,7 @@ def _ours(p: Path) -> bool:
         return False
 
 
-def _first_signal(config: Path, out: Path, files: dict) -> dict:
+def _first_signal(config: Path, out: Path, files: dict, force: bool) -> dict:
     """``session init`` -> ``session emulate-trial`` (trial 0 on the identified model) -> ``session next``."""
     from .rig.session_io import emulate_trial, session_init, session_next
 
@@ -430,7 +431,7 @@ def _first_signal(config: Path, out: Path, files: dict) -> dict:
     for p in (log,):
         if p.exists():
             p.unlink()  # the emulated trial of an earlier commission into this folder (checked: ours)
-    session_init(str(config), str(sess), str(u0), force=True)
+    session_init(str(config), str(sess), str(u0), force=force)  # an earlier session is replaced with --force only
     t0 = emulate_trial(str(sess), str(u0), str(log), config_path=str(config))
     doc = session_next(str(log), str(sess), str(nxt))
     files.update(session=sess, trial0=log, next_signal=nxt)

@@ -166,3 +166,15 @@ def test_commission_no_go_exits_3_and_says_why(tmp_path):
     rep = (tmp_path / "c" / "report.md").read_text()
     assert "No setting passes" in rep and "fails:" in rep
     assert not (tmp_path / "c" / "commissioned.toml").exists()
+
+
+def test_commission_again_into_the_same_folder_needs_force(commissioned, capsys):
+    """The session state in DIR/session is a state the workflow cannot recreate (trials may have run on it):
+    a second commission into DIR refuses to replace it without --force, naming it, and writes nothing."""
+    name, tmp, _ = commissioned
+    base = RIGS[name][0]
+    logs = sorted(str(p) for p in tmp.glob("id*.h5"))
+    before = (tmp / "c" / "commissioned.toml").read_bytes()
+    assert main(["commission", *logs, "--config", str(EX / base), "--out", str(tmp / "c")]) == 2
+    assert "rig.state" in capsys.readouterr().err
+    assert (tmp / "c" / "commissioned.toml").read_bytes() == before
