@@ -60,3 +60,36 @@ wdu = 1e-4
 wu = 0.0
 margin_factor = 1.5
 """
+
+
+def two_trial_session(d, cfg_text: str):
+    """In folder ``d``: ``cfg.toml`` from ``cfg_text``, a session (``s.state``) with two emulated trials in
+    ``rig.h5`` and the third trial's signal in ``next.csv`` (its lock files removed); returns ``d``."""
+    from nnilc_opt.cli import main
+
+    (d / "cfg.toml").write_text(cfg_text)
+    s, log, nxt = d / "s.state", d / "rig.h5", d / "next.csv"
+    assert main(["session", "init", str(d / "cfg.toml"), "--session", str(s), "--out", str(nxt)]) == 0
+    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
+    assert main(["session", "next", str(log), "--session", str(s), "--out", str(nxt)]) == 0
+    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
+    for p in d.glob("*.lock"):
+        p.unlink()
+    return d
+
+
+def rig_and_inprocess(cfg, tmp_path):
+    """``run_rig_campaign`` of ``cfg`` through an :class:`EmulatedRig` and the same campaign in-process:
+    ``(the runner's document, the in-process Campaign, the rig)`` (the rig closed; its history kept)."""
+    from nnilc_opt.loop import SimulatedPlant, run_campaign
+    from nnilc_opt.rig.serial.runner import run_rig_campaign
+
+    rig = EmulatedRig(cfg, tmp_path)
+    try:
+        doc = run_rig_campaign(cfg, rig.path, tmp_path / "out")
+    finally:
+        rig.close()
+    v = cfg.variants[0]
+    camp = run_campaign(v.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed, filter=v.filter,
+                        on_reference_change=v.on_reference_change)
+    return doc, camp, rig

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.rigemu import EmulatedRig
+from tests.rigemu import EmulatedRig, two_trial_session
 
 from nnilc_opt.cli import main
 from nnilc_opt.statefile import SESSION_MAGIC
@@ -114,15 +114,7 @@ def _cli(argv, locale="C.UTF-8", timeout=120):
 def base(tmp_path_factory):
     d = tmp_path_factory.mktemp("state") / "prüfung"
     d.mkdir()
-    (d / "cfg.toml").write_text(_cfg_text(trials=4))
-    s, log, nxt = d / "s.state", d / "rig.h5", d / "next.csv"
-    assert main(["session", "init", str(d / "cfg.toml"), "--session", str(s), "--out", str(nxt)]) == 0
-    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
-    assert main(["session", "next", str(log), "--session", str(s), "--out", str(nxt)]) == 0
-    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
-    for p in d.glob("*.lock"):
-        p.unlink()
-    return d
+    return two_trial_session(d, _cfg_text(trials=4))
 
 
 def _copy(base: Path, tmp_path: Path) -> Path:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.rigemu import EmulatedRig, campaign_config
+from tests.rigemu import EmulatedRig, campaign_config, rig_and_inprocess, two_trial_session
 
 pytest.importorskip("serial")
 
@@ -135,20 +135,10 @@ def test_a_rig_with_another_controller_is_refused_naming_the_field(field, change
 @pytest.mark.parametrize("ctl, N", [(pid(**PID_2KHZ), 600), (pi_lead(0.12, 0.5, 0.9, 0.7, 2e-3), 150)],
                          ids=["pid-2kHz", "pi-lead-500Hz"])
 def test_a_rig_with_its_own_controller_runs_through_rig_run_and_equals_the_in_process_campaign(ctl, N, tmp_path):
-    from nnilc_opt.loop import SimulatedPlant, run_campaign
-    from nnilc_opt.rig.serial.runner import run_rig_campaign
-
     cfg = _cfg(tmp_path, ctl, ctl.ts, dur=0.3, trials=4)
     assert cfg.N == N and cfg.model.ts == ctl.ts
-    rig = EmulatedRig(cfg, tmp_path)
-    try:
-        assert rig.emu.info.ts == ctl.ts and rig.emu.info.n_c == 2 and rig.emu.info.integrator == 0
-        doc = run_rig_campaign(cfg, rig.path, tmp_path / "out")
-    finally:
-        rig.close()
-    v = cfg.variants[0]
-    camp = run_campaign(v.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed, filter=v.filter,
-                        on_reference_change=v.on_reference_change)
+    doc, camp, rig = rig_and_inprocess(cfg, tmp_path)
+    assert rig.emu.info.ts == ctl.ts and rig.emu.info.n_c == 2 and rig.emu.info.integrator == 0
     assert doc["mse_mm2"] == [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in camp.records]
     assert doc["mse_mm2"][-1] < doc["mse_mm2"][0]
     for u, _ in rig.emu.armed_history:
@@ -282,18 +272,7 @@ def _round_log(src: Path, dst: Path, digits: int, perturb: float = 0.0) -> None:
 @pytest.fixture(scope="module")
 def awaiting(tmp_path_factory):
     """A session awaiting the log of trial 1 (non-zero learned signal), and that log (float64)."""
-    from nnilc_opt.cli import main
-
-    d = tmp_path_factory.mktemp("rounded")
-    (d / "cfg.toml").write_text(CFG.format(dur=0.5, trials=4))
-    s, log, nxt = d / "s.state", d / "rig.h5", d / "next.csv"
-    assert main(["session", "init", str(d / "cfg.toml"), "--session", str(s), "--out", str(nxt)]) == 0
-    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
-    assert main(["session", "next", str(log), "--session", str(s), "--out", str(nxt)]) == 0
-    assert main(["session", "emulate-trial", "--session", str(s), "--signal", str(nxt), "--log", str(log)]) == 0
-    for p in d.glob("*.lock"):
-        p.unlink()
-    return d
+    return two_trial_session(tmp_path_factory.mktemp("rounded"), CFG.format(dur=0.5, trials=4))
 
 
 def _next(d: Path, tmp_path: Path, log: Path):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.rigemu import EmulatedRig, campaign_config
+from tests.rigemu import EmulatedRig, campaign_config, rig_and_inprocess
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -132,20 +132,12 @@ def _cfg(tmp_path, dur=0.5, trials=3):
 
 
 def test_campaign_through_the_emulator_equals_the_in_process_campaign(tmp_path):
-    from nnilc_opt.loop import SimulatedPlant, run_campaign
     from nnilc_opt.io import read_campaign
-    from nnilc_opt.rig.serial.runner import run_rig_campaign
     from nnilc_opt.session import learned_signal_bounds
 
     cfg = _cfg(tmp_path, dur=1.0, trials=10)
-    rig = EmulatedRig(cfg, tmp_path)
-    try:
-        doc = run_rig_campaign(cfg, rig.path, tmp_path / "out")
-    finally:
-        rig.close()
+    doc, camp, rig = rig_and_inprocess(cfg, tmp_path)
     v = cfg.variants[0]
-    camp = run_campaign(v.law, cfg.model, SimulatedPlant(cfg.plant), cfg.schedule, seed=cfg.seed, filter=v.filter,
-                        on_reference_change=v.on_reference_change)
     # a rig has no true position: the runner's MSE is that of the measured output, compared exactly
     mse_in = [float(np.mean((rec.trial.r - rec.trial.y) ** 2)) for rec in camp.records]
     assert doc["trials"] == 10
