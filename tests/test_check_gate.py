@@ -119,3 +119,4 @@ def test_plant_inversion_of_a_non_minimum_phase_plant_is_no_go_and_says_why(tmp_
     out = capsys.readouterr().out
     assert "hint: the loop from u to y has 1 non-minimum-phase zero(s)" in out and 'law.type = "noilc"' in out
     assert "does not settle" in out  # no converged numbers printed for a loop that does not converge
+    assert "99.9th percentile |v| — (no converged command)" in out and "e+1" not in out

@@ -48,11 +48,14 @@ def _check_text(report) -> str:
     nz = report.noise
     if nz is not None:
         lo, hi = nz.v_limits
+        unsettled = nz.reference_given and not nz.fixed_point_converged and not report.go
+        # the percentile is of the noise around the noise-free converged command: none when that diverges
+        p999 = "— (no converged command)" if unsettled else f"{nz.command_p999_V:.3g} V"
         lines.append(f"  noise ({nz.variance_mm2 ** 0.5 * 1e3:.3g} um rms incl. quantization, "
                      f"{'in the loop' if nz.in_loop else 'measurement only'}): {nz.verdict}: converged error floor "
                      f"{nz.error_floor_mse_mm2:.3g} mm² (feedback alone {nz.feedback_floor_mse_mm2:.3g}), command noise "
-                     f"std {nz.command_std_V:.3g} V, 99.9th percentile |v| {nz.command_p999_V:.3g} V in [{lo:g}, {hi:g}] V")
-        if nz.reference_given and not nz.fixed_point_converged and not report.go:
+                     f"std {nz.command_std_V:.3g} V, 99.9th percentile |v| {p999} in [{lo:g}, {hi:g}] V")
+        if unsettled:
             lines.append(f"    with the task's reference: the noise-free iteration does not settle in "
                          f"{nz.fixed_point_iterations} trials (the loop is not convergent): no converged error or command")
         elif nz.reference_given:
