@@ -70,15 +70,10 @@ def _cmd_simulate(args) -> int:
 
 def _write_log(path: Path, trial, rig, label: str, name: str) -> None:
     """The feedback-only trial as a one-trial campaign log (HDF5), as a rig writes it (``docs/log-format.md``)."""
-    import numpy as np
-
     from ..io import write_campaign
-    from ..rig.next_trial import campaign_to_log
-    from ..signals import Campaign, TrialRecord
+    from ..rig.identify.loop import trials_to_log
 
-    rec = TrialRecord(j=0, trial=trial, y_filtered=trial.y, u_next=np.zeros_like(trial.r), reference_label=label,
-                      status="simulated", update_time_s=0.0)
-    write_campaign(path, campaign_to_log(Campaign(law="feedback", records=(rec,)), rig, name=f"simulated {name}"))
+    write_campaign(path, trials_to_log([trial], rig, [label], name=f"simulated {name}"))
 
 
 def _cmd_run(args) -> int:

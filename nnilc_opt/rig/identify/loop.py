@@ -929,24 +929,17 @@ def trials_to_log(trials: Sequence[Any], rig: Rig, reference_ids: Sequence[str] 
                   name: str = "identification") -> Any:
     """Simulated :class:`~nnilc_opt.signals.Trial` records as a campaign log (positions in mm).
 
-    ``command`` is the applied command, ``requested_command`` the requested one; one trial per
-    record, ``reference_id`` from ``reference_ids`` (default ``"r0"``, ``"r1"``, ...). For tests and
-    examples that go through the log path (``nnilc-opt identify LOG --config BASE``).
+    One trial per record, ``reference_id`` from ``reference_ids`` (default ``"r0"``, ``"r1"``, ...), written by
+    :func:`nnilc_opt.rig.next_trial.campaign_to_log` (``command`` the applied command, ``requested_command`` the
+    requested one). For tests and examples that go through the log path (``nnilc-opt identify LOG --config BASE``).
     """
-    from nnilc_opt.io import CampaignLog, TrialLog
+    from nnilc_opt.signals import Campaign, TrialRecord
+
+    from ..next_trial import campaign_to_log
 
     ids = [f"r{i}" for i in range(len(trials))] if reference_ids is None else list(reference_ids)
     if len(ids) != len(trials):
         raise SignalError(f"reference_ids: expected {len(trials)} labels, got {len(ids)}")
-    out, t0 = [], 0.0
-    for j, (tr, rid) in enumerate(zip(trials, ids)):
-        out.append(TrialLog(index=j, reference_id=str(rid), t0=t0,
-                            channels={"reference": tr.r, "measured_output": tr.y, "command": tr.v_applied,
-                                      "learned_signal": tr.u, "requested_command": tr.v}))
-        t0 += tr.N * rig.ts
-    c = rig.controller
-    return CampaignLog(ts=rig.ts, units={"time": "s", "reference": "mm", "measured_output": "mm", "command": "V",
-                                         "learned_signal": rig.u_unit, "requested_command": "V"},
-                       command_limits=(float(rig.v_min), float(rig.v_max)),
-                       controller={"type": c.name, "description": c.description, "Dr": c.Dr, "Dy": c.Dy},
-                       architecture=rig.architecture, trials=tuple(out), name=name, source="simulator")
+    recs = tuple(TrialRecord(j=j, trial=tr, y_filtered=tr.y, u_next=tr.u, reference_label=str(rid),
+                             status="simulated", update_time_s=0.0) for j, (tr, rid) in enumerate(zip(trials, ids)))
+    return campaign_to_log(Campaign(law=name, records=recs), rig, name=name)
