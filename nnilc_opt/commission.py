@@ -279,13 +279,13 @@ def _rebase_references(raw: dict, base_dir: Path, out_dir: Path) -> dict:
     """``csv:PATH`` references of the base made relative to the output folder (where the config is written)."""
     import os
 
+    from .signals import csv_reference_path
+
     def fix(ref):
         if isinstance(ref, str) and ref.startswith("csv:"):
-            rest = ref[4:]
-            p, _, col = rest.partition(":") if not rest.startswith("/") else (rest, "", "")
-            ap = (base_dir / p).resolve()
-            rel = os.path.relpath(ap, out_dir.resolve())
-            return "csv:" + rel + (f":{col}" if col else "")
+            p, col = csv_reference_path(ref, str(base_dir))
+            rel = os.path.relpath(p.resolve(), out_dir.resolve())
+            return "csv:" + rel + (f":{col}" if col is not None else "")
         return ref
 
     task = raw.get("task")

@@ -178,3 +178,18 @@ def test_commission_again_into_the_same_folder_needs_force(commissioned, capsys)
     assert main(["commission", *logs, "--config", str(EX / base), "--out", str(tmp / "c")]) == 2
     assert "rig.state" in capsys.readouterr().err
     assert (tmp / "c" / "commissioned.toml").read_bytes() == before
+
+
+def test_csv_references_are_rebased_to_the_output_folder(tmp_path):
+    """The commissioned configuration is written into DIR: a ``csv:`` reference of the base (relative to the
+    base's folder, with or without a column) still names the same file from there."""
+    from nnilc_opt.commission import _rebase_references
+    from nnilc_opt.signals import csv_reference_path
+
+    base, out = tmp_path / "cfg", tmp_path / "a" / "b"
+    raw = {"task": {"schedule": [{"reference": "csv:refs/r.csv:pos", "trials": 2},
+                                 {"reference": "smooth-sine:1:5", "trials": 1}]}}
+    got = _rebase_references(raw, base, out)["task"]["schedule"]
+    p, col = csv_reference_path(got[0]["reference"], str(out))
+    assert p.resolve() == (base / "refs" / "r.csv").resolve() and col == "pos"
+    assert got[1]["reference"] == "smooth-sine:1:5"
