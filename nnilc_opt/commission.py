@@ -201,10 +201,13 @@ def _search_plant_inversion(raw, law, path, tried):
         qmax = None if rb is None else rb.q_cutoff_max_hz
         if q.get("type", "butterworth") != "butterworth" or qmax is None:
             break
-        law = dict(law, q=dict(q, cutoff_hz=round(0.8 * float(qmax), 3)))
+        cutoff = round(min(float(q.get("cutoff_hz", 70.0)), 0.8 * float(qmax)), 3)
+        if cutoff >= float(q.get("cutoff_hz", 70.0)):
+            break  # nothing lower to try
+        law = dict(law, q=dict(q, cutoff_hz=cutoff))
         rep = _try(raw, law, path, tried)
-        if rep.go and rep.robust is not None and rep.robust.beta_max is None:
-            return law
+        if rep.go and (rep.robust is None or rep.robust.beta_max is None):
+            return law  # GO with no larger beta to try
     return next((c.law for c in reversed(tried) if c.go), None)
 
 
