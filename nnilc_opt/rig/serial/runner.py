@@ -219,6 +219,12 @@ class HostLink:
 
     def expect(self, cls, what: str, timeout_s: float | None = None, tick=None):
         m = self.recv(what, timeout_s, tick)
+        while (cls is not P.RigInfo and isinstance(m, P.RigInfo) and getattr(self, "_extra_infos", 0) > 0
+               and m == self.info):
+            # the late answer to a HELLO sent while the rig was still streaming an earlier trial (hello()
+            # said HELLO again): the same RIG_INFO twice, skipped once per extra HELLO
+            self._extra_infos -= 1
+            m = self.recv(what, timeout_s, tick)
         if isinstance(m, cls):
             return m
         if isinstance(m, P.Nak):
@@ -243,6 +249,7 @@ class HostLink:
         except Exception:  # noqa: BLE001 - not every port has it
             pass
         self.send(P.Hello(P.PROTOCOL_VERSION))
+        hellos = 1
         t0 = time.monotonic()
         deadline = t0 + self.s.handshake_s
         stale: int | None = None  # samples of the earlier trial seen so far
@@ -257,6 +264,7 @@ class HostLink:
             m = self.recv("HELLO", left)
             if isinstance(m, P.RigInfo):
                 self.info, self.strict = m, True
+                self._extra_infos = hellos - 1  # HELLOs whose RIG_INFO may still come
                 return m
             if isinstance(m, P.Samples):
                 if stale is None and notice is not None:
@@ -268,6 +276,7 @@ class HostLink:
                 if notice is not None:
                     notice(f"the earlier trial ended ({m.n} samples); HELLO again")
                 self.send(P.Hello(P.PROTOCOL_VERSION))
+                hellos += 1
                 deadline = time.monotonic() + self.s.handshake_s
 
     def upload(self, table: int, values: np.ndarray) -> int:
